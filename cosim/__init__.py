@@ -1,0 +1,1 @@
+"""Encounter co-simulation: scenario, aircraft truth, sensor, engine, logging, batches, CLI."""

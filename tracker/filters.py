@@ -1,0 +1,205 @@
+"""Batched trackers: the MSC-EKF and the IMM of MSC-EKFs (thesis algorithms 3 and 4).
+
+Both hold the state of N runs at once (``z`` (N, 6), ``P`` (N, 6, 6)) and step them together
+on a shared time grid; each run has its own measurement mask, so runs that have no bearing at
+a step only predict. The own-ship's motion enters as a known input (see ``motion``).
+
+Why not filterpy's ``IMMEstimator``: its likelihoods are linear and floored at the smallest
+double, so on hard geometries every model underflows to the same floor and the mode
+probabilities stop learning; and an ``update(None)`` reuses the previous step's likelihoods, so
+a step without a measurement still moves the probabilities. This IMM works with
+log-likelihoods and has an explicit predict-only path. ``tests/tracker/test_filters.py`` shows
+both defects on filterpy's own object next to ours.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from . import ekf
+from .motion import own_ship_input, process_noise, transition
+from .msc import wrap_angle
+
+# DESIGN.md: p(j|i), rows = from (CV, CT+, CT-), columns = to.
+THESIS_TRANSITION = np.array([[0.9, 0.05, 0.05], [0.1, 0.8, 0.1], [0.1, 0.1, 0.8]])
+THESIS_INITIAL_PROBABILITIES = np.array([0.9, 0.05, 0.05])
+INNOVATION_LIKELIHOOD_EPS = 1e-7
+OMEGA_MAX_DEFAULT = float(np.deg2rad(20.0))
+
+
+@dataclass
+class StepInput:
+    """One step of the shared grid: dt from the previous sample, own-ship velocity at the
+    previous sample, its displacement and velocity change over the step (all (N, 3), NED)."""
+
+    dt: float
+    own_velocity: np.ndarray
+    own_displacement: np.ndarray
+    own_velocity_change: np.ndarray
+
+
+class MscEkf:
+    """MSC-EKF with a CV (omega = 0) or known-rate CT target model."""
+
+    n_models = 1
+
+    def __init__(self, sigma_q=1e-4, omega=0.0, joseph=False):
+        self.sigma_q = float(sigma_q)
+        self.omega = float(omega)
+        self.joseph = bool(joseph)
+        self.z = self.P = None
+
+    def initialise(self, z0, P0, where=None):
+        z0 = np.atleast_2d(np.asarray(z0, float))
+        P0 = np.broadcast_to(np.asarray(P0, float), z0.shape + (6,))
+        if self.z is None or where is None:
+            self.z, self.P = z0.copy(), P0.copy()
+            return
+        self.z[where], self.P[where] = z0[where], P0[where]
+
+    def predict(self, step: StepInput, active=None):
+        A = transition(self.omega, step.dt)
+        u = own_ship_input(
+            self.omega, step.dt, step.own_velocity, step.own_displacement,
+            step.own_velocity_change,
+        )
+        z, P = ekf.predict(self.z, self.P, A, u, process_noise(step.dt, self.sigma_q))
+        self._commit(z, P, active)
+
+    def update(self, y, R, mask):
+        res = ekf.update(self.z, self.P, y, R, mask, joseph=self.joseph)
+        self.z, self.P = res.z, res.P
+        return res
+
+    def _commit(self, z, P, active):
+        if active is None:
+            self.z, self.P = z, P
+        else:
+            self.z = np.where(active[:, None], z, self.z)
+            self.P = np.where(active[:, None, None], P, self.P)
+
+    @property
+    def model_probabilities(self):
+        return np.ones((self.z.shape[0], 1))
+
+
+def mode_probability_update(predicted, log_likelihood):
+    """mu_j proportional to c_j exp(l_j), computed in the log domain (..., M): no underflow
+    however unlikely every model is, as long as one is least unlikely."""
+    logw = np.log(predicted) + log_likelihood
+    logw = logw - logw.max(axis=-1, keepdims=True)
+    w = np.exp(logw)
+    return w / w.sum(axis=-1, keepdims=True)
+
+
+def mix_msc(weights, z, P):
+    """Gaussian mixture moments of MSC states, azimuth-wrap aware.
+
+    weights (..., M_in, M_out) sum to one over M_in; z (..., M_in, 6); P (..., M_in, 6, 6).
+    Azimuths are unwrapped about the first component's before averaging, so a mixture of
+    +179 deg and -179 deg gives 180 deg, not 0. Returns z (..., M_out, 6), P (..., M_out, 6, 6).
+    """
+    zu = z.copy()
+    ref = z[..., :1, 1]
+    zu[..., 1] = ref + wrap_angle(z[..., 1] - ref)
+    zm = np.einsum("...io,...ik->...ok", weights, zu)
+    d = zu[..., :, None, :] - zm[..., None, :, :]  # (..., M_in, M_out, 6)
+    Pm = np.einsum("...io,...ikl->...okl", weights, P) + np.einsum(
+        "...io,...iok,...iol->...okl", weights, d, d
+    )
+    zm[..., 1] = wrap_angle(zm[..., 1])
+    return zm, ekf.symmetrise(Pm)
+
+
+class Imm:
+    """IMM (thesis algorithm 4) of MSC-EKFs: CV, CT(+omega_max), CT(-omega_max).
+
+    likelihood = "gaussian" (log N(innovation; 0, S)) or "innovation" (the thesis's section
+    7.4 alternative, log 1/(|innovation| + 1e-7)).
+    """
+
+    def __init__(
+        self,
+        sigma_q=1e-4,
+        omega_max=OMEGA_MAX_DEFAULT,
+        transition_matrix=THESIS_TRANSITION,
+        initial_probabilities=THESIS_INITIAL_PROBABILITIES,
+        likelihood="gaussian",
+        joseph=False,
+    ):
+        if likelihood not in ("gaussian", "innovation"):
+            raise ValueError(f"likelihood must be 'gaussian' or 'innovation', not {likelihood!r}")
+        self.sigma_q = float(sigma_q)
+        self.omegas = np.array([0.0, omega_max, -omega_max])
+        self.Pi = np.asarray(transition_matrix, float)
+        self.mu0 = np.asarray(initial_probabilities, float)
+        if self.Pi.shape != (3, 3) or not np.allclose(self.Pi.sum(axis=1), 1.0):
+            raise ValueError("transition_matrix must be 3x3 with rows (from) summing to 1")
+        if self.mu0.shape != (3,) or not np.isclose(self.mu0.sum(), 1.0):
+            raise ValueError("initial_probabilities must be 3 numbers summing to 1")
+        self.likelihood = likelihood
+        self.joseph = bool(joseph)
+        self.zm = self.Pm = self.mu = None
+        self.z = self.P = None
+
+    n_models = 3
+
+    def initialise(self, z0, P0, where=None):
+        z0 = np.atleast_2d(np.asarray(z0, float))
+        n = z0.shape[0]
+        P0 = np.broadcast_to(np.asarray(P0, float), z0.shape + (6,))
+        zm = np.repeat(z0[:, None, :], 3, axis=1)
+        Pm = np.repeat(P0[:, None, :, :], 3, axis=1)
+        mu = np.broadcast_to(self.mu0, (n, 3)).copy()
+        if self.zm is None or where is None:
+            self.zm, self.Pm, self.mu = zm, Pm, mu
+        else:
+            self.zm[where], self.Pm[where], self.mu[where] = zm[where], Pm[where], mu[where]
+        self._combine()
+
+    def predict(self, step: StepInput, active=None):
+        # Mixing with mu_{k-1}: c_j = sum_i p(j|i) mu_i, mu_{i|j} = p(j|i) mu_i / c_j.
+        c = self.mu @ self.Pi
+        w = self.Pi[None, :, :] * self.mu[:, :, None] / c[:, None, :]
+        z0, P0 = mix_msc(w, self.zm, self.Pm)
+        A = transition(self.omegas, step.dt)  # (3, 6, 6)
+        u = own_ship_input(
+            self.omegas[None, :],
+            step.dt,
+            step.own_velocity[:, None, :],
+            step.own_displacement[:, None, :],
+            step.own_velocity_change[:, None, :],
+        )
+        z, P = ekf.predict(z0, P0, A, u, process_noise(step.dt, self.sigma_q))
+        if active is None:
+            self.zm, self.Pm, self.mu = z, P, c
+        else:
+            self.zm = np.where(active[:, None, None], z, self.zm)
+            self.Pm = np.where(active[:, None, None, None], P, self.Pm)
+            self.mu = np.where(active[:, None], c, self.mu)
+        self._combine()
+
+    def update(self, y, R, mask):
+        mask = np.asarray(mask, bool)
+        res = ekf.update(
+            self.zm, self.Pm, y[:, None, :], R[:, None, :, :], mask[:, None], joseph=self.joseph
+        )
+        if self.likelihood == "gaussian":
+            loglik = -0.5 * (res.nis + res.log_det_2pi_S)
+        else:
+            loglik = -np.log(np.linalg.norm(res.innovation, axis=-1) + INNOVATION_LIKELIHOOD_EPS)
+        self.mu = np.where(mask[:, None], mode_probability_update(self.mu, loglik), self.mu)
+        self.zm, self.Pm = res.z, res.P
+        self._combine()
+        self.last_loglik = loglik
+        return res
+
+    def _combine(self):
+        z, P = mix_msc(self.mu[:, :, None], self.zm, self.Pm)
+        self.z, self.P = z[:, 0], P[:, 0]
+
+    @property
+    def model_probabilities(self):
+        return self.mu

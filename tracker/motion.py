@@ -1,0 +1,84 @@
+"""Relative motion models in the Cartesian level frame: target CV or CT at a known turn rate,
+with the own-ship's motion as a known input.
+
+The thesis's appendix B assumes the own-ship flies a CV or CT and rotates the frame with it.
+We generalise it to any own-ship motion by working in a non-rotating level frame (NED axes)
+and taking the own-ship's *actual* displacement ``dp`` and velocity change ``dv`` over the step
+from its navigation data. With the target obeying ``p_t' = p_t + F v_t``, ``v_t' = G v_t``
+and the relative state ``x = [p_t - p_o, v_t - v_o]``:
+
+    x' = A x + u,   A = [[I, F], [0, G]],   u = [F v_o - dp, (G - I) v_o - dv]
+
+For CV, F = T I and G = I. For a coordinated turn at rate omega (positive: a right turn, NED
+yaw, so about the down axis) the horizontal block rotates; the vertical motion stays CV.
+Everything is vectorised: ``omega`` and ``dt`` broadcast against the leading axes.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+from filterpy.common import Q_continuous_white_noise
+
+
+def turn_blocks(omega, dt):
+    """F and G of a target coordinated turn, each (..., 3, 3); omega = 0 gives CV."""
+    omega, dt = np.broadcast_arrays(np.asarray(omega, float), np.asarray(dt, float))
+    wt = omega * dt
+    small = np.abs(wt) < 1e-9
+    safe = np.where(small, 1.0, omega)
+    s = np.where(small, dt, np.sin(wt) / safe)  # sin(wT)/w -> T
+    c = np.where(small, 0.5 * omega * dt**2, (1.0 - np.cos(wt)) / safe)  # (1-cos wT)/w -> w T^2/2
+    cw, sw = np.cos(wt), np.sin(wt)
+    F = np.zeros(omega.shape + (3, 3))
+    G = np.zeros(omega.shape + (3, 3))
+    F[..., 0, 0], F[..., 0, 1] = s, -c
+    F[..., 1, 0], F[..., 1, 1] = c, s
+    F[..., 2, 2] = dt
+    G[..., 0, 0], G[..., 0, 1] = cw, -sw
+    G[..., 1, 0], G[..., 1, 1] = sw, cw
+    G[..., 2, 2] = 1.0
+    return F, G
+
+
+def transition(omega, dt):
+    """State transition A (..., 6, 6) of the relative state for a target turning at omega."""
+    F, G = turn_blocks(omega, dt)
+    A = np.zeros(F.shape[:-2] + (6, 6))
+    A[..., :3, :3] = np.eye(3)
+    A[..., :3, 3:] = F
+    A[..., 3:, 3:] = G
+    return A
+
+
+def own_ship_input(omega, dt, own_velocity, own_displacement, own_velocity_change):
+    """Known input u (..., 6) from the own-ship's velocity at the step's start and its actual
+    displacement and velocity change over the step (all NED, (..., 3))."""
+    F, G = turn_blocks(omega, dt)
+    v_o = np.asarray(own_velocity, float)
+    Fv = np.einsum("...ij,...j->...i", F, v_o)
+    Gv = np.einsum("...ij,...j->...i", G, v_o)
+    dp = np.asarray(own_displacement, float)
+    dv = np.asarray(own_velocity_change, float)
+    return np.concatenate([Fv - dp, Gv - v_o - dv], axis=-1)
+
+
+def process_noise(dt, sigma_q):
+    """Cartesian white-acceleration CV covariance Q (..., 6, 6) for state [p(3), v(3)].
+
+    filterpy's helper orders the state [x, vx, y, vy, ...] by default; order_by_dim=False gives
+    ours, [x, y, z, vx, vy, vz] (pinned in a test).
+    """
+    dt = np.asarray(dt, float)
+    if dt.ndim == 0:
+        return Q_continuous_white_noise(
+            dim=2, dt=float(dt), spectral_density=sigma_q**2, block_size=3, order_by_dim=False
+        )
+    # Vectorised over steps: the same closed form, without a Python loop.
+    q = sigma_q**2
+    Q = np.zeros(dt.shape + (6, 6))
+    i3 = np.eye(3)
+    Q[..., :3, :3] = (q * dt**3 / 3.0)[..., None, None] * i3
+    Q[..., :3, 3:] = (q * dt**2 / 2.0)[..., None, None] * i3
+    Q[..., 3:, :3] = Q[..., :3, 3:]
+    Q[..., 3:, 3:] = (q * dt)[..., None, None] * i3
+    return Q

@@ -1,0 +1,216 @@
+"""The tracker's input: a record of bearings and own-ship navigation, one row per sample time.
+
+Columns (SI units, radians; see docs/record-format.md for the full specification and a worked
+example):
+
+    t_s                              sample time, strictly increasing (irregular spacing allowed)
+    az_rad, el_rad                   bearing in the camera frame; NaN = no measurement
+    valid                            optional, default true; false = no measurement
+    north_m, east_m, down_m          own-ship position in a local NED frame
+    vn_mps, ve_mps, vd_mps           own-ship velocity, NED
+    roll_rad, pitch_rad, yaw_rad     own-ship attitude, body (FRD) to NED, Z-Y-X Euler angles
+    mount_roll_rad, mount_pitch_rad, mount_yaw_rad
+                                     optional, default 0: camera-to-body rotation (Z-Y-X), per
+                                     row so that a gimballed camera can be described too
+
+Rules: navigation must be finite on every row (the own-ship motion is the filter's known
+input); a bearing is used only where ``valid`` is true and both angles are finite; a row whose
+time is not greater than the previous row's is refused with an error naming it.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+from scipy.spatial.transform import Rotation
+
+from .msc import bearing_of, los_basis
+
+NAV_COLUMNS = (
+    "north_m", "east_m", "down_m", "vn_mps", "ve_mps", "vd_mps",
+    "roll_rad", "pitch_rad", "yaw_rad",
+)
+MOUNT_COLUMNS = ("mount_roll_rad", "mount_pitch_rad", "mount_yaw_rad")
+REQUIRED_COLUMNS = ("t_s", "az_rad", "el_rad") + NAV_COLUMNS
+
+
+class RecordError(ValueError):
+    """A record that cannot be tracked; the message names the column and row."""
+
+
+@dataclass
+class BearingRecord:
+    t: np.ndarray  # (K,)
+    az: np.ndarray  # (K,) camera frame
+    el: np.ndarray  # (K,)
+    valid: np.ndarray  # (K,) bool, already combined with finiteness of az and el
+    position: np.ndarray  # (K, 3) NED
+    velocity: np.ndarray  # (K, 3) NED
+    attitude: np.ndarray  # (K, 3) roll, pitch, yaw
+    mounting: np.ndarray  # (K, 3) roll, pitch, yaw of the camera in the body
+
+    def __post_init__(self):
+        self.t = np.asarray(self.t, float)
+        k = self.t.shape[0]
+        self.az = np.asarray(self.az, float)
+        self.el = np.asarray(self.el, float)
+        self.position = np.asarray(self.position, float).reshape(k, 3)
+        self.velocity = np.asarray(self.velocity, float).reshape(k, 3)
+        self.attitude = np.asarray(self.attitude, float).reshape(k, 3)
+        self.mounting = np.broadcast_to(np.asarray(self.mounting, float), (k, 3)).copy()
+        valid = np.broadcast_to(np.asarray(self.valid, bool), (k,))
+        self.valid = valid & np.isfinite(self.az) & np.isfinite(self.el)
+        validate(self)
+
+    def __len__(self):
+        return self.t.shape[0]
+
+    def camera_to_ned(self) -> Rotation:
+        """Rotation from the camera frame to NED at every row."""
+        body_to_ned = Rotation.from_euler("ZYX", self.attitude[:, ::-1])
+        cam_to_body = Rotation.from_euler("ZYX", self.mounting[:, ::-1])
+        return body_to_ned * cam_to_body
+
+    def level_bearings(self, sigma_az, sigma_el):
+        """Bearings and their noise covariance converted to the level (NED) frame.
+
+        The camera-frame noise diag(sigma_az^2, sigma_el^2) is carried through the rotation by
+        its exact first-order Jacobian, so roll and pitch mix the two errors as they should.
+        Returns y (K, 2) with NaN where there is no measurement, and R (K, 2, 2).
+        """
+        az_c = np.where(self.valid, self.az, 0.0)
+        el_c = np.where(self.valid, self.el, 0.0)
+        u_c, eaz_c, eel_c = los_basis(az_c, el_c)
+        rot = self.camera_to_ned()
+        u_n = rot.apply(u_c)
+        az_n, el_n = bearing_of(u_n)
+        _, eaz_n, eel_n = los_basis(az_n, el_n)
+        d_az = np.cos(el_c)[:, None] * rot.apply(eaz_c)  # du_n per radian of camera azimuth
+        d_el = rot.apply(eel_c)
+        J = np.empty((len(self), 2, 2))
+        J[:, 0, 0] = np.sum(eaz_n * d_az, axis=1) / np.cos(el_n)
+        J[:, 0, 1] = np.sum(eaz_n * d_el, axis=1) / np.cos(el_n)
+        J[:, 1, 0] = np.sum(eel_n * d_az, axis=1)
+        J[:, 1, 1] = np.sum(eel_n * d_el, axis=1)
+        Rc = np.diag([sigma_az**2, sigma_el**2])
+        R = J @ Rc @ np.swapaxes(J, 1, 2)
+        y = np.stack([az_n, el_n], axis=1)
+        y[~self.valid] = np.nan
+        return y, R
+
+
+def validate(rec: BearingRecord):
+    t = rec.t
+    if t.ndim != 1 or len(t) == 0:
+        raise RecordError("t_s: the record needs at least one row")
+    bad = np.flatnonzero(~np.isfinite(t))
+    if bad.size:
+        raise RecordError(f"t_s: row {bad[0]} is not a finite time ({t[bad[0]]})")
+    back = np.flatnonzero(np.diff(t) <= 0)
+    if back.size:
+        i = back[0] + 1
+        raise RecordError(
+            f"t_s: row {i} is out of time order (t = {t[i]} s after t = {t[i - 1]} s in row "
+            f"{i - 1}); times must be strictly increasing"
+        )
+    arrays = {"position": rec.position, "velocity": rec.velocity, "attitude": rec.attitude,
+              "mounting": rec.mounting}
+    names = {"position": NAV_COLUMNS[0:3], "velocity": NAV_COLUMNS[3:6],
+             "attitude": NAV_COLUMNS[6:9], "mounting": MOUNT_COLUMNS}
+    for key, arr in arrays.items():
+        bad_rows, bad_cols = np.nonzero(~np.isfinite(arr))
+        if bad_rows.size:
+            raise RecordError(
+                f"{names[key][bad_cols[0]]}: row {bad_rows[0]} is not finite; navigation and "
+                "mounting must be known on every row"
+            )
+
+
+def _as_bool(col, name):
+    if col.dtype == bool:
+        return col
+    if col.dtype.kind in "iuf":
+        if np.any(~np.isin(col, (0, 1))):
+            row = int(np.flatnonzero(~np.isin(col, (0, 1)))[0])
+            raise RecordError(f"valid: row {row} is {col[row]!r}; allowed: true/false or 1/0")
+        return col.astype(bool)
+    lowered = np.char.lower(col.astype(str))
+    ok = np.isin(lowered, ("true", "false", "1", "0"))
+    if not ok.all():
+        row = int(np.flatnonzero(~ok)[0])
+        raise RecordError(f"valid: row {row} is {col[row]!r}; allowed: true/false or 1/0")
+    return np.isin(lowered, ("true", "1"))
+
+
+def record_from_columns(columns: dict) -> BearingRecord:
+    """Build a record from a mapping of column name to array (e.g. a pyarrow table's)."""
+    missing = [c for c in REQUIRED_COLUMNS if c not in columns]
+    if missing:
+        raise RecordError(f"missing column(s): {', '.join(missing)}; required: "
+                          f"{', '.join(REQUIRED_COLUMNS)}")
+    num = {}
+    for name in REQUIRED_COLUMNS + MOUNT_COLUMNS:
+        if name not in columns:
+            continue
+        try:
+            num[name] = np.asarray(columns[name], dtype=float)
+        except (TypeError, ValueError) as exc:
+            raise RecordError(f"{name}: not numeric ({exc})") from None
+    k = num["t_s"].shape[0]
+    valid = _as_bool(np.asarray(columns["valid"]), "valid") if "valid" in columns else True
+    mount = np.stack([num.get(c, np.zeros(k)) for c in MOUNT_COLUMNS], axis=1)
+    return BearingRecord(
+        t=num["t_s"], az=num["az_rad"], el=num["el_rad"], valid=valid,
+        position=np.stack([num[c] for c in NAV_COLUMNS[0:3]], axis=1),
+        velocity=np.stack([num[c] for c in NAV_COLUMNS[3:6]], axis=1),
+        attitude=np.stack([num[c] for c in NAV_COLUMNS[6:9]], axis=1),
+        mounting=mount,
+    )
+
+
+def load_record(path) -> BearingRecord:
+    """Load a record from CSV (.csv) or Parquet (.parquet); empty CSV cells read as NaN."""
+    import pyarrow.csv as pacsv
+    import pyarrow.parquet as pq
+
+    path = Path(path)
+    suffix = path.suffix.lower()
+    if suffix == ".csv":
+        table = pacsv.read_csv(path)
+    elif suffix in (".parquet", ".pq"):
+        table = pq.read_table(path)
+    else:
+        raise RecordError(f"{path}: unknown record format {suffix!r}; use .csv or .parquet")
+    columns = {}
+    for name in table.column_names:
+        col = table.column(name)
+        columns[name] = col.to_numpy(zero_copy_only=False)
+        if col.null_count and name != "valid":
+            columns[name] = np.where(col.is_null().to_numpy(zero_copy_only=False), np.nan,
+                                     col.fill_null(0).to_numpy(zero_copy_only=False))
+    return record_from_columns(columns)
+
+
+def save_record(rec: BearingRecord, path):
+    """Write a record as CSV or Parquet (by suffix), in the documented column layout."""
+    import pyarrow as pa
+    import pyarrow.csv as pacsv
+    import pyarrow.parquet as pq
+
+    cols = {"t_s": rec.t, "az_rad": rec.az, "el_rad": rec.el, "valid": rec.valid}
+    for i, c in enumerate(NAV_COLUMNS[0:3]):
+        cols[c] = rec.position[:, i]
+    for i, c in enumerate(NAV_COLUMNS[3:6]):
+        cols[c] = rec.velocity[:, i]
+    for i, c in enumerate(NAV_COLUMNS[6:9]):
+        cols[c] = rec.attitude[:, i]
+    for i, c in enumerate(MOUNT_COLUMNS):
+        cols[c] = rec.mounting[:, i]
+    table = pa.table(cols)
+    path = Path(path)
+    if path.suffix.lower() == ".csv":
+        pacsv.write_csv(table, path)
+    else:
+        pq.write_table(table, path)
