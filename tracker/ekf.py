@@ -101,9 +101,12 @@ def update(z, P, y, R, mask=None, joseph=False, r_min=R_MIN_M, r_max=R_MAX_M):
     else:
         P_new = P - K @ P[..., 1:3, :]
     P_new = symmetrise(P_new)
-    z1 = z_new[..., 0]
-    clipped = (z1 < 1.0 / r_max) | (z1 > 1.0 / r_min)
-    z_new[..., 0] = np.clip(z1, 1.0 / r_max, 1.0 / r_min)
+    if r_min is None:  # range rule off: the plain linear update (used by the tests)
+        clipped = np.zeros(z_new.shape[:-1], bool)
+    else:
+        z1 = z_new[..., 0]
+        clipped = (z1 < 1.0 / r_max) | (z1 > 1.0 / r_min)
+        z_new[..., 0] = np.clip(z1, 1.0 / r_max, 1.0 / r_min)
     z_new[..., 1] = wrap_angle(z_new[..., 1])
     nis = np.einsum("...i,...ij,...j->...", eps, S_inv, eps)
     log_det = np.log((2.0 * np.pi) ** 2 * det)

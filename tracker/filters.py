@@ -6,8 +6,8 @@ a step only predict. The own-ship's motion enters as a known input (see ``motion
 
 Why not filterpy's ``IMMEstimator``: its likelihoods are linear and floored at the smallest
 double, so on hard geometries every model underflows to the same floor and the mode
-probabilities stop learning; and an ``update(None)`` reuses the previous step's likelihoods, so
-a step without a measurement still moves the probabilities. This IMM works with
+probabilities stop learning; and an ``update(None)`` scores each model by a zero innovation
+under its last S, so a step without a measurement still moves the probabilities. This IMM works with
 log-likelihoods and has an explicit predict-only path. ``tests/tracker/test_filters.py`` shows
 both defects on filterpy's own object next to ours.
 """

@@ -83,12 +83,13 @@ class TrackResult:
 
 
 def track_batch(t, y, R, own_position, own_velocity, config: TrackerConfig, init_range_m,
-                init_closing_speed_mps, P0):
+                init_closing_speed_mps, P0, filt=None):
     """Track N runs on a shared grid.
 
     t (K,); y (N, K, 2) level-frame bearings, NaN where none; R (N, K, 2, 2) or (K, 2, 2);
     own_position, own_velocity (N, K, 3) NED; init_range_m, init_closing_speed_mps (N,) the
-    initial guesses; P0 (6, 6) or (N, 6, 6).
+    initial guesses; P0 (6, 6) or (N, 6, 6). ``filt`` replaces the filter the config makes
+    (e.g. an ``MscEkf`` with a CT model).
     """
     t = np.asarray(t, float)
     y = np.asarray(y, float)
@@ -101,7 +102,7 @@ def track_batch(t, y, R, own_position, own_velocity, config: TrackerConfig, init
     P0 = np.broadcast_to(np.asarray(P0, float), (n, 6, 6))
     usable = np.all(np.isfinite(y), axis=-1)
 
-    filt = config.make_filter()
+    filt = config.make_filter() if filt is None else filt
     m = filt.n_models
     # Placeholder state for runs not yet started, replaced at their first bearing.
     filt.initialise(initial_state(np.zeros(n), np.zeros(n), init_range, init_vc), P0)
