@@ -1,0 +1,70 @@
+import numpy as np
+from scipy.stats import chi2
+
+from tests.tracker.encounters import encounter, level_bearings
+from tracker import metrics
+from tracker.track import TrackerConfig, track_batch
+
+
+def test_rmse_over_live_runs_only():
+    err = np.array([[3.0, 1.0], [4.0, 100.0]])
+    live = np.array([[True, True], [True, False]])
+    np.testing.assert_allclose(metrics.rmse(err, live), [np.sqrt(12.5), 1.0])
+    assert np.isnan(metrics.rmse(err, np.zeros_like(live))).all()
+
+
+def test_azimuth_error_is_wrapped():
+    e = metrics.state_error(np.array([[0, np.pi - 0.01, 0, 0, 0, 0.0]]),
+                            np.array([[0, -np.pi + 0.01, 0, 0, 0, 0.0]]))
+    np.testing.assert_allclose(e[0, 1], -0.02, atol=1e-12)
+
+
+def test_relative_range_error_and_time_to_go():
+    z_true = np.array([1 / 1000.0, 0, 0, -0.1, 0, 0])
+    z_est = np.array([1 / 1100.0, 0, 0, -0.05, 0, 0])
+    np.testing.assert_allclose(metrics.relative_range_error(z_est, z_true), 0.1)
+    np.testing.assert_allclose(metrics.time_to_go(z_true), 10.0)
+    np.testing.assert_allclose(metrics.time_to_go(z_est), 20.0)
+
+
+def test_chi2_band():
+    np.testing.assert_allclose(metrics.chi2_band(1, 2)[0], chi2.ppf([0.025, 0.975], 2))
+    lo, hi = metrics.chi2_band(200, 6)[0]
+    assert lo < 6 < hi and hi - lo < 1.0
+    assert np.isnan(metrics.chi2_band([0], 6)).all()
+
+
+def test_nees_of_consistent_gaussian_errors_lies_in_its_band(rng):
+    n, k = 200, 40
+    A = rng.normal(size=(6, 6))
+    P = A @ A.T + np.eye(6)
+    err = rng.multivariate_normal(np.zeros(6), P, size=(n, k))
+    values = metrics.nees(err, np.broadcast_to(P, (n, k, 6, 6)))
+    anees, count = metrics.average_over_runs(values, np.ones((n, k), bool))
+    band = metrics.chi2_band(count, 6)
+    inside = (anees > band[:, 0]) & (anees < band[:, 1])
+    assert inside.mean() > 0.85
+    # A covariance ten times too small is caught.
+    values = metrics.nees(err, np.broadcast_to(P / 10, (n, k, 6, 6)))
+    assert (metrics.average_over_runs(values, np.ones((n, k), bool))[0] > band[:, 1]).all()
+
+
+def test_summary_of_a_consistent_filter(rng):
+    """The MSC-EKF on noisy bearings with random initial errors drawn from its own P1:
+    its ANIS stays near 2 and the time-mean ANEES near 6 (within its bands mostly)."""
+    n = 60
+    t, pu, vu, att, zt = encounter(duration=12.0)
+    y, R = level_bearings(zt, rng, n_runs=n)
+    cfg = TrackerConfig()
+    dr = rng.normal(0, 300.0, n)
+    dv = rng.normal(0, 10.0, n)
+    P0 = cfg.initial_covariance(3000.0, 150.0, 100.0)
+    res = track_batch(t, y, R, np.repeat(pu[None], n, 0), np.repeat(vu[None], n, 0), cfg,
+                      3000.0 + dr, 150.0 + dv, P0)
+    s = metrics.summarise(res, np.repeat(zt[None], n, 0))
+    assert s["rmse"].shape == (len(t), 6) and s["sigma"].shape == (len(t), 6)
+    assert s["n_tracks"][-1] == n
+    in_band = (s["anis"] > s["nis_band_95"][:, 0]) & (s["anis"] < s["nis_band_95"][:, 1])
+    assert in_band[1:].mean() > 0.8
+    assert 1.5 < np.nanmean(s["anis"]) < 2.5
+    assert 3.0 < np.nanmean(s["anees"]) < 12.0

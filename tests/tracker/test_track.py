@@ -1,0 +1,104 @@
+import numpy as np
+
+from tests.tracker.encounters import encounter, level_bearings
+from tracker import metrics
+from tracker.msc import cartesian_to_msc
+from tracker.records import BearingRecord, load_record, save_record
+from tracker.track import END_COAST, END_ELEVATION, TrackerConfig, track_batch, track_record
+
+
+def run(cfg, t, pu, vu, y, R):
+    n = y.shape[0]
+    P0 = cfg.initial_covariance(3000.0, 150.0, 100.0)
+    return track_batch(t, y, R, np.repeat(pu[None], n, 0), np.repeat(vu[None], n, 0), cfg,
+                       3300.0, 160.0, P0)
+
+
+def rrel_of(res, zt):
+    return metrics.relative_range_error(res.z, zt[None])[0]
+
+
+def test_closed_loop_noise_free_s_turn_range_error_shrinks_to_a_few_per_cent():
+    """Straight-line target, platform right S-turn 5-9 s, exact bearings, dr = +300 m."""
+    t, pu, vu, att, zt = encounter()
+    y, R = level_bearings(zt)
+    res = run(TrackerConfig(), t, pu, vu, y, R)
+    rrel = rrel_of(res, zt)
+    k = np.searchsorted(t, [4.9, 10.0, 12.0, 18.0])
+    assert abs(rrel[k[0]]) > 0.05  # before the maneuver the 10 % initial error stands
+    assert np.all(np.abs(rrel[k[1]:k[3]]) < 0.03)
+    assert abs(rrel[k[2]]) < 0.02
+
+
+def test_without_a_platform_maneuver_range_does_not_converge():
+    t, pu, vu, att, zt = encounter(uav_turn=False)
+    y, R = level_bearings(zt)
+    rrel = rrel_of(run(TrackerConfig(), t, pu, vu, y, R), zt)
+    assert np.all(np.abs(rrel[np.searchsorted(t, 5.0):np.searchsorted(t, 15.0)]) > 0.05)
+
+
+def test_out_of_view_steps_only_predict_and_a_2s_gap_ends_the_track():
+    t, pu, vu, att, zt = encounter(duration=16.0)
+    y, R = level_bearings(zt)
+    gap = (t > 5.95) & (t < 7.05)  # 1 s out of view: coasts
+    lost = t > 10.0  # gone from 10 s: ends after 2 s
+    y[0, gap | lost] = np.nan
+    res = run(TrackerConfig(), t, pu, vu, y, R)
+    assert res.live[0, gap].all() and not res.updated[0, gap].any()
+    assert np.isnan(res.nis[0, gap]).all()
+    assert res.end_reason == [END_COAST]
+    assert 12.0 < res.end_time[0] <= 12.1 + 1e-9
+    assert res.live[0, t <= 12.0].all() and not res.live[0, t > 12.1].any()
+
+
+def test_track_ends_when_estimated_elevation_passes_80_deg():
+    t = np.arange(0.0, 20.0, 0.1)
+    rel_p = np.column_stack([np.full_like(t, 300.0), np.zeros_like(t), -100.0 - 100.0 * t])
+    rel = np.column_stack([rel_p, np.tile([0.0, 0.0, -100.0], (len(t), 1))])
+    zt = cartesian_to_msc(rel)
+    pu = np.column_stack([50 * t, np.zeros_like(t), np.zeros_like(t)])
+    vu = np.tile([50.0, 0, 0], (len(t), 1))
+    y, R = level_bearings(zt)
+    cfg = TrackerConfig()
+    res = track_batch(t, y, R, pu[None], vu[None], cfg, 320.0, 100.0,
+                      cfg.initial_covariance(320.0, 100.0, 100.0))
+    assert res.end_reason == [END_ELEVATION]
+    t_80 = t[np.argmax(np.abs(zt[:, 2]) > np.deg2rad(80.0))]
+    assert abs(res.end_time[0] - t_80) < 0.3
+
+
+def test_track_starts_at_the_first_bearing():
+    t, pu, vu, att, zt = encounter(duration=5.0)
+    y, R = level_bearings(zt, n_runs=2)
+    y[1, :12] = np.nan
+    res = run(TrackerConfig(), t, pu, vu, y, R)
+    assert res.live[0].all()
+    assert not res.live[1, :12].any() and res.live[1, 12:].all()
+    np.testing.assert_allclose(res.z[1, 12, 1:3], y[1, 12], atol=1e-6)
+
+
+def test_a_recorded_csv_tracks_as_the_arrays_do(tmp_path, rng):
+    """The user's path: camera-frame bearings and navigation in a file, tracked by
+    track_record, give the same estimates as the batch API fed level-frame arrays."""
+    t, pu, vu, att, zt = encounter(duration=15.0)
+    y, R = level_bearings(zt, rng)
+    rec = BearingRecord(t=t, az=y[0, :, 0] - att[:, 2], el=y[0, :, 1], valid=True,
+                        position=pu, velocity=vu, attitude=att, mounting=[0, 0, 0])
+    save_record(rec, tmp_path / "flight.csv")
+    cfg = TrackerConfig(filter="imm")
+    res_file = track_record(load_record(tmp_path / "flight.csv"), cfg, 3300.0, 160.0,
+                            target_speed_mps=100.0)
+    P0 = cfg.initial_covariance(3300.0, 160.0, 100.0)
+    res = track_batch(t, y, R, pu[None], vu[None], cfg, 3300.0, 160.0, P0)
+    np.testing.assert_allclose(res_file.z, res.z, rtol=1e-9, atol=1e-12)
+
+
+def test_same_inputs_same_bits(rng):
+    t, pu, vu, att, zt = encounter(duration=10.0)
+    y, R = level_bearings(zt, rng, n_runs=4)
+    a = run(TrackerConfig(filter="imm"), t, pu, vu, y, R)
+    b = run(TrackerConfig(filter="imm"), t, pu, vu, y, R)
+    assert np.array_equal(a.z, b.z, equal_nan=True) and np.array_equal(a.P, b.P, equal_nan=True)
+    # A run's result does not depend on which other runs share its batch.
+    c = run(TrackerConfig(filter="imm"), t, pu, vu, y[2:3], R)
+    assert np.array_equal(a.z[2], c.z[0], equal_nan=True)
