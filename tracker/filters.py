@@ -19,7 +19,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from . import ekf
-from .motion import own_ship_input, process_noise, transition
+from .motion import StepModel
 from .msc import wrap_angle
 
 # DESIGN.md: p(j|i), rows = from (CV, CT+, CT-), columns = to.
@@ -38,6 +38,13 @@ class StepInput:
     own_velocity: np.ndarray
     own_displacement: np.ndarray
     own_velocity_change: np.ndarray
+
+
+def _step_model(cached, omega, dt, sigma_q):
+    # Grid steps differ in their last bits (t[k] - t[k-1]); treat those as the same step.
+    if cached is not None and abs(cached.dt - dt) <= 1e-9 * dt:
+        return cached
+    return StepModel(omega, dt, sigma_q)
 
 
 class MscEkf:
@@ -60,12 +67,10 @@ class MscEkf:
         self.z[where], self.P[where] = z0[where], P0[where]
 
     def predict(self, step: StepInput, active=None):
-        A = transition(self.omega, step.dt)
-        u = own_ship_input(
-            self.omega, step.dt, step.own_velocity, step.own_displacement,
-            step.own_velocity_change,
-        )
-        z, P = ekf.predict(self.z, self.P, A, u, process_noise(step.dt, self.sigma_q))
+        model = self._model = _step_model(getattr(self, "_model", None), self.omega, step.dt,
+                                          self.sigma_q)
+        u = model.input(step.own_velocity, step.own_displacement, step.own_velocity_change)
+        z, P = ekf.predict(self.z, self.P, model.A, u, model.Q)
         self._commit(z, P, active)
 
     def update(self, y, R, mask):
@@ -164,15 +169,11 @@ class Imm:
         c = self.mu @ self.Pi
         w = self.Pi[None, :, :] * self.mu[:, :, None] / c[:, None, :]
         z0, P0 = mix_msc(w, self.zm, self.Pm)
-        A = transition(self.omegas, step.dt)  # (3, 6, 6)
-        u = own_ship_input(
-            self.omegas[None, :],
-            step.dt,
-            step.own_velocity[:, None, :],
-            step.own_displacement[:, None, :],
-            step.own_velocity_change[:, None, :],
-        )
-        z, P = ekf.predict(z0, P0, A, u, process_noise(step.dt, self.sigma_q))
+        model = self._model = _step_model(getattr(self, "_model", None), self.omegas, step.dt,
+                                          self.sigma_q)  # A: (3, 6, 6), one per model
+        u = model.input(step.own_velocity[:, None, :], step.own_displacement[:, None, :],
+                        step.own_velocity_change[:, None, :])
+        z, P = ekf.predict(z0, P0, model.A, u, model.Q)
         if active is None:
             self.zm, self.Pm, self.mu = z, P, c
         else:

@@ -62,6 +62,28 @@ def own_ship_input(omega, dt, own_velocity, own_displacement, own_velocity_chang
     return np.concatenate([Fv - dp, Gv - v_o - dv], axis=-1)
 
 
+class StepModel:
+    """A, Q and the input map of one step for target turn rate(s) omega, built once per dt
+    (filters on a regular grid reuse it every step)."""
+
+    def __init__(self, omega, dt, sigma_q):
+        self.omega, self.dt = np.asarray(omega, float), float(dt)
+        self.F, self.G = turn_blocks(self.omega, self.dt)
+        self.A = np.zeros(self.F.shape[:-2] + (6, 6))
+        self.A[..., :3, :3] = np.eye(3)
+        self.A[..., :3, 3:] = self.F
+        self.A[..., 3:, 3:] = self.G
+        self.Q = process_noise(self.dt, sigma_q)
+
+    def input(self, own_velocity, own_displacement, own_velocity_change):
+        """u (..., 6), as ``own_ship_input``."""
+        v_o = np.asarray(own_velocity, float)[..., None]
+        u = np.empty(np.broadcast_shapes(v_o.shape[:-2], self.F.shape[:-2]) + (6,))
+        u[..., :3] = (self.F @ v_o)[..., 0] - own_displacement
+        u[..., 3:] = (self.G @ v_o)[..., 0] - v_o[..., 0] - own_velocity_change
+        return u
+
+
 def process_noise(dt, sigma_q):
     """Cartesian white-acceleration CV covariance Q (..., 6, 6) for state [p(3), v(3)].
 

@@ -33,10 +33,13 @@ def los_basis(az, el):
     """Unit line of sight u and the orthonormal tangent vectors e_az, e_el, each (..., 3)."""
     ca, sa = np.cos(az), np.sin(az)
     ce, se = np.cos(el), np.sin(el)
-    zero = np.zeros_like(ca)
-    u = np.stack([ce * ca, ce * sa, -se], axis=-1)
-    e_az = np.stack([-sa, ca, zero], axis=-1)
-    e_el = np.stack([-se * ca, -se * sa, -ce], axis=-1)
+    # Filled in place rather than np.stack-ed: this is on every filter step's hot path.
+    u = np.empty(np.shape(ca) + (3,))
+    e_az = np.empty_like(u)
+    e_el = np.empty_like(u)
+    u[..., 0], u[..., 1], u[..., 2] = ce * ca, ce * sa, -se
+    e_az[..., 0], e_az[..., 1], e_az[..., 2] = -sa, ca, 0.0
+    e_el[..., 0], e_el[..., 1], e_el[..., 2] = -se * ca, -se * sa, -ce
     return u, e_az, e_el
 
 
@@ -46,6 +49,12 @@ def bearing_of(vec):
     az = np.arctan2(vec[..., 1], vec[..., 0])
     el = np.arctan2(-vec[..., 2], np.hypot(vec[..., 0], vec[..., 1]))
     return az, el
+
+
+def _d_eaz_daz(az):
+    d = np.empty(np.shape(az) + (3,))
+    d[..., 0], d[..., 1], d[..., 2] = -np.cos(az), -np.sin(az), 0.0
+    return d
 
 
 def msc_to_cartesian(z):
@@ -65,17 +74,14 @@ def cartesian_to_msc(x):
     r = np.linalg.norm(p, axis=-1)
     az, el = bearing_of(p)
     u, e_az, e_el = los_basis(az, el)
-    return np.stack(
-        [
-            1.0 / r,
-            az,
-            el,
-            np.sum(u * v, axis=-1) / r,
-            np.sum(e_az * v, axis=-1) / r,
-            np.sum(e_el * v, axis=-1) / r,
-        ],
-        axis=-1,
-    )
+    z = np.empty(x.shape)
+    z[..., 0] = 1.0 / r
+    z[..., 1] = az
+    z[..., 2] = el
+    z[..., 3] = np.sum(u * v, axis=-1) / r
+    z[..., 4] = np.sum(e_az * v, axis=-1) / r
+    z[..., 5] = np.sum(e_el * v, axis=-1) / r
+    return z
 
 
 def jacobian_msc_to_cartesian(z):
@@ -86,7 +92,7 @@ def jacobian_msc_to_cartesian(z):
     ce, se = np.cos(el)[..., None], np.sin(el)[..., None]
     r = 1.0 / z1[..., None]
     w = z4[..., None] * u + z5[..., None] * e_az + z6[..., None] * e_el
-    d_eaz_daz = np.stack([-np.cos(az), -np.sin(az), np.zeros_like(az)], axis=-1)
+    d_eaz_daz = _d_eaz_daz(az)
     # d e_el / d az = -sin(el) e_az ; d e_el / d el = -u ; d u / d az = cos(el) e_az.
     dw_daz = z4[..., None] * ce * e_az + z5[..., None] * d_eaz_daz - z6[..., None] * se * e_az
     dw_del = z4[..., None] * e_el - z6[..., None] * u
@@ -115,7 +121,7 @@ def jacobian_cartesian_to_msc(x):
     vu = np.sum(v * u, axis=-1)[..., None]
     vaz = np.sum(v * e_az, axis=-1)[..., None]
     vel = np.sum(v * e_el, axis=-1)[..., None]
-    d_eaz_daz = np.stack([-np.cos(az), -np.sin(az), np.zeros_like(az)], axis=-1)
+    d_eaz_daz = _d_eaz_daz(az)
     vd = np.sum(v * d_eaz_daz, axis=-1)[..., None]
     J = np.zeros(x.shape[:-1] + (6, 6))
     J[..., 0, :3] = -u / r**2

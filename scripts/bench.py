@@ -1,0 +1,82 @@
+"""Benchmarks, each measured side by side in one run and printed as ratios.
+
+    python scripts/bench.py tracker   # cost per update: ours vs filterpy's objects
+
+Wall-clock numbers on shared machines are noisy: each case takes the best of several repeats,
+and only ratios measured in the same run are meant to be compared.
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+
+sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+
+from tests.tracker.encounters import encounter, level_bearings  # noqa: E402
+from tracker.initialisation import initial_state  # noqa: E402
+from tracker.reference import FilterpyImm, FilterpyMscEkf  # noqa: E402
+from tracker.track import TrackerConfig, track_batch  # noqa: E402
+
+
+def best_of(fn, repeats):
+    times = []
+    for _ in range(repeats):
+        t0 = time.perf_counter()
+        fn()
+        times.append(time.perf_counter() - t0)
+    return min(times)
+
+
+def bench_tracker(repeats, batch_runs):
+    t, pu, vu, att, zt = encounter(duration=16.0)
+    k = len(t)
+    y1, R = level_bearings(zt, np.random.default_rng(1))
+    yb, _ = level_bearings(zt, np.random.default_rng(2), n_runs=batch_runs)
+    rows = []
+    for name, ref_cls in (("msc-ekf", FilterpyMscEkf), ("imm", FilterpyImm)):
+        cfg = TrackerConfig(filter=name)
+        P0 = cfg.initial_covariance(3000.0, 150.0, 100.0)
+
+        def filterpy_run(ref_cls=ref_cls, P0=P0):
+            ref = ref_cls(initial_state(y1[0, 0, 0], y1[0, 0, 1], 3300.0, 160.0), P0)
+            for i in range(1, k):
+                ref.step(t[i] - t[i - 1], vu[i - 1], pu[i] - pu[i - 1], vu[i] - vu[i - 1],
+                         y1[0, i], R[i])
+
+        def ours(y, cfg=cfg, P0=P0):
+            n = y.shape[0]
+            track_batch(t, y, R, np.broadcast_to(pu, (n, k, 3)), np.broadcast_to(vu, (n, k, 3)),
+                        cfg, 3300.0, 160.0, P0)
+
+        per_update = {
+            "filterpy": best_of(filterpy_run, repeats) / (k - 1),
+            "ours, 1 run": best_of(lambda: ours(y1), repeats) / k,
+            f"ours, {batch_runs} runs batched": best_of(lambda: ours(yb), repeats)
+            / (k * batch_runs),
+        }
+        base = per_update["filterpy"]
+        for label, sec in per_update.items():
+            rows.append((name, label, sec * 1e6, base / sec))
+    print(f"tracker: cost per update (predict + update), {k} steps, best of {repeats}")
+    print(f"{'filter':8s} {'implementation':28s} {'us/update':>10s} {'speed-up vs filterpy':>21s}")
+    for name, label, us, ratio in rows:
+        print(f"{name:8s} {label:28s} {us:10.2f} {ratio:20.1f}x")
+
+
+def main(argv=None):
+    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawTextHelpFormatter)
+    ap.add_argument("what", choices=["tracker"])
+    ap.add_argument("--repeats", type=int, default=5)
+    ap.add_argument("--batch-runs", type=int, default=200)
+    args = ap.parse_args(argv)
+    if args.what == "tracker":
+        bench_tracker(args.repeats, args.batch_runs)
+
+
+if __name__ == "__main__":
+    main()

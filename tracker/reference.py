@@ -1,0 +1,98 @@
+"""The same filters built from filterpy's objects, one run at a time.
+
+They exist to cross-check ours (tests: same estimates on the same bearings) and as the
+baseline of ``scripts/bench.py tracker``. They share our models (transforms, Jacobians,
+motion); what differs is the filter machinery: filterpy's ``ExtendedKalmanFilter`` and
+``KalmanFilter`` steps and its ``IMMEstimator`` mixing and probability update. They inherit
+filterpy's defects (linear likelihoods, ``update(None)``), so use them only where those do
+not bite: a bearing at every step, likelihoods far from underflow.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+from filterpy.kalman import ExtendedKalmanFilter, IMMEstimator, KalmanFilter
+
+from .filters import THESIS_INITIAL_PROBABILITIES, THESIS_TRANSITION
+from .motion import own_ship_input, process_noise, transition
+from .msc import (
+    cartesian_to_msc,
+    jacobian_cartesian_to_msc,
+    jacobian_msc_to_cartesian,
+    msc_to_cartesian,
+    wrap_angle,
+)
+
+C = np.zeros((2, 6))
+C[0, 1] = C[1, 2] = 1.0
+
+
+def _msc_time_update(f, omega, sigma_q, dt, own_v, own_dp, own_dv):
+    """Set f.F = Phi and f.Q = J_Z Q J_Z^T and return the propagated MSC state."""
+    A = transition(omega, dt)
+    u = own_ship_input(omega, dt, own_v, own_dp, own_dv)
+    xp = A @ msc_to_cartesian(f.x) + u
+    Jz = jacobian_cartesian_to_msc(xp)
+    f.F = Jz @ A @ jacobian_msc_to_cartesian(f.x)
+    f.Q = Jz @ process_noise(dt, sigma_q) @ Jz.T
+    return cartesian_to_msc(xp)
+
+
+def _residual(a, b):
+    d = a - b
+    d[0] = wrap_angle(d[0])
+    return d
+
+
+class FilterpyMscEkf:
+    """The MSC-EKF on filterpy's ExtendedKalmanFilter."""
+
+    def __init__(self, z0, P0, sigma_q=1e-4, omega=0.0):
+        self.f = ExtendedKalmanFilter(dim_x=6, dim_z=2)
+        self.f.x, self.f.P = np.array(z0, float), np.array(P0, float)
+        self.omega, self.sigma_q = omega, sigma_q
+
+    def step(self, dt, own_v, own_dp, own_dv, y, R):
+        x_pred = _msc_time_update(self.f, self.omega, self.sigma_q, dt, own_v, own_dp, own_dv)
+        self.f.predict()  # P = F P F^T + Q (and x = F x, overwritten next)
+        self.f.x = x_pred
+        self.f.update(y, HJacobian=lambda x: C, Hx=lambda x: C @ x, R=R, residual=_residual)
+        self.f.P = 0.5 * (self.f.P + self.f.P.T)
+        return self.f.x
+
+
+class _MscKalmanFilter(KalmanFilter):
+    """A KalmanFilter whose predict() is the MSC time update: the measurement is linear in
+    MSC, so filterpy's KalmanFilter.update (which IMMEstimator calls) is the right update."""
+
+    def __init__(self, omega, sigma_q):
+        super().__init__(dim_x=6, dim_z=2)
+        self.H = C
+        self.omega, self.sigma_q = omega, sigma_q
+        self.step_input = None
+
+    def predict(self, u=None, B=None, F=None, Q=None):
+        x_pred = _msc_time_update(self, self.omega, self.sigma_q, *self.step_input)
+        super().predict()
+        self.x = x_pred
+
+
+class FilterpyImm:
+    """The thesis's IMM on filterpy's IMMEstimator with three MSC Kalman filters."""
+
+    def __init__(self, z0, P0, sigma_q=1e-4, omega_max=np.deg2rad(20.0)):
+        self.filters = []
+        for omega in (0.0, omega_max, -omega_max):
+            f = _MscKalmanFilter(omega, sigma_q)
+            f.x, f.P = np.array(z0, float), np.array(P0, float)
+            self.filters.append(f)
+        self.imm = IMMEstimator(self.filters, THESIS_INITIAL_PROBABILITIES.copy(),
+                                THESIS_TRANSITION)
+
+    def step(self, dt, own_v, own_dp, own_dv, y, R):
+        for f in self.filters:
+            f.step_input = (dt, own_v, own_dp, own_dv)
+            f.R = R
+        self.imm.predict()
+        self.imm.update(y)
+        return self.imm.x
