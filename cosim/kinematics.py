@@ -1,34 +1,65 @@
-"""Kinematic truth (the thesis's way): aircraft flying CV and coordinated-turn segments.
+"""Kinematic truth, the thesis's way: CV and coordinated-turn flight with white-acceleration
+process noise.
 
-The horizontal velocity turns at the commanded rate (positive: right, NED yaw), integrated
-exactly over each step as an arc with the rate held over the step; vertical speed is constant.
-In this truth the UAV turns without banking, so its body frame is its heading frame.
+The horizontal velocity turns at the schedule's rate (positive: right, NED yaw), integrated
+exactly as arcs between the schedule's breakpoints inside each step; vertical speed is
+constant. Process noise is the exact discrete equivalent of continuous white acceleration of
+spectral density sigma^2 on each axis, drawn once per step. In this truth the UAV turns without
+banking, so its body frame is its heading frame.
 """
 
 from __future__ import annotations
 
 import numpy as np
 
-from tracker.motion import turn_blocks
+from tracker.motion import process_noise, turn_blocks
+
+from .maneuvers import TurnSchedule
 
 
-def fly(t, position0, velocity0, turn_rate=None):
-    """Positions and velocities (K, 3) NED at times t (K,), turning at turn_rate(t) rad/s
-    (a callable of the step's start time, or None for a straight line)."""
+def fly(t, position0, velocity0, schedule: TurnSchedule | None = None, noise_sigma=0.0,
+        rng=None):
+    """Positions and velocities (K, 3) NED at the times t (K,)."""
     t = np.asarray(t, float)
     p = np.empty((len(t), 3))
     v = np.empty((len(t), 3))
     p[0], v[0] = position0, velocity0
+    chol = None
+    if noise_sigma > 0.0:
+        if rng is None:
+            raise ValueError("process noise needs a random generator")
+        # One 2x2 block per axis: [position, velocity] of that axis.
+        q = process_noise(t[1] - t[0], noise_sigma)[[0, 3]][:, [0, 3]] if len(t) > 1 else None
+        chol = None if q is None else np.linalg.cholesky(q)
+        regular = len(t) < 3 or np.allclose(np.diff(t), t[1] - t[0], rtol=1e-9, atol=0)
+        if not regular:
+            raise ValueError("process noise needs a regular time grid")
     for k in range(1, len(t)):
-        w = 0.0 if turn_rate is None else float(turn_rate(t[k - 1]))
-        F, G = turn_blocks(w, t[k] - t[k - 1])
-        p[k] = p[k - 1] + F @ v[k - 1]
-        v[k] = G @ v[k - 1]
+        pk, vk = p[k - 1].copy(), v[k - 1].copy()
+        edges = [t[k - 1]]
+        if schedule is not None:
+            edges.extend(schedule.breakpoints_between(t[k - 1], t[k]))
+        edges.append(t[k])
+        for a, b in zip(edges[:-1], edges[1:], strict=False):
+            w = 0.0 if schedule is None else float(schedule.rate(0.5 * (a + b)))
+            F, G = turn_blocks(w, b - a)
+            pk, vk = pk + F @ vk, G @ vk
+        if chol is not None:
+            w = chol @ rng.standard_normal((2, 3))  # rows: position, velocity; columns: axes
+            pk, vk = pk + w[0], vk + w[1]
+        p[k], v[k] = pk, vk
     return p, v
 
 
 def heading_of(velocity):
     return np.arctan2(velocity[..., 1], velocity[..., 0])
+
+
+def unbanked_attitude(velocity):
+    """Roll 0, pitch 0, yaw along the horizontal velocity: the thesis's UAV (K, 3)."""
+    att = np.zeros(velocity.shape[:-1] + (3,))
+    att[..., 2] = heading_of(velocity)
+    return att
 
 
 def target_start(range_m, az0, el0, alpha, beta, target_speed, uav_heading=0.0):
@@ -41,19 +72,3 @@ def target_start(range_m, az0, el0, alpha, beta, target_speed, uav_heading=0.0):
     ch, sh = np.cos(uav_heading), np.sin(uav_heading)
     rot = np.array([[ch, -sh, 0.0], [sh, ch, 0.0], [0.0, 0.0, 1.0]])
     return rot @ (range_m * los), rot @ vel
-
-
-def s_turn(start_s, duration_s, rate_rad_s, direction="right"):
-    """Turn-rate schedule of an S-turn: duration_s is the whole maneuver, first half to the
-    ``direction`` side, second half back."""
-    sign = 1.0 if direction == "right" else -1.0
-    half = duration_s / 2.0
-
-    def rate(t):
-        if start_s <= t < start_s + half:
-            return sign * rate_rad_s
-        if start_s + half <= t < start_s + duration_s:
-            return -sign * rate_rad_s
-        return 0.0
-
-    return rate

@@ -16,7 +16,8 @@ from pathlib import Path
 
 import numpy as np
 
-from cosim.kinematics import fly, heading_of, s_turn, target_start
+from cosim.kinematics import fly, heading_of, target_start
+from cosim.maneuvers import schedule
 from cosim.sensor import camera_bearings
 from tracker import BearingRecord, TrackerConfig, load_record, save_record, track_record
 from tracker.msc import cartesian_to_msc
@@ -25,7 +26,9 @@ from tracker.msc import cartesian_to_msc
 def write_example_record(path, seed):
     t = np.arange(0.0, 20.0 + 1e-9, 0.1)
     p0, v0 = target_start(3000.0, 0.0, 0.0, np.deg2rad(2.0), np.deg2rad(-2.0), 100.0)
-    pu, vu = fly(t, [0.0, 0.0, -1500.0], [50.0, 0.0, 0.0], s_turn(5.0, 4.0, np.deg2rad(4.0)))
+    pu, vu = fly(t, [0.0, 0.0, -1500.0], [50.0, 0.0, 0.0], schedule(
+        [{"kind": "s-turn", "start_s": 5.0, "duration_s": 4.0, "direction": "right",
+          "rate_dps": 4.0}]))
     pt, vt = fly(t, p0 + [0.0, 0.0, -1500.0], v0)
     att = np.zeros((len(t), 3))
     att[:, 2] = heading_of(vu)

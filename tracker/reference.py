@@ -13,7 +13,7 @@ from __future__ import annotations
 import numpy as np
 from filterpy.kalman import ExtendedKalmanFilter, IMMEstimator, KalmanFilter
 
-from .filters import THESIS_INITIAL_PROBABILITIES, THESIS_TRANSITION
+from .filters import OMEGA_MAX_DEFAULT, THESIS_INITIAL_PROBABILITIES, THESIS_TRANSITION
 from .motion import own_ship_input, process_noise, transition
 from .msc import (
     cartesian_to_msc,
@@ -80,7 +80,7 @@ class _MscKalmanFilter(KalmanFilter):
 class FilterpyImm:
     """The thesis's IMM on filterpy's IMMEstimator with three MSC Kalman filters."""
 
-    def __init__(self, z0, P0, sigma_q=1e-4, omega_max=np.deg2rad(20.0)):
+    def __init__(self, z0, P0, sigma_q=1e-4, omega_max=OMEGA_MAX_DEFAULT):
         self.filters = []
         for omega in (0.0, omega_max, -omega_max):
             f = _MscKalmanFilter(omega, sigma_q)

@@ -2,22 +2,31 @@
 
 import numpy as np
 
-from cosim.kinematics import fly, heading_of, s_turn, target_start
+from cosim.kinematics import fly, heading_of, target_start
+from cosim.maneuvers import schedule
 from tracker.msc import bearing_of, cartesian_to_msc
+
+UAV_S_TURN = [{"kind": "s-turn", "start_s": 5.0, "duration_s": 4.0, "direction": "right",
+               "rate_dps": 4.0}]
+
+
+def target_s_turn(rate_dps, start_s=8.0, duration_s=6.0, direction="right"):
+    return [{"kind": "s-turn", "start_s": start_s, "duration_s": duration_s,
+             "direction": direction, "rate_dps": rate_dps}]
 
 
 def encounter(duration=25.0, dt=0.1, alpha_deg=2.0, beta_deg=-2.0, az0_deg=0.0, el0_deg=0.0,
-              uav_turn=True, target_turn=None):
-    """Thesis scenario A-like encounter: UAV 50 m/s north, target 3 km ahead at 100 m/s.
+              uav_turn=True, target_turn=()):
+    """Thesis scenario A-like encounter: UAV 50 m/s north, target 3 km ahead at 100 m/s;
+    the UAV flies a right 4 s S-turn at 5 s (uav_turn), the target the segments target_turn.
 
     Returns t, own position, own velocity, own attitude (unbanked), true MSC states (K, 6).
     """
     t = np.arange(0.0, duration + dt / 2, dt)
     p0, v0 = target_start(3000.0, np.deg2rad(az0_deg), np.deg2rad(el0_deg),
                           np.deg2rad(alpha_deg), np.deg2rad(beta_deg), 100.0)
-    pu, vu = fly(t, [0, 0, 0], [50.0, 0, 0], s_turn(5.0, 4.0, np.deg2rad(4.0)) if uav_turn
-                 else None)
-    pt, vt = fly(t, p0, v0, target_turn)
+    pu, vu = fly(t, [0, 0, 0], [50.0, 0, 0], schedule(UAV_S_TURN) if uav_turn else None)
+    pt, vt = fly(t, p0, v0, schedule(list(target_turn)))
     att = np.zeros((len(t), 3))
     att[:, 2] = heading_of(vu)
     rel = np.concatenate([pt - pu, vt - vu], axis=1)

@@ -1,7 +1,7 @@
 import numpy as np
 from filterpy.kalman import IMMEstimator, KalmanFilter
 
-from tests.tracker.encounters import encounter, level_bearings
+from tests.tracker.encounters import encounter, level_bearings, target_s_turn
 from tracker import metrics
 from tracker.filters import (
     THESIS_INITIAL_PROBABILITIES,
@@ -98,12 +98,7 @@ def test_imm_of_identical_models_equals_the_ekf(rng):
 
 def test_imm_tells_which_way_the_target_turns(rng):
     """Target right turn 8-11 s, left 11-14 s at 20 deg/s (thesis chapter 7)."""
-    w = np.deg2rad(20.0)
-
-    def target_turn(t):
-        return w if 8 <= t < 11 else (-w if 11 <= t < 14 else 0.0)
-
-    t, pu, vu, att, zt = encounter(target_turn=target_turn)
+    t, pu, vu, att, zt = encounter(target_turn=target_s_turn(20.0))
     y, R = level_bearings(zt, rng, n_runs=10)
     res = run(TrackerConfig(filter="imm"), t, pu, vu, y, R)
     mu = metrics.average_over_runs(res.model_probabilities, res.live)[0]
@@ -126,7 +121,9 @@ def test_likelihood_options():
 
 def test_msc_ekf_with_ct_model_tracks_a_turning_target_better_than_cv(rng):
     w = np.deg2rad(10.0)
-    t, pu, vu, att, zt = encounter(duration=16.0, target_turn=lambda t: w)
+    t, pu, vu, att, zt = encounter(duration=16.0, target_turn=[
+        {"kind": "ct", "start_s": 0.0, "duration_s": 16.0, "direction": "right",
+         "rate_dps": 10.0}])
     y, R = level_bearings(zt, rng, n_runs=5)
     errs = {}
     for omega in (0.0, w):

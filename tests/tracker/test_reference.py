@@ -28,11 +28,11 @@ def reference_run(ref_cls, t, pu, vu, y, R, P0):
 
 
 def test_msc_ekf_and_imm_match_their_filterpy_assemblies(rng):
-    w = np.deg2rad(10.0)
+    ct = [{"kind": "ct", "start_s": 8.0, "duration_s": 3.0, "direction": "right",
+           "rate_dps": 10.0}]
     # The EKF on a straight target (a turning one drives its 1/r through zero, where our range
     # rule acts and filterpy has none); the IMM on a target turning 8-11 s.
-    for name, ref_cls, turn in (("msc-ekf", FilterpyMscEkf, None),
-                                ("imm", FilterpyImm, lambda s: w if 8 <= s < 11 else 0.0)):
+    for name, ref_cls, turn in (("msc-ekf", FilterpyMscEkf, []), ("imm", FilterpyImm, ct)):
         t, pu, vu, att, zt = encounter(duration=14.0, target_turn=turn)
         y, R = level_bearings(zt, rng)
         cfg = TrackerConfig(filter=name, joseph=True)  # filterpy updates in Joseph form

@@ -1,0 +1,343 @@
+"""Scenarios: TOML files over the thesis's chapter-6 defaults, ``--set`` overrides, validation.
+
+A scenario is resolved in three layers, each replacing what it names (lists whole):
+
+    DEFAULTS  <-  the built-in or user TOML file  <-  --set KEY=VALUE ...
+
+and then validated against ``SCHEMA``: an unknown key, a wrong type or a value out of range
+raises ``ScenarioError`` with one line naming the key and what is allowed. Integers are
+accepted where a float is expected. Built-in scenarios live in ``cosim/scenarios/*.toml``.
+"""
+
+from __future__ import annotations
+
+import copy
+import math
+import tomllib
+from dataclasses import dataclass
+from pathlib import Path
+
+BUILTIN_DIR = Path(__file__).parent / "scenarios"
+
+
+class ScenarioError(ValueError):
+    """A scenario that cannot run; the message names the key and what is allowed."""
+
+
+# The thesis's chapter-6 set-up (DESIGN.md), in scenario units.
+DEFAULTS = {
+    "name": "custom",
+    "description": "",
+    "duration_s": 25.0,
+    "truth": "kinematic",
+    "geometry": {
+        "range_m": 3000.0,
+        "az0_deg": 0.0,
+        "el0_deg": 0.0,
+        "alpha_deg": 2.0,
+        "beta_deg": -2.0,
+        "uav_speed_mps": 50.0,
+        "target_speed_mps": 100.0,
+        "uav_heading_deg": 0.0,
+        "altitude_m": 1500.0,
+    },
+    "uav": {
+        "maneuvers": [
+            {"kind": "s-turn", "start_s": 5.0, "duration_s": 4.0, "direction": "right",
+             "rate_dps": 4.0}
+        ],
+        "process_noise_mps2": 1e-4,
+    },
+    "target": {"maneuvers": [], "process_noise_mps2": 1e-4},
+    "sensor": {
+        "rate_hz": 10.0,
+        "sigma_az_mrad": 0.1,
+        "sigma_el_mrad": 0.1,
+        "fov_az_deg": 110.0,
+        "fov_el_deg": 15.0,
+    },
+    "tracker": {
+        "filter": "msc-ekf",
+        "p_init": "P2",
+        "likelihood": "gaussian",
+        "omega_max_dps": 20.0,
+        "range_error_m": 300.0,
+        "speed_error_mps": 10.0,
+        "random_initial_errors": False,
+        "sigma_q_mps2": 1e-4,
+        "joseph": False,
+        "p1_geometry": "truth",
+    },
+}
+
+
+@dataclass(frozen=True)
+class Num:
+    lo: float = -math.inf
+    hi: float = math.inf
+    lo_open: bool = False
+    hi_open: bool = False
+    integer: bool = False
+
+    def allowed(self):
+        lo = "(" if self.lo_open else "["
+        hi = ")" if self.hi_open else "]"
+        kind = "an integer" if self.integer else "a number"
+        return f"{kind} in {lo}{_fmt(self.lo)}, {_fmt(self.hi)}{hi}"
+
+    def check(self, key, v):
+        if isinstance(v, bool) or not isinstance(v, int | float) or (
+                self.integer and not isinstance(v, int)):
+            raise ScenarioError(f"{key}: got {v!r}; allowed: {self.allowed()}")
+        v = v if self.integer else float(v)
+        if not math.isfinite(v) or v < self.lo or v > self.hi or (self.lo_open and v == self.lo) \
+                or (self.hi_open and v == self.hi):
+            raise ScenarioError(f"{key}: got {v!r}; allowed: {self.allowed()}")
+        return v
+
+
+@dataclass(frozen=True)
+class Choice:
+    options: tuple
+
+    def check(self, key, v):
+        if v not in self.options:
+            raise ScenarioError(f"{key}: got {v!r}; allowed: "
+                                + " | ".join(repr(o) for o in self.options))
+        return v
+
+
+@dataclass(frozen=True)
+class Bool:
+    def check(self, key, v):
+        if not isinstance(v, bool):
+            raise ScenarioError(f"{key}: got {v!r}; allowed: true | false")
+        return v
+
+
+@dataclass(frozen=True)
+class Text:
+    def check(self, key, v):
+        if not isinstance(v, str):
+            raise ScenarioError(f"{key}: got {v!r}; allowed: a string")
+        return v
+
+
+def _fmt(x):
+    return "inf" if x == math.inf else "-inf" if x == -math.inf else f"{x:g}"
+
+
+TIME = Num(0.0)
+DURATION = Num(0.0, lo_open=True)
+RATE = Num(0.0, 180.0, lo_open=True)  # deg/s, magnitude
+SIDE = Choice(("left", "right"))
+
+SEGMENTS = {
+    "cv": {"start_s": TIME, "duration_s": DURATION},
+    "ct": {"start_s": TIME, "duration_s": DURATION, "direction": SIDE, "rate_dps": RATE},
+    "s-turn": {"start_s": TIME, "duration_s": DURATION, "direction": SIDE, "rate_dps": RATE},
+    "ss-turn": {"start_s": TIME, "duration_s": DURATION, "direction": SIDE, "rate_dps": RATE},
+    # Rates (signed: positive right) held from times_s[i] to times_s[i+1].
+    "rate-table": {"times_s": "times", "rates_dps": "rates"},
+}
+
+SCHEMA = {
+    "name": Text(),
+    "description": Text(),
+    "duration_s": Num(0.0, 3600.0, lo_open=True),
+    "truth": Choice(("kinematic",)),  # "jsbsim" arrives with the JSBSim issue
+    "geometry": {
+        "range_m": Num(0.0, 1e6, lo_open=True),
+        "az0_deg": Num(-180.0, 180.0),
+        "el0_deg": Num(-90.0, 90.0, lo_open=True, hi_open=True),
+        "alpha_deg": Num(-180.0, 180.0),
+        "beta_deg": Num(-90.0, 90.0),
+        "uav_speed_mps": Num(0.0, 1000.0, lo_open=True),
+        "target_speed_mps": Num(0.0, 1000.0),
+        "uav_heading_deg": Num(-360.0, 360.0),
+        "altitude_m": Num(0.0, 20000.0),
+    },
+    "uav": {"maneuvers": "segments", "process_noise_mps2": Num(0.0, 100.0)},
+    "target": {"maneuvers": "segments", "process_noise_mps2": Num(0.0, 100.0)},
+    "sensor": {
+        "rate_hz": Num(0.0, 1000.0, lo_open=True),
+        "sigma_az_mrad": Num(0.0, 1000.0),
+        "sigma_el_mrad": Num(0.0, 1000.0),
+        "fov_az_deg": Num(0.0, 180.0, lo_open=True),
+        "fov_el_deg": Num(0.0, 90.0, lo_open=True),
+    },
+    "tracker": {
+        "filter": Choice(("msc-ekf", "imm")),
+        "p_init": Choice(("P1", "P2")),
+        "likelihood": Choice(("gaussian", "innovation")),
+        "omega_max_dps": Num(0.0, 180.0),
+        "range_error_m": Num(-1e6, 1e6),
+        "speed_error_mps": Num(-1000.0, 1000.0),
+        "random_initial_errors": Bool(),
+        "sigma_q_mps2": Num(0.0, 100.0, lo_open=True),
+        "joseph": Bool(),
+        "p1_geometry": Choice(("truth", "guess")),
+    },
+}
+
+
+def deep_merge(base, over, prefix=""):
+    """base with over's values; dicts merge key by key, everything else (lists) is replaced."""
+    out = copy.deepcopy(base)
+    for k, v in over.items():
+        if isinstance(v, dict) and isinstance(out.get(k), dict):
+            out[k] = deep_merge(out[k], v, f"{prefix}{k}.")
+        else:
+            out[k] = copy.deepcopy(v)
+    return out
+
+
+def _check_segments(key, segs):
+    if not isinstance(segs, list):
+        raise ScenarioError(f"{key}: got {segs!r}; allowed: a list of maneuver tables")
+    out = []
+    for i, seg in enumerate(segs):
+        k = f"{key}[{i}]"
+        if not isinstance(seg, dict):
+            raise ScenarioError(f"{k}: got {seg!r}; allowed: a table with a 'kind'")
+        kind = seg.get("kind")
+        if kind not in SEGMENTS:
+            raise ScenarioError(f"{k}.kind: got {kind!r}; allowed: "
+                                + " | ".join(repr(s) for s in SEGMENTS))
+        fields = SEGMENTS[kind]
+        for f in seg:
+            if f != "kind" and f not in fields:
+                raise ScenarioError(f"{k}.{f}: unknown key for kind {kind!r}; allowed: "
+                                    + ", ".join(fields))
+        clean = {"kind": kind}
+        for f, rule in fields.items():
+            if f not in seg:
+                raise ScenarioError(f"{k}.{f}: missing; a {kind!r} maneuver needs "
+                                    + ", ".join(fields))
+            if rule == "times":
+                clean[f] = _check_list(f"{k}.{f}", seg[f], TIME, increasing=True, min_len=2)
+            elif rule == "rates":
+                clean[f] = _check_list(f"{k}.{f}", seg[f], Num(-180.0, 180.0))
+            else:
+                clean[f] = rule.check(f"{k}.{f}", seg[f])
+        if kind == "rate-table" and len(clean["rates_dps"]) != len(clean["times_s"]) - 1:
+            raise ScenarioError(f"{k}.rates_dps: got {len(clean['rates_dps'])} rates for "
+                                f"{len(clean['times_s'])} times; allowed: one rate per interval "
+                                f"({len(clean['times_s']) - 1})")
+        out.append(clean)
+    spans = sorted((_span(s), i) for i, s in enumerate(out))
+    for (a, i), (b, j) in zip(spans, spans[1:], strict=False):
+        if b[0] < a[1] - 1e-9:
+            raise ScenarioError(f"{key}[{j}]: starts at {b[0]:g} s, inside {key}[{i}] "
+                                f"({a[0]:g}-{a[1]:g} s); allowed: maneuvers that do not overlap")
+    return out
+
+
+def _span(seg):
+    if seg["kind"] == "rate-table":
+        return seg["times_s"][0], seg["times_s"][-1]
+    return seg["start_s"], seg["start_s"] + seg["duration_s"]
+
+
+def _check_list(key, values, rule, increasing=False, min_len=1):
+    if not isinstance(values, list) or len(values) < min_len:
+        raise ScenarioError(f"{key}: got {values!r}; allowed: a list of at least {min_len} "
+                            "numbers")
+    out = [rule.check(f"{key}[{i}]", v) for i, v in enumerate(values)]
+    if increasing and any(b <= a for a, b in zip(out, out[1:], strict=False)):
+        raise ScenarioError(f"{key}: got {values!r}; allowed: strictly increasing times")
+    return out
+
+
+def validate(raw, schema=SCHEMA, prefix=""):
+    """Check every key of ``raw`` against the schema; returns a cleaned copy (floats as float)."""
+    if not isinstance(raw, dict):
+        raise ScenarioError(f"{prefix.rstrip('.') or 'scenario'}: allowed: a table")
+    out = {}
+    for k, v in raw.items():
+        key = prefix + k
+        if k not in schema:
+            raise ScenarioError(f"{key}: unknown key; allowed here: " + ", ".join(schema))
+        rule = schema[k]
+        if isinstance(rule, dict):
+            out[k] = validate(v, rule, key + ".")
+        elif rule == "segments":
+            out[k] = _check_segments(key, v)
+        else:
+            out[k] = rule.check(key, v)
+    for k in schema:
+        if k not in out:
+            raise ScenarioError(f"{prefix}{k}: missing")
+    return out
+
+
+def parse_override(text):
+    """'a.b.c=VALUE' -> (['a', 'b', 'c'], value). VALUE is TOML; a bare word (the shell ate
+    its quotes) is taken as a string."""
+    if "=" not in text:
+        raise ScenarioError(f"--set {text}: allowed: KEY=VALUE, e.g. tracker.filter=\"imm\"")
+    key, value = text.split("=", 1)
+    key = key.strip()
+    if not key or any(not part for part in key.split(".")):
+        raise ScenarioError(f"--set {text}: the key is empty; allowed: KEY=VALUE")
+    try:
+        parsed = tomllib.loads(f"v = {value}")["v"]
+    except tomllib.TOMLDecodeError:
+        if value.strip() and all(c.isalnum() or c in "-_" for c in value.strip()):
+            parsed = value.strip()
+        else:
+            raise ScenarioError(f"--set {key}: {value!r} is not a TOML value (strings in "
+                                "quotes, lists in [ ], tables in { })") from None
+    return key.split("."), parsed
+
+
+def apply_override(scenario, path, value):
+    node = scenario
+    for i, part in enumerate(path[:-1]):
+        if not isinstance(node.get(part), dict):
+            raise ScenarioError(f"{'.'.join(path[:i + 1])}: unknown table; --set can only "
+                                "reach keys the scenario has")
+        node = node[part]
+    if path[-1] not in node:
+        raise ScenarioError(f"{'.'.join(path)}: unknown key; allowed here: " + ", ".join(node))
+    node[path[-1]] = value
+
+
+def builtin_names():
+    return sorted(p.stem for p in BUILTIN_DIR.glob("*.toml"))
+
+
+def read_source(name_or_file):
+    """The raw table of a built-in scenario name or a TOML file."""
+    path = BUILTIN_DIR / f"{name_or_file}.toml"
+    if not path.exists():
+        path = Path(name_or_file)
+        if not path.exists():
+            raise ScenarioError(f"scenario {name_or_file!r}: neither a built-in ("
+                                + ", ".join(builtin_names()) + ") nor a file")
+    try:
+        with open(path, "rb") as fh:
+            return tomllib.load(fh)
+    except tomllib.TOMLDecodeError as exc:
+        raise ScenarioError(f"{path}: not valid TOML ({exc})") from None
+
+
+def resolve(name_or_file, overrides=()):
+    """The validated scenario: defaults <- source <- overrides."""
+    source = read_source(name_or_file)
+    if not isinstance(source, dict):
+        raise ScenarioError(f"{name_or_file}: allowed: a TOML table")
+    # Unknown keys in the file are reported by validate() after the merge.
+    scenario = deep_merge(DEFAULTS, source)
+    if "name" not in source:
+        scenario["name"] = Path(str(name_or_file)).stem
+    for text in overrides:
+        path, value = parse_override(text)
+        apply_override(scenario, path, value)
+    return validate(scenario)
+
+
+def to_toml(scenario) -> str:
+    import tomli_w
+
+    return tomli_w.dumps(scenario)
