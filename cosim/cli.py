@@ -1,0 +1,165 @@
+"""The ``cosim`` command: show a scenario, run one encounter, run a seeded batch.
+
+Orchestration only: everything it does is a call into ``scenario``, ``engine``, ``batch`` and
+``outputs``. Bad input (a scenario key, a flag) ends with one line naming it, exit status 2,
+and nothing written.
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+import time
+from pathlib import Path
+
+from . import batch as batch_mod
+from . import outputs
+from .scenario import ScenarioError, builtin_names, resolve, to_toml
+
+EPILOG_MAIN = """examples:
+  cosim show thesis-A
+  cosim run thesis-A --seed 1 --out out/run1
+  cosim batch thesis-A --runs 30 --seed 1 --out out/A --set tracker.filter="imm"
+
+built-in scenarios: {names}
+"""
+
+
+class UsageError(Exception):
+    pass
+
+
+def _scenario(args):
+    return resolve(args.scenario, args.set or [])
+
+
+def _out_dir(path):
+    out = Path(path)
+    if out.exists() and not out.is_dir():
+        raise UsageError(f"--out {path}: exists and is not a directory")
+    return out
+
+
+def cmd_show(args):
+    sys.stdout.write(to_toml(_scenario(args)))
+    return 0
+
+
+def cmd_run(args):
+    sc = _scenario(args)
+    if args.seed < 0:
+        raise UsageError("--seed: allowed: an integer >= 0")
+    out = _out_dir(args.out)
+    result = batch_mod.run_batch(sc, runs=1, seed=args.seed, workers=1)
+    if result.failed:
+        print(f"cosim run: the run failed: {result.failed[0]}", file=sys.stderr)
+        return 1
+    out.mkdir(parents=True, exist_ok=True)
+    outputs.write_table(out / "run.parquet", result.columns[0])
+    summary = outputs.run_summary(result, sc, args.seed)
+    outputs.write_json(out / "summary.json", summary)
+    rr = summary["rrel_at_s"]
+    print(f"{sc['name']} seed {args.seed}: {summary['bearings']} bearings, closest approach "
+          f"{summary['miss_distance_m']:.0f} m at {summary['closest_approach_s']:.1f} s; "
+          f"rrel at 10 s {_fmt(rr.get('10'))}, at 20 s {_fmt(rr.get('20'))}")
+    print(f"wrote {out / 'run.parquet'} and {out / 'summary.json'}")
+    return 0
+
+
+def cmd_batch(args):
+    sc = _scenario(args)
+    if args.runs < 1:
+        raise UsageError("--runs: allowed: an integer >= 1")
+    if args.seed < 0:
+        raise UsageError("--seed: allowed: an integer >= 0")
+    if args.workers is not None and args.workers < 1:
+        raise UsageError("--workers: allowed: an integer >= 1")
+    out = _out_dir(args.out)
+    t0 = time.perf_counter()
+    result = batch_mod.run_batch(sc, args.runs, args.seed, args.workers)
+    out.mkdir(parents=True, exist_ok=True)
+    doc = outputs.write_batch(out, result, sc, args.seed, args.runs)
+    wall = time.perf_counter() - t0
+    at = doc["rmse_at_s"]["rrel"]
+    print(f"{sc['name']}: {doc['runs_ok']}/{args.runs} runs in {wall:.1f} s "
+          f"({args.workers or batch_mod.default_workers()} workers); RMSE rrel at 5/10/15 s: "
+          + ", ".join(_fmt(at.get(k)) for k in ("5", "10", "15")))
+    for f in doc["failed"]:
+        print(f"  run {f['run']} failed: {f['reason']}", file=sys.stderr)
+    print(f"wrote {out}/metrics.json, runs.parquet, run_facts.parquet, scenario.toml, "
+          "versions.json")
+    return 0
+
+
+def _fmt(v):
+    return "n/a" if v is None or v != v else f"{v:.4f}"
+
+
+def build_parser():
+    names = ", ".join(builtin_names())
+    p = argparse.ArgumentParser(
+        prog="cosim",
+        description="UAV sense-and-avoid encounters with angle-only tracking: simulate, "
+                    "track, summarise.",
+        epilog=EPILOG_MAIN.format(names=names),
+        formatter_class=argparse.RawDescriptionHelpFormatter,
+    )
+    sub = p.add_subparsers(dest="command", required=True, metavar="COMMAND")
+
+    def common(sp):
+        sp.add_argument("scenario", metavar="NAME|FILE",
+                        help=f"a built-in scenario ({names}) or a TOML file")
+        sp.add_argument("--set", action="append", metavar="KEY=VALUE",
+                        help="override a scenario key with a TOML value (lists are replaced "
+                             "whole); repeatable")
+
+    sp = sub.add_parser("show", help="print the resolved scenario as TOML",
+                        description="Print the resolved scenario (defaults, file, --set) as "
+                                    "TOML.",
+                        epilog="example:\n  cosim show thesis-B --set tracker.filter=\"imm\"",
+                        formatter_class=argparse.RawDescriptionHelpFormatter)
+    common(sp)
+    sp.set_defaults(func=cmd_show)
+
+    sp = sub.add_parser("run", help="one encounter: run.parquet and summary.json",
+                        description="Simulate and track one encounter; write DIR/run.parquet "
+                                    "(one row per sample: truth, bearing, estimate, sigma, "
+                                    "model probabilities) and DIR/summary.json.",
+                        epilog="example:\n  cosim run thesis-A --seed 1 --out out/run1",
+                        formatter_class=argparse.RawDescriptionHelpFormatter)
+    common(sp)
+    sp.add_argument("--seed", type=int, default=0, help="root seed (default 0); the run is "
+                    "run 0 of a batch with this seed")
+    sp.add_argument("--out", default="out/run", metavar="DIR", help="output folder")
+    sp.set_defaults(func=cmd_run)
+
+    sp = sub.add_parser("batch", help="seeded runs on local processes: metrics and tables",
+                        description="Run N seeded encounters on local processes (spawn) and "
+                                    "write DIR/metrics.json, runs.parquet, run_facts.parquet, "
+                                    "scenario.toml and versions.json. The same seed gives the "
+                                    "same runs.parquet bytes with any number of workers.",
+                        epilog="example:\n  cosim batch thesis-A --runs 30 --seed 1 --out out/A "
+                               "--workers 2",
+                        formatter_class=argparse.RawDescriptionHelpFormatter)
+    common(sp)
+    sp.add_argument("--runs", type=int, required=True, help="number of runs")
+    sp.add_argument("--seed", type=int, required=True, help="root seed")
+    sp.add_argument("--out", required=True, metavar="DIR", help="output folder")
+    sp.add_argument("--workers", type=int, default=None,
+                    help="worker processes (default: all cores)")
+    sp.set_defaults(func=cmd_batch)
+    return p
+
+
+def main(argv=None):
+    parser = build_parser()
+    args = parser.parse_args(argv)
+    try:
+        return args.func(args)
+    except (ScenarioError, UsageError) as exc:
+        print(f"cosim {args.command}: error: {exc}", file=sys.stderr)
+        return 2
+
+
+if __name__ == "__main__":
+    sys.exit(main())

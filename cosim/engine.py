@@ -1,0 +1,177 @@
+"""One encounter end to end: truth, camera, tracker, on the scenario's sample grid.
+
+Randomness: each run has its own ``SeedSequence`` (a batch spawns one child per run from its
+root seed; ``cosim run --seed S`` is run 0 of a batch with seed S). The run's sequence spawns
+independent streams for the UAV's process noise, the target's, the camera noise and the
+initial errors, so adding draws to one never shifts the others.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from tracker import metrics
+from tracker.msc import cartesian_to_msc
+from tracker.records import BearingRecord
+from tracker.track import TrackerConfig, TrackResult, track_batch
+
+from .kinematics import fly, target_start, unbanked_attitude
+from .maneuvers import schedule
+from .sensor import camera_bearings
+
+STREAMS = ("uav", "target", "sensor", "initial_errors")
+CAMERA_MOUNTING = np.zeros(3)  # along the body x-axis
+
+
+def run_seeds(seed, runs):
+    """One SeedSequence child per run: a run's numbers do not depend on the batch's split."""
+    return np.random.SeedSequence(seed).spawn(runs)
+
+
+def sample_times(scenario):
+    rate = scenario["sensor"]["rate_hz"]
+    n = int(np.floor(scenario["duration_s"] * rate + 1e-9)) + 1
+    return np.arange(n) / rate
+
+
+@dataclass
+class Encounter:
+    """One run's truth and measurements on the sample grid (K samples)."""
+
+    t: np.ndarray
+    uav_position: np.ndarray  # (K, 3) NED
+    uav_velocity: np.ndarray
+    uav_attitude: np.ndarray  # (K, 3) roll, pitch, yaw
+    target_position: np.ndarray
+    target_velocity: np.ndarray
+    az: np.ndarray  # camera-frame bearings, NaN where none
+    el: np.ndarray
+    valid: np.ndarray  # in view
+    z_true: np.ndarray  # (K, 6) true MSC state, level frame
+    range_error_m: float  # initial errors of this run's guess
+    speed_error_mps: float
+
+    def record(self) -> BearingRecord:
+        return BearingRecord(self.t, self.az, self.el, self.valid, self.uav_position,
+                             self.uav_velocity, self.uav_attitude, CAMERA_MOUNTING)
+
+
+def simulate(scenario, seed_sequence) -> Encounter:
+    """Kinematic truth and camera bearings of one run."""
+    rngs = dict(zip(STREAMS, (np.random.default_rng(s) for s in seed_sequence.spawn(4)),
+                    strict=True))
+    g, sen, trk = scenario["geometry"], scenario["sensor"], scenario["tracker"]
+    t = sample_times(scenario)
+    heading = np.deg2rad(g["uav_heading_deg"])
+    p_uav0 = np.array([0.0, 0.0, -g["altitude_m"]])
+    v_uav0 = g["uav_speed_mps"] * np.array([np.cos(heading), np.sin(heading), 0.0])
+    rel_p0, v_tgt0 = target_start(g["range_m"], np.deg2rad(g["az0_deg"]),
+                                  np.deg2rad(g["el0_deg"]), np.deg2rad(g["alpha_deg"]),
+                                  np.deg2rad(g["beta_deg"]), g["target_speed_mps"], heading)
+    pu, vu = fly(t, p_uav0, v_uav0, schedule(scenario["uav"]["maneuvers"]),
+                 scenario["uav"]["process_noise_mps2"], rngs["uav"])
+    pt, vt = fly(t, p_uav0 + rel_p0, v_tgt0, schedule(scenario["target"]["maneuvers"]),
+                 scenario["target"]["process_noise_mps2"], rngs["target"])
+    att = unbanked_attitude(vu)
+    az, el, valid = camera_bearings(
+        pt - pu, att, CAMERA_MOUNTING, sen["sigma_az_mrad"] * 1e-3, sen["sigma_el_mrad"] * 1e-3,
+        np.deg2rad(sen["fov_az_deg"]), np.deg2rad(sen["fov_el_deg"]), rngs["sensor"])
+    if trk["random_initial_errors"]:
+        dr = float(rngs["initial_errors"].normal(0.0, trk["range_error_m"]))
+        dv = float(rngs["initial_errors"].normal(0.0, trk["speed_error_mps"]))
+    else:
+        dr, dv = trk["range_error_m"], trk["speed_error_mps"]
+    z_true = cartesian_to_msc(np.concatenate([pt - pu, vt - vu], axis=1))
+    return Encounter(t, pu, vu, att, pt, vt, az, el, valid, z_true, dr, dv)
+
+
+def tracker_config(scenario) -> TrackerConfig:
+    trk, sen = scenario["tracker"], scenario["sensor"]
+    return TrackerConfig(
+        filter=trk["filter"], sigma_az_rad=sen["sigma_az_mrad"] * 1e-3,
+        sigma_el_rad=sen["sigma_el_mrad"] * 1e-3, sigma_q=trk["sigma_q_mps2"],
+        p_init=trk["p_init"], sigma_range_m=trk["p1_sigma_range_m"],
+        sigma_speed_mps=trk["p1_sigma_speed_mps"],
+        sigma_direction_rad=float(np.deg2rad(trk["p1_sigma_direction_deg"])),
+        omega_max_rad_s=float(np.deg2rad(trk["omega_max_dps"])), likelihood=trk["likelihood"],
+        joseph=trk["joseph"],
+    )
+
+
+def initial_guess(scenario, enc: Encounter):
+    """Guessed range and closing speed: the true ones plus this run's errors (thesis 5.1.1)."""
+    g = scenario["geometry"]
+    r = g["range_m"] + enc.range_error_m
+    if r <= 0:
+        raise ValueError(f"initial range guess {r:g} m is not positive "
+                         f"(range_m {g['range_m']:g} + error {enc.range_error_m:g})")
+    return r, g["uav_speed_mps"] + g["target_speed_mps"] + enc.speed_error_mps
+
+
+def track(scenario, encounters) -> TrackResult:
+    """Track a list of encounters on the scenario's grid together."""
+    cfg = tracker_config(scenario)
+    g = scenario["geometry"]
+    n = len(encounters)
+    t = encounters[0].t
+    y = np.empty((n, len(t), 2))
+    R = np.empty((n, len(t), 2, 2))
+    ranges, closing, P0 = np.empty(n), np.empty(n), np.empty((n, 6, 6))
+    truth_speed = g["uav_speed_mps"] + g["target_speed_mps"]
+    for i, enc in enumerate(encounters):
+        y[i], R[i] = enc.record().level_bearings(cfg.sigma_az_rad, cfg.sigma_el_rad)
+        ranges[i], closing[i] = initial_guess(scenario, enc)
+        # P1 at the nominal (true) geometry as the thesis does, or at this run's guess.
+        at_truth = scenario["tracker"]["p1_geometry"] == "truth"
+        P0[i] = cfg.initial_covariance(g["range_m"] if at_truth else ranges[i],
+                                       truth_speed if at_truth else closing[i],
+                                       g["target_speed_mps"])
+    pos = np.stack([e.uav_position for e in encounters])
+    vel = np.stack([e.uav_velocity for e in encounters])
+    return track_batch(t, y, R, pos, vel, cfg, ranges, closing, P0)
+
+
+def geometry_facts(enc: Encounter):
+    """Closest approach, miss vector in the UAV's heading frame, and view exits."""
+    rel = enc.target_position - enc.uav_position
+    d = np.linalg.norm(rel, axis=1)
+    k = int(np.argmin(d))
+    h = np.arctan2(enc.uav_velocity[k, 1], enc.uav_velocity[k, 0])
+    fwd = rel[k, 0] * np.cos(h) + rel[k, 1] * np.sin(h)
+    right = -rel[k, 0] * np.sin(h) + rel[k, 1] * np.cos(h)
+    exits = np.flatnonzero(enc.valid[:-1] & ~enc.valid[1:]) + 1
+    return {
+        "closest_approach_s": float(enc.t[k]),
+        "miss_distance_m": float(d[k]),
+        "miss_forward_m": float(fwd),
+        "miss_right_m": float(right),
+        "miss_down_m": float(rel[k, 2]),
+        "leaves_view_s": float(enc.t[exits[0]]) if exits.size else None,
+        "bearings": int(enc.valid.sum()),
+    }
+
+
+def run_table_columns(enc: Encounter, res: TrackResult, i: int, nees_row):
+    """Per-sample columns of run i: truth, bearing, estimate, sigma, model probabilities."""
+    cols = {"t_s": enc.t}
+    for j in range(6):
+        cols[f"true_z{j + 1}"] = enc.z_true[:, j]
+    for j, axis in enumerate("ned"):
+        cols[f"uav_{axis}_m"] = enc.uav_position[:, j]
+        cols[f"target_{axis}_m"] = enc.target_position[:, j]
+    cols["uav_yaw_rad"] = enc.uav_attitude[:, 2]
+    cols["az_cam_rad"], cols["el_cam_rad"], cols["in_view"] = enc.az, enc.el, enc.valid
+    cols["live"], cols["updated"] = res.live[i], res.updated[i]
+    for j in range(6):
+        cols[f"est_z{j + 1}"] = res.z[i, :, j]
+    for j in range(6):
+        cols[f"sigma_z{j + 1}"] = np.sqrt(res.P[i, :, j, j])
+    cols["rrel"] = metrics.relative_range_error(res.z[i], enc.z_true)
+    cols["ttg_true_s"] = metrics.time_to_go(enc.z_true)
+    cols["ttg_est_s"] = metrics.time_to_go(res.z[i])
+    cols["nees"], cols["nis"] = nees_row, res.nis[i]
+    for j in range(res.model_probabilities.shape[2]):
+        cols[f"mu{j + 1}"] = res.model_probabilities[i, :, j]
+    return cols

@@ -1,0 +1,206 @@
+"""The files a run or a batch writes, and their contract.
+
+Every file is written to a temporary name beside its target and renamed into place, so a
+reader never sees half a file. Tables are Parquet with no wall-clock metadata: the same data
+gives the same bytes.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import os
+import platform
+import tempfile
+from importlib import metadata
+from pathlib import Path
+
+import numpy as np
+import pyarrow as pa
+import pyarrow.parquet as pq
+
+from tracker import metrics
+
+from .scenario import to_toml
+
+STATES = [f"z{j + 1}" for j in range(6)]
+UNITS = {
+    "time_s": "s",
+    "rrel": "1 (relative range error (r_est - r)/r)",
+    "ttg": "s (time-to-go -1/z4, estimate minus truth)",
+    "z1": "1/m", "z2": "rad", "z3": "rad", "z4": "1/s", "z5": "rad/s", "z6": "rad/s",
+    "anees": "1 (6 dof)", "anis": "1 (2 dof)",
+}
+MODEL_NAMES = ["cv", "ct_pos", "ct_neg"]
+REPORT_TIMES_S = (2.0, 5.0, 8.0, 10.0, 12.0, 15.0, 20.0)
+
+
+def _umask():
+    mask = os.umask(0)
+    os.umask(mask)
+    return mask
+
+
+def _atomic_write(path: Path, write):
+    path = Path(path)
+    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", dir=path.parent)
+    os.close(fd)
+    try:
+        write(tmp)
+        os.chmod(tmp, 0o666 & ~_umask())  # mkstemp makes 0600; give the usual mode
+        os.replace(tmp, path)
+    except BaseException:
+        if os.path.exists(tmp):
+            os.unlink(tmp)
+        raise
+
+
+def write_text(path, text):
+    def w(tmp):
+        with open(tmp, "w", encoding="utf-8") as fh:
+            fh.write(text)
+    _atomic_write(path, w)
+
+
+def write_json(path, obj):
+    write_text(path, json.dumps(_clean(obj), indent=1, allow_nan=False) + "\n")
+
+
+def _clean(obj):
+    """NaN and inf to null, numpy scalars and arrays to Python."""
+    if isinstance(obj, dict):
+        return {str(k): _clean(v) for k, v in obj.items()}
+    if isinstance(obj, list | tuple):
+        return [_clean(v) for v in obj]
+    if isinstance(obj, np.ndarray):
+        return _clean(obj.tolist())
+    if isinstance(obj, np.bool_ | bool):
+        return bool(obj)
+    if isinstance(obj, np.integer):
+        return int(obj)
+    if isinstance(obj, float | np.floating):
+        return float(obj) if math.isfinite(obj) else None
+    return obj
+
+
+def write_table(path, columns: dict):
+    table = pa.table({k: pa.array(v if isinstance(v, list) else np.asarray(v))
+                      for k, v in columns.items()})
+    _atomic_write(path, lambda tmp: pq.write_table(table, tmp, compression="zstd"))
+
+
+def versions():
+    out = {"python": platform.python_version()}
+    for pkg in ("uav-cosim", "numpy", "scipy", "filterpy", "pyarrow", "jsbsim", "rerun-sdk",
+                "tomli_w"):
+        try:
+            out[pkg] = metadata.version(pkg)
+        except metadata.PackageNotFoundError:
+            out[pkg] = None
+    return out
+
+
+def at_times(t, series, times=REPORT_TIMES_S):
+    """Values of a per-step series at chosen times (nearest sample), keyed "t=10s"."""
+    out = {}
+    for s in times:
+        if s <= t[-1] + 1e-9:
+            out[f"{s:g}"] = series[int(np.argmin(np.abs(t - s)))]
+    return out
+
+
+def metrics_document(batch, scenario, seed, runs_requested):
+    """metrics.json: the contract the team's checks read (see the README)."""
+    t = batch.t
+    if batch.runs:
+        s = metrics.summarise(_as_result(batch), batch.z_true)
+    else:
+        nan = np.full(len(t), np.nan)
+        s = {"n_tracks": np.zeros(len(t), int), "rmse": np.full((len(t), 6), np.nan),
+             "rmse_rrel": nan, "rmse_ttg": nan, "sigma": np.full((len(t), 6), np.nan),
+             "anees": nan, "anis": nan, "nees_band_95": np.full((len(t), 2), np.nan),
+             "nis_band_95": np.full((len(t), 2), np.nan),
+             "model_probabilities": np.full((len(t), 1), np.nan)}
+    rmse = {"rrel": s["rmse_rrel"], "ttg": s["rmse_ttg"]}
+    rmse.update({name: s["rmse"][:, j] for j, name in enumerate(STATES)})
+    doc = {
+        "scenario": scenario["name"],
+        "filter": scenario["tracker"]["filter"],
+        "time_s": t,
+        "n_tracks": s["n_tracks"],
+        "rmse": rmse,
+        "sigma": {name: s["sigma"][:, j] for j, name in enumerate(STATES)},
+        "anees": s["anees"],
+        "anis": s["anis"],
+        "nees_band_95": s["nees_band_95"],
+        "nis_band_95": s["nis_band_95"],
+        "rmse_time_mean": {k: metrics.time_mean(v) for k, v in rmse.items()},
+        "rmse_at_s": {k: at_times(t, v) for k, v in (("rrel", rmse["rrel"]),
+                                                     ("ttg", rmse["ttg"]))},
+        "runs": runs_requested,
+        "runs_ok": len(batch.runs),
+        "failed": [{"run": r, "reason": why} for r, why in batch.failed.items()],
+        "seed": seed,
+        "units": UNITS,
+    }
+    mu = s["model_probabilities"]
+    if mu.shape[1] == len(MODEL_NAMES):
+        doc["model_probabilities"] = {n: mu[:, j] for j, n in enumerate(MODEL_NAMES)}
+    return doc
+
+
+class _as_result:
+    """A BatchResult seen as the TrackResult that ``metrics.summarise`` reads."""
+
+    def __init__(self, b):
+        self.t, self.z, self.P, self.live = b.t, b.z, b.P, b.live
+        self.updated, self.nis, self.model_probabilities = b.updated, b.nis, b.mu
+
+
+def runs_columns(batch):
+    """runs.parquet: one row per run per sample, sorted by run then time."""
+    cols = {}
+    for run, c in zip(batch.runs, batch.columns, strict=True):
+        n = len(c["t_s"])
+        part = {"run": np.full(n, run, np.int64)}
+        part.update(c)
+        for k, v in part.items():
+            cols.setdefault(k, []).append(np.asarray(v))
+    if not cols:
+        return {"run": np.empty(0, np.int64), "t_s": np.empty(0)}
+    return {k: np.concatenate(v) for k, v in cols.items()}
+
+
+def write_batch(out_dir, batch, scenario, seed, runs_requested):
+    out = Path(out_dir)
+    write_table(out / "runs.parquet", runs_columns(batch))
+    per_run = [{"run": r, **f} for r, f in zip(batch.runs, batch.facts, strict=True)]
+    if per_run:  # one row per run: closest approach, view exit, end of track, initial errors
+        write_table(out / "run_facts.parquet", {k: [p[k] for p in per_run] for k in per_run[0]})
+    doc = metrics_document(batch, scenario, seed, runs_requested)
+    write_json(out / "metrics.json", doc)
+    write_text(out / "scenario.toml", to_toml(scenario))
+    write_json(out / "versions.json", versions())
+    return doc
+
+
+def run_summary(batch, scenario, seed):
+    """summary.json of one run."""
+    c, f = batch.columns[0], batch.facts[0]
+    live = np.asarray(c["live"], bool)
+    t = batch.t
+    rrel = np.where(live, c["rrel"], np.nan)
+    ttg_err = np.where(live, c["ttg_est_s"] - c["ttg_true_s"], np.nan)
+    with np.errstate(invalid="ignore"):
+        return {
+            "scenario": scenario["name"],
+            "seed": seed,
+            "filter": scenario["tracker"]["filter"],
+            "samples": len(t),
+            **f,
+            "rrel_at_s": at_times(t, rrel),
+            "ttg_error_at_s": at_times(t, ttg_err),
+            "mean_nees": float(np.nanmean(np.where(live, c["nees"], np.nan))),
+            "mean_nis": float(np.nanmean(c["nis"])),
+            "final_rrel": float(rrel[live][-1]) if live.any() else None,
+        }

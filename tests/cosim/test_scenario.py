@@ -1,0 +1,84 @@
+import pytest
+
+from cosim.scenario import DEFAULTS, ScenarioError, builtin_names, parse_override, resolve
+
+
+def test_builtins_resolve_with_the_thesis_defaults():
+    assert builtin_names() == ["thesis-A", "thesis-B", "thesis-C", "thesis-D"]
+    for name in builtin_names():
+        sc = resolve(name)
+        assert sc["name"] == name
+        assert sc["duration_s"] == 25.0 and sc["truth"] == "kinematic"
+        assert sc["uav"]["maneuvers"] == [{"kind": "s-turn", "start_s": 5.0, "duration_s": 4.0,
+                                           "direction": "right", "rate_dps": 4.0}]
+        assert sc["target"]["maneuvers"] == []
+        t = sc["tracker"]
+        assert (t["filter"], t["p_init"], t["range_error_m"], t["speed_error_mps"],
+                t["random_initial_errors"]) == ("msc-ekf", "P2", 300.0, 10.0, False)
+    g = resolve("thesis-B")["geometry"]
+    assert (g["az0_deg"], g["el0_deg"], g["alpha_deg"], g["beta_deg"]) == (-30, 0, 5, 0)
+
+
+def test_overrides():
+    sc = resolve("thesis-A", ["tracker.filter=\"imm\"", "geometry.range_m=2000",
+                              "tracker.likelihood=innovation",
+                              "uav.maneuvers=[{kind=\"ct\", start_s=1, duration_s=2, "
+                              "direction=\"left\", rate_dps=3}]"])
+    assert sc["tracker"]["filter"] == "imm" and sc["tracker"]["likelihood"] == "innovation"
+    assert sc["geometry"]["range_m"] == 2000.0 and isinstance(sc["geometry"]["range_m"], float)
+    assert len(sc["uav"]["maneuvers"]) == 1 and sc["uav"]["maneuvers"][0]["kind"] == "ct"
+    assert DEFAULTS["tracker"]["filter"] == "msc-ekf"  # defaults untouched
+
+
+def test_user_file_over_defaults(tmp_path):
+    p = tmp_path / "mine.toml"
+    p.write_text('duration_s = 16\n[geometry]\naz0_deg = 10\n[[target.maneuvers]]\n'
+                 'kind = "rate-table"\ntimes_s = [8, 9, 10]\nrates_dps = [5, -5]\n')
+    sc = resolve(str(p))
+    assert sc["name"] == "mine" and sc["duration_s"] == 16.0
+    assert sc["geometry"]["az0_deg"] == 10.0 and sc["geometry"]["range_m"] == 3000.0
+    assert sc["target"]["maneuvers"][0]["rates_dps"] == [5.0, -5.0]
+
+
+@pytest.mark.parametrize("override, message", [
+    ("geometry.range_m=-1", r"^geometry.range_m: got -1.0; allowed: a number in \(0, 1e\+06\]$"),
+    ("sensor.fov_az_deg=200", r"^sensor.fov_az_deg: got 200.0; allowed: a number in \(0, 180\]"),
+    ("sensor.rate_hz=0", r"^sensor.rate_hz: got 0.0; allowed"),
+    ("uav.maneuvers=[{kind=\"s-turn\", start_s=1, duration_s=4, rate_dps=4}]",
+     r"^uav.maneuvers\[0\].direction: missing"),
+    ("uav.maneuvers=[{kind=\"s-turn\", start_s=1, duration_s=4, rate_dps=4, direction=\"up\"}]",
+     r"^uav.maneuvers\[0\].direction: got 'up'; allowed: 'left' \| 'right'$"),
+    ("tracker.filtr=\"imm\"", r"^tracker.filtr: unknown key; allowed here: filter, "),
+    ("tracker.filter=\"ukf\"", r"^tracker.filter: got 'ukf'; allowed: 'msc-ekf' \| 'imm'$"),
+    ("duration_s=\"long\"", r"^duration_s: got 'long'; allowed: a number"),
+    ("tracker.random_initial_errors=1", r"^tracker.random_initial_errors: got 1; allowed: true"),
+    ("truth=\"jsbsim\"", r"^truth: got 'jsbsim'; allowed: 'kinematic'$"),
+    ("geometry=3", r"^geometry: allowed: a table"),
+    ("nosuch.key=3", r"^nosuch: unknown table"),
+])
+def test_bad_values_name_the_key_and_what_is_allowed(override, message):
+    with pytest.raises(ScenarioError, match=message) as info:
+        resolve("thesis-A", [override])
+    assert "\n" not in str(info.value)
+
+
+def test_overlapping_maneuvers_and_bad_tables_are_refused():
+    with pytest.raises(ScenarioError, match=r"uav.maneuvers\[1\]: starts at 3 s, inside"):
+        resolve("thesis-A", ["uav.maneuvers=[{kind=\"ct\", start_s=1, duration_s=5, "
+                             "direction=\"left\", rate_dps=4}, {kind=\"cv\", start_s=3, "
+                             "duration_s=1}]"])
+    with pytest.raises(ScenarioError, match=r"rates_dps: got 1 rates for 3 times"):
+        resolve("thesis-A", ["target.maneuvers=[{kind=\"rate-table\", times_s=[1, 2, 3], "
+                             "rates_dps=[4]}]"])
+    with pytest.raises(ScenarioError, match=r"neither a built-in"):
+        resolve("thesis-Z")
+
+
+def test_parse_override_forms():
+    assert parse_override("a.b=3") == (["a", "b"], 3)
+    assert parse_override("a.b=imm") == (["a", "b"], "imm")  # the shell ate the quotes
+    assert parse_override("a=[1, 2]") == (["a"], [1, 2])
+    with pytest.raises(ScenarioError, match="KEY=VALUE"):
+        parse_override("novalue")
+    with pytest.raises(ScenarioError, match="not a TOML value"):
+        parse_override("a=[1, ")
