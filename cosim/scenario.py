@@ -103,15 +103,20 @@ class Num:
 class Choice:
     options: tuple
 
+    def allowed(self):
+        return " | ".join(repr(o) for o in self.options)
+
     def check(self, key, v):
         if v not in self.options:
-            raise ScenarioError(f"{key}: got {v!r}; allowed: "
-                                + " | ".join(repr(o) for o in self.options))
+            raise ScenarioError(f"{key}: got {v!r}; allowed: {self.allowed()}")
         return v
 
 
 @dataclass(frozen=True)
 class Bool:
+    def allowed(self):
+        return "true | false"
+
     def check(self, key, v):
         if not isinstance(v, bool):
             raise ScenarioError(f"{key}: got {v!r}; allowed: true | false")
@@ -120,6 +125,9 @@ class Bool:
 
 @dataclass(frozen=True)
 class Text:
+    def allowed(self):
+        return "a string"
+
     def check(self, key, v):
         if not isinstance(v, str):
             raise ScenarioError(f"{key}: got {v!r}; allowed: a string")
@@ -218,8 +226,9 @@ def _check_segments(key, segs):
         clean = {"kind": kind}
         for f, rule in fields.items():
             if f not in seg:
-                raise ScenarioError(f"{k}.{f}: missing; a {kind!r} maneuver needs "
-                                    + ", ".join(fields))
+                what = rule.allowed() if hasattr(rule, "allowed") else "a list of numbers"
+                raise ScenarioError(f"{k}.{f}: missing; allowed: {what} (a {kind!r} maneuver "
+                                    "needs " + ", ".join(fields) + ")")
             if rule == "times":
                 clean[f] = _check_list(f"{k}.{f}", seg[f], TIME, increasing=True, min_len=2)
             elif rule == "rates":
@@ -271,9 +280,10 @@ def validate(raw, schema=SCHEMA, prefix=""):
             out[k] = _check_segments(key, v)
         else:
             out[k] = rule.check(key, v)
-    for k in schema:
+    for k, rule in schema.items():
         if k not in out:
-            raise ScenarioError(f"{prefix}{k}: missing")
+            what = rule.allowed() if hasattr(rule, "allowed") else "a table"
+            raise ScenarioError(f"{prefix}{k}: missing; allowed: {what}")
     return out
 
 

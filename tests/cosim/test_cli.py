@@ -1,0 +1,118 @@
+"""The cosim command, run as a user runs it (real processes for the batch)."""
+
+import json
+import subprocess
+import sys
+
+import numpy as np
+import pyarrow.parquet as pq
+import pytest
+
+from cosim.cli import main
+
+
+def cosim(*args):
+    return subprocess.run([sys.executable, "-m", "cosim.cli", *args], capture_output=True,
+                          text=True, timeout=600)
+
+
+def test_help_says_what_and_gives_examples():
+    top = cosim("--help")
+    assert top.returncode == 0 and "examples:" in top.stdout and "cosim batch" in top.stdout
+    for sub in ("show", "run", "batch"):
+        out = cosim(sub, "--help")
+        assert out.returncode == 0 and "example:" in out.stdout and f"cosim {sub}" in out.stdout
+
+
+def test_show_prints_the_resolved_scenario(capsys):
+    assert main(["show", "thesis-B", "--set", "tracker.filter=imm"]) == 0
+    text = capsys.readouterr().out
+    assert 'name = "thesis-B"' in text and 'filter = "imm"' in text and "az0_deg = -30.0" in text
+
+
+def test_run_writes_its_table_and_summary(tmp_path, capsys):
+    out = tmp_path / "run"
+    assert main(["run", "thesis-A", "--seed", "3", "--out", str(out)]) == 0
+    table = pq.read_table(out / "run.parquet")
+    assert table.num_rows == 251  # 25 s at 10 Hz, both ends
+    for col in ("t_s", "true_z1", "az_cam_rad", "in_view", "est_z1", "sigma_z6", "mu1", "nees"):
+        assert col in table.column_names
+    summary = json.loads((out / "summary.json").read_text())
+    assert summary["seed"] == 3 and summary["leaves_view_s"] == pytest.approx(18.5, abs=0.15)
+    # cosim run --seed S is run 0 of a batch with seed S.
+    assert main(["batch", "thesis-A", "--runs", "1", "--seed", "3", "--out",
+                 str(tmp_path / "b"), "--workers", "1"]) == 0
+    runs = pq.read_table(tmp_path / "b" / "runs.parquet")
+    np.testing.assert_array_equal(runs.column("est_z1").to_numpy(),
+                                  table.column("est_z1").to_numpy())
+
+
+def test_batch_bytes_do_not_depend_on_the_number_of_workers(tmp_path):
+    for w in (1, 2):
+        res = cosim("batch", "thesis-A", "--runs", "23", "--seed", "7", "--out",
+                    str(tmp_path / f"w{w}"), "--workers", str(w), "--set", "tracker.filter=imm",
+                    "--set", "tracker.random_initial_errors=true")
+        assert res.returncode == 0, res.stderr
+    a = (tmp_path / "w1" / "runs.parquet").read_bytes()
+    b = (tmp_path / "w2" / "runs.parquet").read_bytes()
+    assert a == b
+    m1 = json.loads((tmp_path / "w1" / "metrics.json").read_text())
+    m2 = json.loads((tmp_path / "w2" / "metrics.json").read_text())
+    assert m1 == m2
+
+
+def test_metrics_contract(tmp_path):
+    assert main(["batch", "thesis-A", "--runs", "12", "--seed", "1", "--out", str(tmp_path),
+                 "--workers", "1", "--set", "tracker.filter=imm"]) == 0
+    m = json.loads((tmp_path / "metrics.json").read_text())
+    k = len(m["time_s"])
+    assert k == 251 and m["time_s"][10] == 1.0 and m["time_s"][-1] == 25.0
+    assert len(m["n_tracks"]) == k and m["n_tracks"][0] == 12
+    assert set(m["rmse"]) == {"rrel", "ttg", "z1", "z2", "z3", "z4", "z5", "z6"}
+    assert set(m["sigma"]) == {"z1", "z2", "z3", "z4", "z5", "z6"}
+    assert all(len(v) == k for v in list(m["rmse"].values()) + list(m["sigma"].values()))
+    assert len(m["anees"]) == k and len(m["anis"]) == k
+    assert len(m["nees_band_95"][5]) == 2 and m["nees_band_95"][5][0] < 6 < m["nees_band_95"][5][1]
+    assert m["runs"] == 12 and m["failed"] == [] and m["seed"] == 1 and "rrel" in m["units"]
+    # Past the end of every track (leaves the view at 18.5 s, ends 2 s later): null.
+    assert m["n_tracks"][-1] == 0 and m["rmse"]["rrel"][-1] is None
+    assert set(m["model_probabilities"]) == {"cv", "ct_pos", "ct_neg"}
+    for name in ("scenario.toml", "versions.json", "runs.parquet", "run_facts.parquet"):
+        assert (tmp_path / name).exists()
+
+
+def test_a_failing_run_is_reported_and_the_rest_survive(tmp_path):
+    """With a range-error sigma of 3 km some runs draw a negative initial range: those fail
+    with their reason, the others complete."""
+    assert main(["batch", "thesis-A", "--runs", "12", "--seed", "2", "--out", str(tmp_path),
+                 "--workers", "1", "--set", "tracker.random_initial_errors=true",
+                 "--set", "tracker.range_error_m=3000"]) == 0
+    m = json.loads((tmp_path / "metrics.json").read_text())
+    failed = {f["run"] for f in m["failed"]}
+    assert 0 < len(failed) < 12 and m["runs_ok"] == 12 - len(failed)
+    assert all("initial range guess" in f["reason"] for f in m["failed"])
+    runs = set(pq.read_table(tmp_path / "runs.parquet").column("run").to_pylist())
+    assert runs == set(range(12)) - failed
+
+
+@pytest.mark.parametrize("args, key", [
+    (["--set", "geometry.range_m=-5"], "geometry.range_m"),
+    (["--set", "sensor.fov_az_deg=181"], "sensor.fov_az_deg"),
+    (["--set", "sensor.rate_hz=0"], "sensor.rate_hz"),
+    (["--set", "uav.maneuvers=[{kind=\"s-turn\", start_s=5, duration_s=4, rate_dps=4}]"],
+     "uav.maneuvers[0].direction"),
+    (["--set", "tracker.nonsense=1"], "tracker.nonsense"),
+    (["--set", "tracker.omega_max_dps=\"fast\""], "tracker.omega_max_dps"),
+    (["--runs", "0"], "--runs"),
+])
+def test_bad_input_one_line_exit_2_nothing_written(tmp_path, capsys, args, key):
+    out = tmp_path / "never"
+    full = ["batch", "thesis-A", "--runs", "2", "--seed", "1", "--out", str(out)]
+    if args[0] == "--runs":
+        full[3] = args[1]
+    else:
+        full += args
+    assert main(full) == 2
+    err = capsys.readouterr().err.strip()
+    assert len(err.splitlines()) == 1 and key in err and "allowed" in err
+    assert not out.exists()
