@@ -25,7 +25,7 @@ from tracker import metrics
 
 from . import engine
 
-CHUNK_RUNS = 10
+CHUNK_RUNS = 50
 
 
 @dataclass

@@ -88,7 +88,7 @@ def cmd_batch(args):
         print(f"  run {f['run']} failed: {f['reason']}", file=sys.stderr)
     print(f"wrote {out}/metrics.json, runs.parquet, run_facts.parquet, scenario.toml, "
           "versions.json")
-    return 0
+    return 0 if doc["runs_ok"] else 1
 
 
 def _fmt(v):

@@ -2,9 +2,9 @@
 process noise.
 
 The horizontal velocity turns at the schedule's rate (positive: right, NED yaw), integrated
-exactly as arcs between the schedule's breakpoints inside each step; vertical speed is
-constant. Process noise is the exact discrete equivalent of continuous white acceleration of
-spectral density sigma^2 on each axis, drawn once per step. In this truth the UAV turns without
+exactly as arcs between the schedule's breakpoints; vertical speed is constant. Process noise
+is the exact discrete equivalent of continuous white acceleration of spectral density sigma^2
+on each axis, drawn once per step. In this truth the UAV turns without
 banking, so its body frame is its heading frame.
 """
 
@@ -19,35 +19,42 @@ from .maneuvers import TurnSchedule
 
 def fly(t, position0, velocity0, schedule: TurnSchedule | None = None, noise_sigma=0.0,
         rng=None):
-    """Positions and velocities (K, 3) NED at the times t (K,)."""
+    """Positions and velocities (K, 3) NED at the times t (K,).
+
+    The maneuvering flight is computed in closed form, vectorised over the trajectory: the
+    grid's intervals are cut at the schedule's breakpoints, the heading at each piece's start
+    is the running integral of the rate, and each piece is an exact arc. The process noise is
+    added on top as an independent white-acceleration (CV) random walk in the NED frame.
+    """
     t = np.asarray(t, float)
-    p = np.empty((len(t), 3))
-    v = np.empty((len(t), 3))
-    p[0], v[0] = position0, velocity0
-    chol = None
-    if noise_sigma > 0.0:
+    p0 = np.asarray(position0, float)
+    v0 = np.asarray(velocity0, float)
+    edges = t if schedule is None else np.union1d(t, schedule.breakpoints_between(t[0], t[-1]))
+    h = np.diff(edges)
+    w = np.zeros_like(h) if schedule is None else schedule.rate(0.5 * (edges[:-1] + edges[1:]))
+    psi = np.concatenate([[0.0], np.cumsum(w * h)])  # heading change at every edge
+    c, s = np.cos(psi), np.sin(psi)
+    v = np.empty((len(edges), 3))
+    v[:, 0] = c * v0[0] - s * v0[1]
+    v[:, 1] = s * v0[0] + c * v0[1]
+    v[:, 2] = v0[2]
+    F, _ = turn_blocks(w, h)  # (pieces, 3, 3)
+    dp = np.einsum("kij,kj->ki", F, v[:-1])
+    p = p0 + np.concatenate([np.zeros((1, 3)), np.cumsum(dp, axis=0)])
+    on_grid = np.searchsorted(edges, t)
+    p, v = p[on_grid], v[on_grid]
+    if noise_sigma > 0.0 and len(t) > 1:
         if rng is None:
             raise ValueError("process noise needs a random generator")
-        # One 2x2 block per axis: [position, velocity] of that axis.
-        q = process_noise(t[1] - t[0], noise_sigma)[[0, 3]][:, [0, 3]] if len(t) > 1 else None
-        chol = None if q is None else np.linalg.cholesky(q)
-        regular = len(t) < 3 or np.allclose(np.diff(t), t[1] - t[0], rtol=1e-9, atol=0)
-        if not regular:
+        dt = t[1] - t[0]
+        if not np.allclose(np.diff(t), dt, rtol=1e-9, atol=0):
             raise ValueError("process noise needs a regular time grid")
-    for k in range(1, len(t)):
-        pk, vk = p[k - 1].copy(), v[k - 1].copy()
-        edges = [t[k - 1]]
-        if schedule is not None:
-            edges.extend(schedule.breakpoints_between(t[k - 1], t[k]))
-        edges.append(t[k])
-        for a, b in zip(edges[:-1], edges[1:], strict=False):
-            w = 0.0 if schedule is None else float(schedule.rate(0.5 * (a + b)))
-            F, G = turn_blocks(w, b - a)
-            pk, vk = pk + F @ vk, G @ vk
-        if chol is not None:
-            w = chol @ rng.standard_normal((2, 3))  # rows: position, velocity; columns: axes
-            pk, vk = pk + w[0], vk + w[1]
-        p[k], v[k] = pk, vk
+        # Exact discrete white acceleration per axis: [position, velocity] block of Q.
+        chol = np.linalg.cholesky(process_noise(dt, noise_sigma)[[0, 3]][:, [0, 3]])
+        draws = np.einsum("ij,kjl->kil", chol, rng.standard_normal((len(t) - 1, 2, 3)))
+        vn = np.concatenate([np.zeros((1, 3)), np.cumsum(draws[:, 1], axis=0)])
+        pn = np.concatenate([np.zeros((1, 3)), np.cumsum(dt * vn[:-1] + draws[:, 0], axis=0)])
+        p, v = p + pn, v + vn
     return p, v
 
 

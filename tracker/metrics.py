@@ -14,6 +14,8 @@ estimate minus truth in the level frame, azimuth wrapped.
 
 from __future__ import annotations
 
+import warnings
+
 import numpy as np
 from scipy.stats import chi2
 
@@ -65,7 +67,8 @@ def time_mean(series, t=None, t_min=None, t_max=None):
         if t_max is not None:
             sel &= t <= t_max
         s = s[sel]
-    with np.errstate(invalid="ignore"):
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", RuntimeWarning)  # all-NaN: NaN is the answer
         return np.nanmean(s, axis=0)
 
 

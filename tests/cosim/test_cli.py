@@ -8,6 +8,7 @@ import numpy as np
 import pyarrow.parquet as pq
 import pytest
 
+from cosim.batch import CHUNK_RUNS
 from cosim.cli import main
 
 
@@ -48,8 +49,9 @@ def test_run_writes_its_table_and_summary(tmp_path, capsys):
 
 
 def test_batch_bytes_do_not_depend_on_the_number_of_workers(tmp_path):
+    runs = str(2 * CHUNK_RUNS + 3)  # three chunks: two worker processes share them
     for w in (1, 2):
-        res = cosim("batch", "thesis-A", "--runs", "23", "--seed", "7", "--out",
+        res = cosim("batch", "thesis-A", "--runs", runs, "--seed", "7", "--out",
                     str(tmp_path / f"w{w}"), "--workers", str(w), "--set", "tracker.filter=imm",
                     "--set", "tracker.random_initial_errors=true")
         assert res.returncode == 0, res.stderr
