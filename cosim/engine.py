@@ -123,10 +123,13 @@ def track(scenario, encounters) -> TrackResult:
     for i, enc in enumerate(encounters):
         y[i], R[i] = enc.record().level_bearings(cfg.sigma_az_rad, cfg.sigma_el_rad)
         ranges[i], closing[i] = initial_guess(scenario, enc)
-        # P1 at the nominal (true) geometry as the thesis does, or at this run's guess.
+        # P1 at the nominal (true) geometry as the thesis does, or at this run's guess; its
+        # range-rate term with the closing speed (right) or the target speed (the thesis's).
         at_truth = scenario["tracker"]["p1_geometry"] == "truth"
-        P0[i] = cfg.initial_covariance(g["range_m"] if at_truth else ranges[i],
-                                       truth_speed if at_truth else closing[i],
+        vc = truth_speed if at_truth else closing[i]
+        if scenario["tracker"]["p1_speed_term"] == "target":
+            vc = g["target_speed_mps"]
+        P0[i] = cfg.initial_covariance(g["range_m"] if at_truth else ranges[i], vc,
                                        g["target_speed_mps"])
     pos = np.stack([e.uav_position for e in encounters])
     vel = np.stack([e.uav_velocity for e in encounters])

@@ -67,6 +67,7 @@ DEFAULTS = {
         "sigma_q_mps2": 1e-4,
         "joseph": False,
         "p1_geometry": "truth",
+        "p1_speed_term": "closing",
         "p1_sigma_range_m": 300.0,
         "p1_sigma_speed_mps": 10.0,
         "p1_sigma_direction_deg": 2.2918,  # 0.04 rad
@@ -188,6 +189,7 @@ SCHEMA = {
         "sigma_q_mps2": Num(0.0, 100.0, lo_open=True),
         "joseph": Bool(),
         "p1_geometry": Choice(("truth", "guess")),
+        "p1_speed_term": Choice(("closing", "target")),
         "p1_sigma_range_m": Num(0.0, 1e6, lo_open=True),
         "p1_sigma_speed_mps": Num(0.0, 1000.0, lo_open=True),
         "p1_sigma_direction_deg": Num(0.0, 180.0, lo_open=True),
