@@ -60,7 +60,7 @@ def run_chunk(scenario, seed, runs) -> ChunkResult:
     for r in runs:
         try:
             enc = engine.simulate(scenario, run_seed(seed, r))
-            engine.initial_guess(scenario, enc)
+            engine.initial_guess(enc)
             encs.append(enc)
             ok.append(r)
         except Exception as exc:  # noqa: BLE001 - a run's failure is data, not a crash
@@ -99,7 +99,8 @@ def run_chunk(scenario, seed, runs) -> ChunkResult:
         f = engine.geometry_facts(enc)
         f.update(track_end=end_reason[i] or None,
                  track_end_s=None if np.isnan(end_time[i]) else float(end_time[i]),
-                 range_error_m=enc.range_error_m, speed_error_mps=enc.speed_error_mps)
+                 range_error_m=enc.range_error_m, speed_error_mps=enc.speed_error_mps,
+                 **{f"drawn:{k}": v for k, v in enc.drawn.items()})
         facts.append(f)
     return ChunkResult(keep_runs, t, cat["z"], cat["P"], cat["live"], cat["updated"],
                        cat["nis"], cat["model_probabilities"], z_true, columns, facts, failed)

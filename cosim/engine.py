@@ -19,9 +19,10 @@ from tracker.track import TrackerConfig, TrackResult, track_batch
 
 from .kinematics import fly, target_start, unbanked_attitude
 from .maneuvers import schedule
+from .sampling import draw
 from .sensor import camera_bearings
 
-STREAMS = ("uav", "target", "sensor", "initial_errors")
+STREAMS = ("uav", "target", "sensor", "initial_errors", "sampling")
 CAMERA_MOUNTING = np.zeros(3)  # along the body x-axis
 
 
@@ -52,7 +53,8 @@ class Encounter:
     z_true: np.ndarray  # (K, 6) true MSC state, level frame
     range_error_m: float  # initial errors of this run's guess
     speed_error_mps: float
-
+    scenario: dict  # this run's scenario (with its sampled values)
+    drawn: dict  # the sampled values, by key
     def record(self) -> BearingRecord:
         return BearingRecord(self.t, self.az, self.el, self.valid, self.uav_position,
                              self.uav_velocity, self.uav_attitude, CAMERA_MOUNTING)
@@ -60,8 +62,9 @@ class Encounter:
 
 def simulate(scenario, seed_sequence) -> Encounter:
     """Kinematic truth and camera bearings of one run."""
-    rngs = dict(zip(STREAMS, (np.random.default_rng(s) for s in seed_sequence.spawn(4)),
-                    strict=True))
+    rngs = dict(zip(STREAMS, (np.random.default_rng(s) for s in
+                              seed_sequence.spawn(len(STREAMS))), strict=True))
+    scenario, drawn = draw(scenario, scenario["sample"], rngs["sampling"])
     g, sen, trk = scenario["geometry"], scenario["sensor"], scenario["tracker"]
     t = sample_times(scenario)
     heading = np.deg2rad(g["uav_heading_deg"])
@@ -84,7 +87,7 @@ def simulate(scenario, seed_sequence) -> Encounter:
     else:
         dr, dv = trk["range_error_m"], trk["speed_error_mps"]
     z_true = cartesian_to_msc(np.concatenate([pt - pu, vt - vu], axis=1))
-    return Encounter(t, pu, vu, att, pt, vt, az, el, valid, z_true, dr, dv)
+    return Encounter(t, pu, vu, att, pt, vt, az, el, valid, z_true, dr, dv, scenario, drawn)
 
 
 def tracker_config(scenario) -> TrackerConfig:
@@ -100,9 +103,9 @@ def tracker_config(scenario) -> TrackerConfig:
     )
 
 
-def initial_guess(scenario, enc: Encounter):
+def initial_guess(enc: Encounter):
     """Guessed range and closing speed: the true ones plus this run's errors (thesis 5.1.1)."""
-    g = scenario["geometry"]
+    g = enc.scenario["geometry"]
     r = g["range_m"] + enc.range_error_m
     if r <= 0:
         raise ValueError(f"initial range guess {r:g} m is not positive "
@@ -111,18 +114,19 @@ def initial_guess(scenario, enc: Encounter):
 
 
 def track(scenario, encounters) -> TrackResult:
-    """Track a list of encounters on the scenario's grid together."""
+    """Track a list of encounters on the scenario's grid together (one tracker set-up; the
+    geometry, and so the initial guess and P1, are each run's own)."""
     cfg = tracker_config(scenario)
-    g = scenario["geometry"]
     n = len(encounters)
     t = encounters[0].t
     y = np.empty((n, len(t), 2))
     R = np.empty((n, len(t), 2, 2))
     ranges, closing, P0 = np.empty(n), np.empty(n), np.empty((n, 6, 6))
-    truth_speed = g["uav_speed_mps"] + g["target_speed_mps"]
     for i, enc in enumerate(encounters):
+        g = enc.scenario["geometry"]
+        truth_speed = g["uav_speed_mps"] + g["target_speed_mps"]
         y[i], R[i] = enc.record().level_bearings(cfg.sigma_az_rad, cfg.sigma_el_rad)
-        ranges[i], closing[i] = initial_guess(scenario, enc)
+        ranges[i], closing[i] = initial_guess(enc)
         # P1 at the nominal (true) geometry as the thesis does, or at this run's guess; its
         # range-rate term with the closing speed (right) or the target speed (the thesis's).
         at_truth = scenario["tracker"]["p1_geometry"] == "truth"

@@ -72,6 +72,7 @@ DEFAULTS = {
         "p1_sigma_speed_mps": 10.0,
         "p1_sigma_direction_deg": 2.2918,  # 0.04 rad
     },
+    "sample": {},  # per-run distributions of keys: see cosim/sampling.py
 }
 
 
@@ -141,7 +142,7 @@ def _fmt(x):
 
 TIME = Num(0.0)
 DURATION = Num(0.0, lo_open=True)
-RATE = Num(0.0, 180.0, lo_open=True)  # deg/s, magnitude
+RATE = Num(-180.0, 180.0)  # deg/s; negative turns the other way ("sign as drawn")
 SIDE = Choice(("left", "right"))
 
 SEGMENTS = {
@@ -194,6 +195,7 @@ SCHEMA = {
         "p1_sigma_speed_mps": Num(0.0, 1000.0, lo_open=True),
         "p1_sigma_direction_deg": Num(0.0, 180.0, lo_open=True),
     },
+    "sample": "samples",
 }
 
 
@@ -280,6 +282,8 @@ def validate(raw, schema=SCHEMA, prefix=""):
             out[k] = validate(v, rule, key + ".")
         elif rule == "segments":
             out[k] = _check_segments(key, v)
+        elif rule == "samples":
+            out[k] = copy.deepcopy(v)  # checked against the whole scenario in resolve()
         else:
             out[k] = rule.check(key, v)
     for k, rule in schema.items():
@@ -352,7 +356,11 @@ def resolve(name_or_file, overrides=()):
     for text in overrides:
         path, value = parse_override(text)
         apply_override(scenario, path, value)
-    return validate(scenario)
+    from .sampling import check_samples
+
+    out = validate(scenario)
+    check_samples(out, out["sample"])
+    return out
 
 
 def to_toml(scenario) -> str:
