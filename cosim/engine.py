@@ -99,7 +99,7 @@ def tracker_config(scenario) -> TrackerConfig:
         sigma_speed_mps=trk["p1_sigma_speed_mps"],
         sigma_direction_rad=float(np.deg2rad(trk["p1_sigma_direction_deg"])),
         omega_max_rad_s=float(np.deg2rad(trk["omega_max_dps"])), likelihood=trk["likelihood"],
-        joseph=trk["joseph"],
+        joseph=trk["joseph"], range_rule=trk["range_rule"],
     )
 
 

@@ -6,9 +6,11 @@ picks out (az, el). Every function is vectorised over leading axes, so one call 
 (and, in the IMM, many models) at once: z (..., 6), P (..., 6, 6).
 
 Range-positivity rule: a measurement update may push 1/r (z1) through zero when P is large
-(the thesis's P2 allows it). After every update z1 is clipped to [1/r_max, 1/r_min]
-(defaults 100 km and 1 m); P is left as it is, so the filter keeps its uncertainty and the
-next measurements pull z1 back. The clip is counted in ``UpdateResult.range_clipped``.
+(the thesis's P2 does, at the start of the platform maneuver). After every update z1 is
+clipped to [1/r_max, 1/r_min] (defaults 100 km and 1 m), or with ``range_rule="reflect"``
+first mirrored (z1 -> |z1|) and then clipped; P is left as it is, so the filter keeps its
+uncertainty and the next bearings pull z1 back. Either is counted in
+``UpdateResult.range_clipped``.
 """
 
 from __future__ import annotations
@@ -85,7 +87,11 @@ def normalised_innovation_squared(z, P, y, R):
     return eps, np.einsum("...i,...ij,...j->...", eps, S_inv, eps)
 
 
-def update(z, P, y, R, mask=None, joseph=False, r_min=R_MIN_M, r_max=R_MAX_M):
+RANGE_RULES = ("clip", "reflect")
+
+
+def update(z, P, y, R, mask=None, joseph=False, r_min=R_MIN_M, r_max=R_MAX_M,
+           range_rule="clip"):
     """Measurement update with y = (az, el) (..., 2) and noise R (..., 2, 2) in the level frame.
 
     ``mask`` (...,) bool selects where a measurement exists; elsewhere z and P pass unchanged
@@ -106,6 +112,8 @@ def update(z, P, y, R, mask=None, joseph=False, r_min=R_MIN_M, r_max=R_MAX_M):
     else:
         z1 = z_new[..., 0]
         clipped = (z1 < 1.0 / r_max) | (z1 > 1.0 / r_min)
+        if range_rule == "reflect":
+            z1 = np.abs(z1)
         z_new[..., 0] = np.clip(z1, 1.0 / r_max, 1.0 / r_min)
     z_new[..., 1] = wrap_angle(z_new[..., 1])
     nis = np.einsum("...i,...ij,...j->...", eps, S_inv, eps)

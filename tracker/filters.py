@@ -40,6 +40,12 @@ class StepInput:
     own_velocity_change: np.ndarray
 
 
+def _check_range_rule(rule):
+    if rule not in ekf.RANGE_RULES:
+        raise ValueError(f"range_rule must be one of {ekf.RANGE_RULES}, not {rule!r}")
+    return rule
+
+
 def _step_model(cached, omega, dt, sigma_q):
     # Grid steps differ in their last bits (t[k] - t[k-1]); treat those as the same step.
     if cached is not None and abs(cached.dt - dt) <= 1e-9 * dt:
@@ -52,10 +58,11 @@ class MscEkf:
 
     n_models = 1
 
-    def __init__(self, sigma_q=1e-4, omega=0.0, joseph=False):
+    def __init__(self, sigma_q=1e-4, omega=0.0, joseph=False, range_rule="clip"):
         self.sigma_q = float(sigma_q)
         self.omega = float(omega)
         self.joseph = bool(joseph)
+        self.range_rule = _check_range_rule(range_rule)
         self.z = self.P = None
 
     def initialise(self, z0, P0, where=None):
@@ -74,7 +81,8 @@ class MscEkf:
         self._commit(z, P, active)
 
     def update(self, y, R, mask):
-        res = ekf.update(self.z, self.P, y, R, mask, joseph=self.joseph)
+        res = ekf.update(self.z, self.P, y, R, mask, joseph=self.joseph,
+                         range_rule=self.range_rule)
         self.z, self.P = res.z, res.P
         return res
 
@@ -133,6 +141,7 @@ class Imm:
         initial_probabilities=THESIS_INITIAL_PROBABILITIES,
         likelihood="gaussian",
         joseph=False,
+        range_rule="clip",
     ):
         if likelihood not in ("gaussian", "innovation"):
             raise ValueError(f"likelihood must be 'gaussian' or 'innovation', not {likelihood!r}")
@@ -146,6 +155,7 @@ class Imm:
             raise ValueError("initial_probabilities must be 3 numbers summing to 1")
         self.likelihood = likelihood
         self.joseph = bool(joseph)
+        self.range_rule = _check_range_rule(range_rule)
         self.zm = self.Pm = self.mu = None
         self.z = self.P = None
 
@@ -185,7 +195,8 @@ class Imm:
     def update(self, y, R, mask):
         mask = np.asarray(mask, bool)
         res = ekf.update(
-            self.zm, self.Pm, y[:, None, :], R[:, None, :, :], mask[:, None], joseph=self.joseph
+            self.zm, self.Pm, y[:, None, :], R[:, None, :, :], mask[:, None], joseph=self.joseph,
+            range_rule=self.range_rule,
         )
         if self.likelihood == "gaussian":
             loglik = -0.5 * (res.nis + res.log_det_2pi_S)

@@ -40,6 +40,7 @@ class TrackerConfig:
     omega_max_rad_s: float = float(np.deg2rad(20.0))
     likelihood: str = "gaussian"  # "gaussian" | "innovation"
     joseph: bool = False
+    range_rule: str = "clip"  # "clip" | "reflect": how 1/r is kept positive (see ekf)
     coast_limit_s: float = 2.0
     max_abs_el_rad: float = float(np.deg2rad(80.0))
 
@@ -52,8 +53,8 @@ class TrackerConfig:
     def make_filter(self):
         if self.filter == "imm":
             return Imm(self.sigma_q, self.omega_max_rad_s, likelihood=self.likelihood,
-                       joseph=self.joseph)
-        return MscEkf(self.sigma_q, joseph=self.joseph)
+                       joseph=self.joseph, range_rule=self.range_rule)
+        return MscEkf(self.sigma_q, joseph=self.joseph, range_rule=self.range_rule)
 
     def initial_covariance(self, range_m, closing_speed_mps, target_speed_mps):
         """P1 at the given nominal geometry, or the thesis's P2."""

@@ -74,6 +74,10 @@ def test_range_rule_keeps_range_positive():
     res = ekf.update(z, P, np.array([-0.3, 0.0]), np.eye(2) * 1e-8)
     assert res.range_clipped
     assert res.z[0] == 1.0 / ekf.R_MAX_M
+    raw = ekf.update(z, P, np.array([-0.3, 0.0]), np.eye(2) * 1e-8, r_min=None).z[0]
+    assert raw < 0
+    mirrored = ekf.update(z, P, np.array([-0.3, 0.0]), np.eye(2) * 1e-8, range_rule="reflect")
+    assert mirrored.range_clipped and mirrored.z[0] == min(-raw, 1.0 / ekf.R_MIN_M)
 
 
 def test_mask_leaves_states_without_a_measurement_unchanged(rng):

@@ -1,0 +1,54 @@
+"""The reproduction script's quick mode, end to end: every study runs, every figure and the
+report are written, every finding gets a verdict."""
+
+import json
+import subprocess
+import sys
+from pathlib import Path
+
+ROOT = Path(__file__).resolve().parents[2]
+
+
+def test_quick_reproduction_writes_report_figures_and_verdicts(tmp_path):
+    res = subprocess.run([sys.executable, str(ROOT / "scripts" / "reproduce_thesis.py"),
+                          "--out", str(tmp_path), "--quick", "--workers", "2"],
+                         capture_output=True, text=True, timeout=900)
+    assert res.returncode == 0, res.stderr[-2000:]
+    report = (tmp_path / "report.md").read_text()
+    assert "Quick mode" in report and "## Findings" in report
+    rows = json.loads((tmp_path / "findings.json").read_text())
+    ids = {r["id"] for r in rows}
+    for needed in ("F6.1b", "F6.1d", "F6.1a/c", "F6.2.1a", "F6.4d", "F6.5", "F7.1.1",
+                   "F7.1.2a", "F7.4.2a", "B1"):
+        assert needed in ids
+    assert all(r["verdict"] in ("agrees", "partly", "differs") for r in rows), [
+        r for r in rows if r["verdict"] not in ("agrees", "partly", "differs")]
+    assert all(r["why"] for r in rows if r["verdict"] == "differs")
+    pngs = sorted(p.name for p in tmp_path.glob("*.png"))
+    assert "bound.png" in pngs and "p1-vs-p2.png" in pngs and len(pngs) >= 30
+    for name in pngs:
+        assert f"({name})" in report or f"`{name}`" in report
+
+
+def test_body_frame_formulation_with_the_transpose_equals_ours():
+    """The thesis's body-frame MSC-EKF (appendix B, frame change transposed) gives our
+    level-frame tracker's numbers; as printed it diverges."""
+    import numpy as np
+
+    from cosim import batch, engine
+    from cosim.scenario import resolve
+    from cosim.thesis.variants import body_frame_rrel
+    from tracker import metrics
+    from tracker.initialisation import p1_covariance
+
+    P0 = p1_covariance(3000.0, 100.0, 100.0)
+    ours_sc = resolve("thesis-A", ["tracker.p_init=P1", "tracker.p1_speed_term=target"])
+    encs = [engine.simulate(ours_sc, batch.run_seed(1, r)) for r in range(5)]
+    res = engine.track(ours_sc, encs)
+    zt = np.stack([e.z_true for e in encs])
+    ours = metrics.rmse(metrics.relative_range_error(res.z, zt), res.live)
+    body = body_frame_rrel("thesis-A", (), 5, 1, P0, printed_rotation=False)
+    k = np.searchsorted(encs[0].t, [5.0, 8.0, 12.0])
+    np.testing.assert_allclose(body[k], ours[k], rtol=0.05)
+    printed = body_frame_rrel("thesis-A", (), 5, 1, P0, printed_rotation=True)
+    assert printed[k[2]] > 0.5
