@@ -31,6 +31,9 @@
   <property value="0"> ap/turn-rate-cmd-rad_sec </property>
   <property value="0"> ap/altitude-hold-ft </property>
   <property value="0"> ap/airspeed-hold-fps </property>
+  <!-- Climb rate of a commanded climb or descent (with a ramped altitude hold), fed forward so
+       the altitude loop tracks the ramp without a steady lag -->
+  <property value="0"> ap/climb-rate-ff-fps </property>
 
   <!-- Trimmed state, captured from Python just before engaging -->
   <property value="0"> ap/trim/aileron-norm </property>
@@ -288,10 +291,13 @@
 
     <fcs_function name="ap/climb-rate-cmd-fps">
       <function>
-        <product>
-          <p> ap/gain/altitude-k </p>
-          <p> ap/altitude-error-ft </p>
-        </product>
+        <sum>
+          <product>
+            <p> ap/gain/altitude-k </p>
+            <p> ap/altitude-error-ft </p>
+          </product>
+          <p> ap/climb-rate-ff-fps </p>
+        </sum>
       </function>
       <clipto>
         <min> -ap/param/climb-rate-limit-fps </min>

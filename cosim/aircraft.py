@@ -324,6 +324,7 @@ _SETUP_PROPERTIES = (
     "ap/engage",
     "ap/altitude-hold-ft",
     "ap/airspeed-hold-fps",
+    "ap/climb-rate-ff-fps",
     "ap/trim/aileron-norm",
     "ap/trim/elevator-norm",
     "ap/trim/rudder-norm",
@@ -442,6 +443,7 @@ class Aircraft:
         heading_rad: float = 0.0,
         start_ned_m: Sequence[float] = (0.0, 0.0, 0.0),
         gains: AutopilotGains | None = None,
+        flight_path_rad: float = 0.0,
     ):
         if model not in AIRCRAFT_TYPES:
             raise ValueError(f"unknown aircraft {model!r}; known: {sorted(AIRCRAFT_TYPES)}")
@@ -456,6 +458,7 @@ class Aircraft:
             for f in fields(self.gains):
                 self._fdm[GAIN_PROPERTIES[f.name]] = float(getattr(self.gains, f.name))
             self._ecef0_ft, self._c_ned0_ecef = self._origin_frame()
+            self.flight_path_rad = float(flight_path_rad)
             self.start = self._place(np.asarray(start_ned_m, float), airspeed_mps, heading_rad)
             self._trim(log, airspeed_mps)
         self._engage()
@@ -537,7 +540,8 @@ class Aircraft:
         fdm = self._fdm
         fdm["ic/psi-true-rad"] = math.atan2(direction[1], direction[0]) % (2.0 * math.pi)
         fdm["ic/vt-fps"] = airspeed_mps / FT
-        for name in ("ic/gamma-rad", "ic/phi-rad", "ic/beta-rad"):
+        fdm["ic/gamma-rad"] = self.flight_path_rad  # trimmed in a steady climb or descent
+        for name in ("ic/phi-rad", "ic/beta-rad"):
             fdm[name] = 0.0
         for name in ("ic/p-rad_sec", "ic/q-rad_sec", "ic/r-rad_sec"):
             fdm[name] = 0.0
@@ -553,7 +557,9 @@ class Aircraft:
         fdm["propulsion/set-running"] = -1
         condition = (
             f"{self.model} at {airspeed_mps:g} m/s true airspeed and {self.start.alt_m:g} m "
-            "altitude, straight and level"
+            "altitude, straight and "
+            + (f"at {math.degrees(self.flight_path_rad):g} deg flight path"
+               if self.flight_path_rad else "level")
         )
         first = len(log.records)
         try:
@@ -573,6 +579,7 @@ class Aircraft:
         fdm["ap/trim/pitch-rad"] = fdm["attitude/theta-rad"]
         fdm["ap/altitude-hold-ft"] = fdm["position/h-sl-ft"]
         fdm["ap/airspeed-hold-fps"] = fdm["velocities/vtrue-fps"]
+        fdm["ap/climb-rate-ff-fps"] = fdm["velocities/h-dot-fps"]
         self.set_turn_rate(0.0)
         fdm["ap/engage"] = 1.0
         self.trim = {
@@ -590,6 +597,12 @@ class Aircraft:
 
     def set_altitude_hold(self, altitude_m: float) -> None:
         self._fdm["ap/altitude-hold-ft"] = altitude_m / FT
+
+    def set_climb(self, altitude_m: float, climb_rate_mps: float) -> None:
+        """Hold a climbing (or descending) altitude: ``altitude_m`` is where the aircraft
+        should be now, ``climb_rate_mps`` how fast that moves (fed forward)."""
+        self._fdm["ap/altitude-hold-ft"] = altitude_m / FT
+        self._fdm["ap/climb-rate-ff-fps"] = climb_rate_mps / FT
 
     def set_airspeed_hold(self, airspeed_mps: float) -> None:
         """True airspeed to hold, m/s."""

@@ -17,13 +17,13 @@ from tracker.msc import cartesian_to_msc
 from tracker.records import BearingRecord
 from tracker.track import TrackerConfig, TrackResult, track_batch
 
+from . import jsbsim_truth
 from .kinematics import fly, target_start, unbanked_attitude
 from .maneuvers import schedule
 from .sampling import draw
 from .sensor import camera_bearings
 
-STREAMS = ("uav", "target", "sensor", "initial_errors", "sampling")
-CAMERA_MOUNTING = np.zeros(3)  # along the body x-axis
+STREAMS = ("uav", "target", "sensor", "initial_errors", "sampling", "navigation")
 
 
 def run_seeds(seed, runs):
@@ -55,18 +55,62 @@ class Encounter:
     speed_error_mps: float
     scenario: dict  # this run's scenario (with its sampled values)
     drawn: dict  # the sampled values, by key
+    mounting: np.ndarray  # (3,) camera-to-body roll, pitch, yaw
+    nav_attitude: np.ndarray  # (K, 3) the attitude the tracker is given (with nav errors)
+    target_attitude: np.ndarray | None = None  # (K, 3), JSBSim truth only
+    columns: dict | None = None  # extra per-sample columns (JSBSim: both aircraft's states)
+    full_rate: dict | None = None  # JSBSim: both aircraft at 120 Hz
     def record(self) -> BearingRecord:
+        """What the tracker is given: bearings and the own-ship's navigation."""
         return BearingRecord(self.t, self.az, self.el, self.valid, self.uav_position,
-                             self.uav_velocity, self.uav_attitude, CAMERA_MOUNTING)
+                             self.uav_velocity, self.nav_attitude, self.mounting)
 
 
 def simulate(scenario, seed_sequence) -> Encounter:
-    """Kinematic truth and camera bearings of one run."""
+    """Truth (kinematic or JSBSim), camera bearings and navigation of one run."""
     rngs = dict(zip(STREAMS, (np.random.default_rng(s) for s in
                               seed_sequence.spawn(len(STREAMS))), strict=True))
     scenario, drawn = draw(scenario, scenario["sample"], rngs["sampling"])
-    g, sen, trk = scenario["geometry"], scenario["sensor"], scenario["tracker"]
+    sen, trk = scenario["sensor"], scenario["tracker"]
     t = sample_times(scenario)
+    extra = {}
+    if scenario["truth"] == "jsbsim":
+        flight = jsbsim_truth.fly(scenario)
+        pu, vu, att = flight.uav_position, flight.uav_velocity, flight.uav_attitude
+        pt, vt = flight.target_position, flight.target_velocity
+        extra = dict(target_attitude=flight.target_attitude, columns=flight.columns,
+                     full_rate=flight.full_rate)
+    else:
+        pu, vu, pt, vt = kinematic_truth(scenario, t, rngs)
+        att = unbanked_attitude(vu)
+    mounting = np.deg2rad([sen["mount_roll_deg"], sen["mount_pitch_deg"], sen["mount_yaw_deg"]])
+    az, el, valid = camera_bearings(
+        pt - pu, att, mounting, sen["sigma_az_mrad"] * 1e-3, sen["sigma_el_mrad"] * 1e-3,
+        np.deg2rad(sen["fov_az_deg"]), np.deg2rad(sen["fov_el_deg"]), rngs["sensor"])
+    if trk["random_initial_errors"]:
+        dr = float(rngs["initial_errors"].normal(0.0, trk["range_error_m"]))
+        dv = float(rngs["initial_errors"].normal(0.0, trk["speed_error_mps"]))
+    else:
+        dr, dv = trk["range_error_m"], trk["speed_error_mps"]
+    nav_attitude = navigation_attitude(scenario["uav"], att, rngs["navigation"])
+    z_true = cartesian_to_msc(np.concatenate([pt - pu, vt - vu], axis=1))
+    return Encounter(t, pu, vu, att, pt, vt, az, el, valid, z_true, dr, dv, scenario, drawn,
+                     mounting, nav_attitude, **extra)
+
+
+def navigation_attitude(uav, attitude, rng):
+    """The attitude the tracker receives: the true one plus a constant bias and white noise
+    (mrad, per axis); a real attitude error goes straight into the level-frame bearings."""
+    bias = 1e-3 * np.array([uav["nav_roll_bias_mrad"], uav["nav_pitch_bias_mrad"],
+                            uav["nav_yaw_bias_mrad"]])
+    sigma = 1e-3 * uav["nav_attitude_noise_mrad"]
+    noise = rng.normal(0.0, sigma, attitude.shape) if sigma > 0 else 0.0
+    return attitude + bias + noise
+
+
+def kinematic_truth(scenario, t, rngs):
+    """Both aircraft the thesis's way: CV/CT kinematics with white-acceleration noise."""
+    g = scenario["geometry"]
     heading = np.deg2rad(g["uav_heading_deg"])
     p_uav0 = np.array([0.0, 0.0, -g["altitude_m"]])
     v_uav0 = g["uav_speed_mps"] * np.array([np.cos(heading), np.sin(heading), 0.0])
@@ -77,17 +121,7 @@ def simulate(scenario, seed_sequence) -> Encounter:
                  scenario["uav"]["process_noise_mps2"], rngs["uav"])
     pt, vt = fly(t, p_uav0 + rel_p0, v_tgt0, schedule(scenario["target"]["maneuvers"]),
                  scenario["target"]["process_noise_mps2"], rngs["target"])
-    att = unbanked_attitude(vu)
-    az, el, valid = camera_bearings(
-        pt - pu, att, CAMERA_MOUNTING, sen["sigma_az_mrad"] * 1e-3, sen["sigma_el_mrad"] * 1e-3,
-        np.deg2rad(sen["fov_az_deg"]), np.deg2rad(sen["fov_el_deg"]), rngs["sensor"])
-    if trk["random_initial_errors"]:
-        dr = float(rngs["initial_errors"].normal(0.0, trk["range_error_m"]))
-        dv = float(rngs["initial_errors"].normal(0.0, trk["speed_error_mps"]))
-    else:
-        dr, dv = trk["range_error_m"], trk["speed_error_mps"]
-    z_true = cartesian_to_msc(np.concatenate([pt - pu, vt - vu], axis=1))
-    return Encounter(t, pu, vu, att, pt, vt, az, el, valid, z_true, dr, dv, scenario, drawn)
+    return pu, vu, pt, vt
 
 
 def tracker_config(scenario) -> TrackerConfig:
@@ -168,7 +202,8 @@ def run_table_columns(enc: Encounter, res: TrackResult, i: int, nees_row):
     for j, axis in enumerate("ned"):
         cols[f"uav_{axis}_m"] = enc.uav_position[:, j]
         cols[f"target_{axis}_m"] = enc.target_position[:, j]
-    cols["uav_yaw_rad"] = enc.uav_attitude[:, 2]
+    if not enc.columns:  # JSBSim truth brings its own attitude columns
+        cols["uav_yaw_rad"] = enc.uav_attitude[:, 2]
     cols["az_cam_rad"], cols["el_cam_rad"], cols["in_view"] = enc.az, enc.el, enc.valid
     cols["live"], cols["updated"] = res.live[i], res.updated[i]
     for j in range(6):
@@ -181,4 +216,6 @@ def run_table_columns(enc: Encounter, res: TrackResult, i: int, nees_row):
     cols["nees"], cols["nis"] = nees_row, res.nis[i]
     for j in range(res.model_probabilities.shape[2]):
         cols[f"mu{j + 1}"] = res.model_probabilities[i, :, j]
+    if enc.columns:
+        cols.update(enc.columns)
     return cols

@@ -18,6 +18,9 @@ from dataclasses import dataclass
 from pathlib import Path
 
 BUILTIN_DIR = Path(__file__).parent / "scenarios"
+# JSBSim models our autopilot has gains for (cosim.aircraft.AIRCRAFT_TYPES; kept literal here
+# so that reading a scenario does not import JSBSim)
+AIRCRAFT_MODELS = ("c172x", "t6texan2")
 
 
 class ScenarioError(ValueError):
@@ -40,21 +43,32 @@ DEFAULTS = {
         "target_speed_mps": 100.0,
         "uav_heading_deg": 0.0,
         "altitude_m": 1500.0,
+        # Geodetic origin of the NED frame (JSBSim truth): Linkoping, the thesis's home
+        "origin_lat_deg": 58.41,
+        "origin_lon_deg": 15.62,
     },
     "uav": {
         "maneuvers": [
             {"kind": "s-turn", "start_s": 5.0, "duration_s": 4.0, "direction": "right",
              "rate_dps": 4.0}
         ],
-        "process_noise_mps2": 1e-4,
+        "process_noise_mps2": 1e-4,  # kinematic truth
+        "aircraft": "c172x",  # JSBSim truth
+        "nav_roll_bias_mrad": 0.0,  # navigation errors the tracker's attitude carries
+        "nav_pitch_bias_mrad": 0.0,
+        "nav_yaw_bias_mrad": 0.0,
+        "nav_attitude_noise_mrad": 0.0,
     },
-    "target": {"maneuvers": [], "process_noise_mps2": 1e-4},
+    "target": {"maneuvers": [], "process_noise_mps2": 1e-4, "aircraft": "t6texan2"},
     "sensor": {
         "rate_hz": 10.0,
         "sigma_az_mrad": 0.1,
         "sigma_el_mrad": 0.1,
         "fov_az_deg": 110.0,
         "fov_el_deg": 15.0,
+        "mount_roll_deg": 0.0,  # camera-to-body rotation; zero: along the body x-axis
+        "mount_pitch_deg": 0.0,
+        "mount_yaw_deg": 0.0,
     },
     "tracker": {
         "filter": "msc-ekf",
@@ -159,7 +173,7 @@ SCHEMA = {
     "name": Text(),
     "description": Text(),
     "duration_s": Num(0.0, 3600.0, lo_open=True),
-    "truth": Choice(("kinematic",)),  # "jsbsim" arrives with the JSBSim issue
+    "truth": Choice(("kinematic", "jsbsim")),
     "geometry": {
         "range_m": Num(0.0, 1e6, lo_open=True),
         "az0_deg": Num(-180.0, 180.0),
@@ -170,15 +184,26 @@ SCHEMA = {
         "target_speed_mps": Num(0.0, 1000.0),
         "uav_heading_deg": Num(-360.0, 360.0),
         "altitude_m": Num(0.0, 20000.0),
+        "origin_lat_deg": Num(-89.0, 89.0),
+        "origin_lon_deg": Num(-180.0, 180.0),
     },
-    "uav": {"maneuvers": "segments", "process_noise_mps2": Num(0.0, 100.0)},
-    "target": {"maneuvers": "segments", "process_noise_mps2": Num(0.0, 100.0)},
+    "uav": {"maneuvers": "segments", "process_noise_mps2": Num(0.0, 100.0),
+            "aircraft": Choice(AIRCRAFT_MODELS),
+            "nav_roll_bias_mrad": Num(-1000.0, 1000.0),
+            "nav_pitch_bias_mrad": Num(-1000.0, 1000.0),
+            "nav_yaw_bias_mrad": Num(-1000.0, 1000.0),
+            "nav_attitude_noise_mrad": Num(0.0, 1000.0)},
+    "target": {"maneuvers": "segments", "process_noise_mps2": Num(0.0, 100.0),
+               "aircraft": Choice(AIRCRAFT_MODELS)},
     "sensor": {
         "rate_hz": Num(0.0, 1000.0, lo_open=True),
         "sigma_az_mrad": Num(0.0, 1000.0),
         "sigma_el_mrad": Num(0.0, 1000.0),
         "fov_az_deg": Num(0.0, 180.0, lo_open=True),
         "fov_el_deg": Num(0.0, 90.0, lo_open=True),
+        "mount_roll_deg": Num(-180.0, 180.0),
+        "mount_pitch_deg": Num(-90.0, 90.0),
+        "mount_yaw_deg": Num(-180.0, 180.0),
     },
     "tracker": {
         "filter": Choice(("msc-ekf", "imm")),
@@ -362,6 +387,10 @@ def resolve(name_or_file, overrides=()):
 
     out = validate(scenario)
     check_samples(out, out["sample"])
+    rate = out["sensor"]["rate_hz"]
+    if out["truth"] == "jsbsim" and abs(120.0 / rate - round(120.0 / rate)) > 1e-9:
+        raise ScenarioError(f"sensor.rate_hz: got {rate:g}; allowed with truth = \"jsbsim\": a "
+                            "divisor of the 120 Hz simulation rate (e.g. 10, 20, 30, 60, 120)")
     return out
 
 

@@ -4,19 +4,22 @@ from cosim.scenario import DEFAULTS, ScenarioError, builtin_names, parse_overrid
 
 
 def test_builtins_resolve_with_the_thesis_defaults():
-    assert builtin_names() == ["thesis-A", "thesis-B", "thesis-C", "thesis-D"]
+    assert builtin_names() == ["jsbsim-A", "jsbsim-B", "jsbsim-C", "jsbsim-D", "thesis-A",
+                               "thesis-B", "thesis-C", "thesis-D"]
     for name in builtin_names():
         sc = resolve(name)
         assert sc["name"] == name
-        assert sc["duration_s"] == 25.0 and sc["truth"] == "kinematic"
+        assert sc["duration_s"] == 25.0
+        assert sc["truth"] == ("jsbsim" if name.startswith("jsbsim") else "kinematic")
         assert sc["uav"]["maneuvers"] == [{"kind": "s-turn", "start_s": 5.0, "duration_s": 4.0,
                                            "direction": "right", "rate_dps": 4.0}]
         assert sc["target"]["maneuvers"] == []
         t = sc["tracker"]
         assert (t["filter"], t["p_init"], t["range_error_m"], t["speed_error_mps"],
                 t["random_initial_errors"]) == ("msc-ekf", "P2", 300.0, 10.0, False)
-    g = resolve("thesis-B")["geometry"]
-    assert (g["az0_deg"], g["el0_deg"], g["alpha_deg"], g["beta_deg"]) == (-30, 0, 5, 0)
+    for name in ("thesis-B", "jsbsim-B"):
+        g = resolve(name)["geometry"]
+        assert (g["az0_deg"], g["el0_deg"], g["alpha_deg"], g["beta_deg"]) == (-30, 0, 5, 0)
 
 
 def test_overrides():
@@ -52,7 +55,8 @@ def test_user_file_over_defaults(tmp_path):
     ("tracker.filter=\"ukf\"", r"^tracker.filter: got 'ukf'; allowed: 'msc-ekf' \| 'imm'$"),
     ("duration_s=\"long\"", r"^duration_s: got 'long'; allowed: a number"),
     ("tracker.random_initial_errors=1", r"^tracker.random_initial_errors: got 1; allowed: true"),
-    ("truth=\"jsbsim\"", r"^truth: got 'jsbsim'; allowed: 'kinematic'$"),
+    ("truth=\"flightgear\"", r"^truth: got 'flightgear'; allowed: 'kinematic' \| 'jsbsim'$"),
+    ("uav.aircraft=\"f16\"", r"^uav.aircraft: got 'f16'; allowed: 'c172x' \| 't6texan2'$"),
     ("geometry=3", r"^geometry: allowed: a table"),
     ("nosuch.key=3", r"^nosuch: unknown table"),
 ])
@@ -60,6 +64,13 @@ def test_bad_values_name_the_key_and_what_is_allowed(override, message):
     with pytest.raises(ScenarioError, match=message) as info:
         resolve("thesis-A", [override])
     assert "\n" not in str(info.value)
+
+
+def test_jsbsim_truth_needs_a_sample_rate_dividing_120_hz():
+    assert resolve("jsbsim-A", ["sensor.rate_hz=20"])["sensor"]["rate_hz"] == 20.0
+    with pytest.raises(ScenarioError, match=r"^sensor.rate_hz: got 7; allowed with truth"):
+        resolve("jsbsim-A", ["sensor.rate_hz=7"])
+    assert resolve("thesis-A", ["sensor.rate_hz=7"])["sensor"]["rate_hz"] == 7.0  # kinematic
 
 
 def test_overlapping_maneuvers_and_bad_tables_are_refused():
