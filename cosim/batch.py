@@ -1,47 +1,51 @@
-"""Seeded runs on local processes, merged into canonical tables and metrics.
+"""Seeded runs on local processes or a cluster, streamed to disk and merged canonically.
 
 Runs are cut into fixed chunks of ``CHUNK_RUNS`` consecutive indices, whatever the number of
-workers, and each chunk is tracked as one array batch (tracker/ steps many runs at once). Each
-run draws only from its own ``SeedSequence(seed, spawn_key=(run,))``, the run-th child of the
-batch's root. So a run's numbers do not depend on how many workers ran the batch, and the
-merged tables, sorted by run and time, are the same bytes with any ``--workers``.
+workers or the backend, and each chunk is tracked as one array batch (tracker/ steps many runs
+at once). Each run draws only from its own ``SeedSequence(seed, spawn_key=(run,))``, the run-th
+child of the batch's root. So a run's numbers do not depend on how the batch was split, and the
+merged tables, sorted by run and time, are the same bytes with any ``--workers`` or backend.
 
-Worker processes are started with the spawn method (JSBSim and Rerun objects are not fork-safe,
-and spawn behaves the same on every platform). A run that fails (an exception in its truth or
-its tracking) is recorded with its reason and the rest of the batch goes on.
+``run_batch`` returns a batch in memory (one run, a study); ``run_batch_to_dir`` streams it:
+each finished chunk is written at once to ``DIR/parts/`` (its rows, its per-run facts, its
+metric sums), so a killed batch keeps what it finished and ``--resume`` runs only the rest.
+At the end the parts are merged in chunk order into ``runs.parquet``, ``run_facts.parquet``
+and ``metrics.json``, and removed.
+
+Backends: ``processes`` (local, started with spawn: JSBSim and Rerun objects are not fork-safe,
+and spawn behaves the same on every platform), ``dask`` (``--scheduler ADDRESS`` or a local
+cluster) and ``ray`` (an address or a local instance); each task is a whole chunk. A run that
+fails (an exception in its truth or its tracking) is recorded with its reason and the batch goes
+on; a chunk whose worker died is recorded as failed runs with the worker's error.
 """
 
 from __future__ import annotations
 
+import json
 import multiprocessing as mp
 import os
+import shutil
+import sys
 import traceback
-from concurrent.futures import ProcessPoolExecutor
+from concurrent.futures import ProcessPoolExecutor, as_completed
 from dataclasses import dataclass, field
+from pathlib import Path
 
 import numpy as np
+import pyarrow as pa
+import pyarrow.parquet as pq
 
 from tracker import metrics
 
-from . import engine
+from . import engine, outputs
 
 CHUNK_RUNS = 50
+BACKENDS = ("processes", "dask", "ray")
+BATCH_FORMAT = 1
 
 
-@dataclass
-class ChunkResult:
-    runs: list  # run indices that succeeded, increasing
-    t: np.ndarray
-    z: np.ndarray  # (n, K, 6)
-    P: np.ndarray
-    live: np.ndarray
-    updated: np.ndarray
-    nis: np.ndarray
-    mu: np.ndarray
-    z_true: np.ndarray
-    columns: list  # per run: dict of per-sample columns (run table)
-    facts: list  # per run: geometry facts and end of track
-    failed: dict = field(default_factory=dict)  # run -> reason
+class BatchError(RuntimeError):
+    """A batch that cannot go on (e.g. a --resume folder that holds another batch)."""
 
 
 def run_seed(seed, run):
@@ -54,7 +58,20 @@ def _reason(exc):
     return f"{type(exc).__name__}: {exc}{where}"
 
 
-def run_chunk(scenario, seed, runs) -> ChunkResult:
+@dataclass
+class ChunkResult:
+    index: int
+    runs: list  # run indices that succeeded, increasing
+    t: np.ndarray
+    columns: list  # per run: dict of per-sample columns (the run table)
+    facts: list  # per run: geometry facts, end of track, initial errors, drawn values
+    failed: dict = field(default_factory=dict)  # run -> reason
+    sums: metrics.MetricSums | None = None  # None when no run succeeded
+    arrays: dict | None = None  # z, P, live, updated, nis, mu, z_true (in-memory batches)
+    encounters: list | None = None  # the runs' Encounters (in-memory batches, for recording)
+
+
+def run_chunk(scenario, seed, runs, index=0, keep_arrays=False) -> ChunkResult:
     """Simulate and track the given runs (a worker's unit of work)."""
     failed, encs, ok = {}, [], []
     for r in runs:
@@ -66,8 +83,7 @@ def run_chunk(scenario, seed, runs) -> ChunkResult:
         except Exception as exc:  # noqa: BLE001 - a run's failure is data, not a crash
             failed[r] = _reason(exc)
     try:
-        res = engine.track(scenario, encs) if encs else None
-        pairs = [(ok, encs, res)]
+        pairs = [(ok, encs, engine.track(scenario, encs))] if encs else []
     except Exception:  # noqa: BLE001 - isolate the failing run(s) one at a time
         pairs = []
         for r, enc in zip(ok, encs, strict=True):
@@ -75,41 +91,42 @@ def run_chunk(scenario, seed, runs) -> ChunkResult:
                 pairs.append(([r], [enc], engine.track(scenario, [enc])))
             except Exception as exc:  # noqa: BLE001
                 failed[r] = _reason(exc)
-    keep_runs, keep_encs, parts = [], [], []
-    for rs, es, res in pairs:
-        if res is None:
-            continue
-        keep_runs += rs
-        keep_encs += es
-        parts.append(res)
     t = engine.sample_times(scenario)
-    if not parts:
-        return empty_chunk(t, failed)
-    cat = {k: np.concatenate([getattr(p, k) for p in parts]) for k in
+    if not pairs:
+        return ChunkResult(index, [], t, [], [], dict(sorted(failed.items())))
+    keep_runs = [r for rs, _, _ in pairs for r in rs]
+    keep_encs = [e for _, es, _ in pairs for e in es]
+    cat = {k: np.concatenate([getattr(res, k) for _, _, res in pairs]) for k in
            ("z", "P", "live", "updated", "nis", "model_probabilities")}
-    end_reason = [r for p in parts for r in p.end_reason]
-    end_time = np.concatenate([p.end_time for p in parts])
+    end_reason = [r for _, _, res in pairs for r in res.end_reason]
+    end_time = np.concatenate([res.end_time for _, _, res in pairs])
     z_true = np.stack([e.z_true for e in keep_encs])
+    view = _ResultView(t, cat)
+    sums = metrics.MetricSums.from_result(view, z_true)
     err = metrics.state_error(cat["z"], z_true)
     nees = metrics.nees(np.where(cat["live"][..., None], err, np.nan), cat["P"])
-    view = _ResultView(cat)
     columns, facts = [], []
     for i, enc in enumerate(keep_encs):
         columns.append(engine.run_table_columns(enc, view, i, nees[i]))
         f = engine.geometry_facts(enc)
+        live_nees = nees[i][cat["live"][i] & np.isfinite(nees[i])]
         f.update(track_end=end_reason[i] or None,
                  track_end_s=None if np.isnan(end_time[i]) else float(end_time[i]),
                  range_error_m=enc.range_error_m, speed_error_mps=enc.speed_error_mps,
+                 mean_nees=float(live_nees.mean()) if live_nees.size else None,
+                 nees_steps=int(live_nees.size),
                  **{f"drawn:{k}": v for k, v in enc.drawn.items()})
         facts.append(f)
-    return ChunkResult(keep_runs, t, cat["z"], cat["P"], cat["live"], cat["updated"],
-                       cat["nis"], cat["model_probabilities"], z_true, columns, facts, failed)
+    arrays = dict(cat, z_true=z_true, mu=cat["model_probabilities"]) if keep_arrays else None
+    return ChunkResult(index, keep_runs, t, columns, facts, dict(sorted(failed.items())), sums,
+                       arrays, keep_encs if keep_arrays else None)
 
 
 class _ResultView:
-    """The fields of a TrackResult that the run table reads, over concatenated chunks."""
+    """The fields of a TrackResult that the run table and the metric sums read."""
 
-    def __init__(self, cat):
+    def __init__(self, t, cat):
+        self.t = t
         self.z, self.P, self.live = cat["z"], cat["P"], cat["live"]
         self.updated, self.nis = cat["updated"], cat["nis"]
         self.model_probabilities = cat["model_probabilities"]
@@ -124,32 +141,93 @@ def default_workers():
                else os.cpu_count() or 1)
 
 
-def run_batch(scenario, runs, seed, workers=None):
-    """All chunks, in-process for one worker, else on spawned processes; merged by run."""
-    workers = workers or default_workers()
-    work = chunks(runs)
-    if workers == 1 or len(work) == 1:
-        results = [run_chunk(scenario, seed, c) for c in work]
-    else:
+# ---------------------------------------------------------------------------- executors
+
+
+def _run_chunk_task(args):
+    scenario, seed, runs, index, keep = args
+    return run_chunk(scenario, seed, runs, index, keep)
+
+
+def iter_chunks(scenario, seed, work, workers, backend="processes", scheduler=None,
+                keep_arrays=False):
+    """Yield ChunkResults as they finish (any order). ``work``: [(index, runs), ...]."""
+    tasks = [(scenario, seed, runs, i, keep_arrays) for i, runs in work]
+    if backend not in BACKENDS:
+        raise BatchError(f"--backend: got {backend!r}; allowed: " + " | ".join(BACKENDS))
+    if backend == "processes" and (workers == 1 or len(tasks) <= 1):
+        for task in tasks:
+            yield _run_chunk_task(task)
+    elif backend == "processes":
         ctx = mp.get_context("spawn")
-        with ProcessPoolExecutor(max_workers=min(workers, len(work)), mp_context=ctx) as pool:
-            futures = [pool.submit(run_chunk, scenario, seed, c) for c in work]
-            results = []
-            for c, fut in zip(work, futures, strict=True):
-                try:
-                    results.append(fut.result())
-                except Exception as exc:  # noqa: BLE001 - a dead worker fails its chunk only
-                    t = engine.sample_times(scenario)
-                    results.append(empty_chunk(t, {r: _reason(exc) for r in c}))
-    return merge(results)
+        with ProcessPoolExecutor(max_workers=min(workers, len(tasks)), mp_context=ctx) as pool:
+            futures = {pool.submit(_run_chunk_task, task): task for task in tasks}
+            for fut in as_completed(futures):
+                yield _result_or_failure(fut.result, futures[fut], scenario)
+    elif backend == "dask":
+        yield from _iter_dask(tasks, workers, scheduler, scenario)
+    else:
+        yield from _iter_ray(tasks, workers, scheduler, scenario)
 
 
-def empty_chunk(t, failed):
-    """A chunk none of whose runs succeeded."""
-    k = len(t)
-    return ChunkResult([], t, np.empty((0, k, 6)), np.empty((0, k, 6, 6)),
-                       np.empty((0, k), bool), np.empty((0, k), bool), np.empty((0, k)),
-                       np.empty((0, k, 1)), np.empty((0, k, 6)), [], [], failed)
+def _result_or_failure(get, task, scenario):
+    try:
+        return get()
+    except Exception as exc:  # noqa: BLE001 - a dead worker fails its chunk only
+        _, _, runs, index, _ = task
+        return ChunkResult(index, [], engine.sample_times(scenario), [], [],
+                           {r: f"worker failed: {_reason(exc)}" for r in runs})
+
+
+def _iter_dask(tasks, workers, scheduler, scenario):
+    try:
+        from dask.distributed import Client, LocalCluster
+        from dask.distributed import as_completed as dask_completed
+    except ImportError:
+        raise BatchError("--backend dask needs the dask extra: pip install -e '.[dask]'"
+                         ) from None
+    cluster = None
+    if scheduler:
+        client = Client(scheduler)
+    else:
+        cluster = LocalCluster(n_workers=workers, threads_per_worker=1, processes=True,
+                               dashboard_address=None)
+        client = Client(cluster)
+    try:
+        futures = {client.submit(_run_chunk_task, task, pure=False): task for task in tasks}
+        for fut in dask_completed(list(futures)):
+            yield _result_or_failure(fut.result, futures[fut], scenario)
+    finally:
+        client.close()
+        if cluster is not None:
+            cluster.close()
+
+
+def _iter_ray(tasks, workers, address, scenario):
+    try:
+        import ray
+    except ImportError:
+        raise BatchError("--backend ray needs the ray extra: pip install -e '.[ray]'") from None
+    started = not ray.is_initialized()
+    if started:
+        if address:
+            ray.init(address=address, include_dashboard=False, log_to_driver=False)
+        else:
+            ray.init(num_cpus=workers, include_dashboard=False, log_to_driver=False)
+    try:
+        remote = ray.remote(num_cpus=1)(_run_chunk_task)
+        pending = {remote.remote(task): task for task in tasks}
+        while pending:
+            done, _ = ray.wait(list(pending), num_returns=1)
+            for ref in done:
+                task = pending.pop(ref)
+                yield _result_or_failure(lambda ref=ref: ray.get(ref), task, scenario)
+    finally:
+        if started:
+            ray.shutdown()
+
+
+# ---------------------------------------------------------------------------- in memory
 
 
 @dataclass
@@ -166,23 +244,170 @@ class BatchResult:
     columns: list
     facts: list
     failed: dict
+    encounters: list
 
 
-def merge(results) -> BatchResult:
+def run_batch(scenario, runs, seed, workers=None, backend="processes", scheduler=None):
+    """A batch in memory: every run's arrays, merged by run."""
+    workers = workers or default_workers()
+    work = list(enumerate(chunks(runs)))
+    results = sorted(iter_chunks(scenario, seed, work, workers, backend, scheduler,
+                                 keep_arrays=True), key=lambda c: c.index)
     ok = [r for r in results if r.runs]
-    failed = {}
-    for r in results:
-        failed.update(r.failed)
+    failed = {k: v for r in results for k, v in r.failed.items()}
     t = results[0].t
-    if not ok:
-        ok = [empty_chunk(t, {})]
+    k = len(t)
 
-    def cat(name):
-        return np.concatenate([getattr(r, name) for r in ok])
+    def cat(name, empty):
+        return np.concatenate([r.arrays[name] for r in ok]) if ok else empty
 
     return BatchResult(
-        [i for r in ok for i in r.runs], t, cat("z"), cat("P"), cat("live"), cat("updated"),
-        cat("nis"), cat("mu"), cat("z_true"),
+        [i for r in ok for i in r.runs], t, cat("z", np.empty((0, k, 6))),
+        cat("P", np.empty((0, k, 6, 6))), cat("live", np.empty((0, k), bool)),
+        cat("updated", np.empty((0, k), bool)), cat("nis", np.empty((0, k))),
+        cat("mu", np.empty((0, k, 1))), cat("z_true", np.empty((0, k, 6))),
         [c for r in ok for c in r.columns], [f for r in ok for f in r.facts],
-        dict(sorted(failed.items())),
+        dict(sorted(failed.items())), [e for r in ok for e in r.encounters],
     )
+
+
+# ---------------------------------------------------------------------------- streamed to disk
+
+
+def _part_paths(out, index):
+    base = Path(out) / "parts" / f"chunk-{index:06d}"
+    return base.with_suffix(".parquet"), base.with_suffix(".json"), base.with_suffix(".npz")
+
+
+def write_part(out, chunk: ChunkResult):
+    """A finished chunk's rows, facts and sums; the .json is written last and marks it done."""
+    table_path, meta_path, sums_path = _part_paths(out, chunk.index)
+    table_path.parent.mkdir(parents=True, exist_ok=True)
+    if chunk.runs:
+        outputs.write_table(table_path, outputs.runs_columns(chunk.runs, chunk.columns))
+        outputs.atomic_write(sums_path, lambda tmp: chunk.sums.save(tmp), suffix=".npz")
+    outputs.write_json(meta_path, {"index": chunk.index, "runs": chunk.runs,
+                                   "facts": chunk.facts,
+                                   "failed": {str(k): v for k, v in chunk.failed.items()}})
+
+
+def finished_parts(out):
+    """Indices of the chunks whose parts are complete."""
+    done = set()
+    for meta in (Path(out) / "parts").glob("chunk-*.json"):
+        try:
+            done.add(json.loads(meta.read_text())["index"])
+        except (ValueError, KeyError):
+            continue  # a part being written when the batch was killed: redo its chunk
+    return done
+
+
+def _batch_meta(scenario, runs, seed):
+    return {"format": BATCH_FORMAT, "scenario": scenario, "runs": runs, "seed": seed,
+            "chunk_runs": CHUNK_RUNS}
+
+
+def read_batch_meta(out):
+    path = Path(out) / "batch.json"
+    if not path.exists():
+        raise BatchError(f"--resume {out}: no batch.json there; nothing to resume")
+    return json.loads(path.read_text())
+
+
+def run_batch_to_dir(scenario, runs, seed, out, workers=None, backend="processes",
+                     scheduler=None, resume=False, progress=None):
+    """Run (or finish) a batch into ``out``; returns the metrics document."""
+    out = Path(out)
+    workers = workers or default_workers()
+    meta = _batch_meta(scenario, runs, seed)
+    if resume:
+        old = read_batch_meta(out)
+        if old != json.loads(json.dumps(meta)):
+            what = [k for k in ("scenario", "runs", "seed", "chunk_runs", "format")
+                    if old.get(k) != json.loads(json.dumps(meta)).get(k)]
+            raise BatchError(f"--resume {out}: the batch there differs in "
+                             + ", ".join(what) + "; resume it with its own settings")
+    else:
+        out.mkdir(parents=True, exist_ok=True)
+        if (out / "parts").exists():
+            shutil.rmtree(out / "parts")
+        outputs.write_json(out / "batch.json", meta)
+    done = finished_parts(out) if resume else set()
+    work = [(i, c) for i, c in enumerate(chunks(runs)) if i not in done]
+    if progress is not None:
+        progress.start(runs, sum(len(c) for i, c in enumerate(chunks(runs)) if i in done))
+    for chunk in iter_chunks(scenario, seed, work, workers, backend, scheduler):
+        write_part(out, chunk)
+        if progress is not None:
+            progress.advance(len(chunk.runs) + len(chunk.failed), len(chunk.failed))
+    if progress is not None:
+        progress.close()
+    return merge_parts(out, scenario, runs, seed)
+
+
+def merge_parts(out, scenario, runs, seed):
+    """The final files from the parts, in chunk order; then the parts go."""
+    out = Path(out)
+    n_chunks = len(chunks(runs))
+    missing = sorted(set(range(n_chunks)) - finished_parts(out))
+    if missing:
+        raise BatchError(f"{out}: chunks {missing[:5]} not finished")
+    sums, facts, ok_runs, failed = None, [], [], {}
+    writer = None
+    tmp_runs = out / ".runs.parquet.partial"
+    try:
+        for i in range(n_chunks):
+            table_path, meta_path, sums_path = _part_paths(out, i)
+            part = json.loads(meta_path.read_text())
+            failed.update({int(k): v for k, v in part["failed"].items()})
+            if not part["runs"]:
+                continue
+            ok_runs += part["runs"]
+            facts += [{"run": r, **f} for r, f in zip(part["runs"], part["facts"], strict=True)]
+            table = pq.read_table(table_path)
+            if writer is None:
+                writer = pq.ParquetWriter(tmp_runs, table.schema, compression="zstd")
+            writer.write_table(table)
+            s = metrics.MetricSums.load(sums_path)
+            sums = s if sums is None else sums + s
+        if writer is None:
+            pq.write_table(pa.table({"run": pa.array([], pa.int64())}), tmp_runs)
+        else:
+            writer.close()
+        os.replace(tmp_runs, out / "runs.parquet")
+    finally:
+        if tmp_runs.exists():
+            tmp_runs.unlink()
+    doc = outputs.write_batch_summary(out, sums, engine.sample_times(scenario), facts,
+                                      dict(sorted(failed.items())), scenario, seed, runs,
+                                      len(ok_runs))
+    shutil.rmtree(out / "parts", ignore_errors=True)
+    return doc
+
+
+class Progress:
+    """A progress bar with rate and ETA on a terminal (tqdm), silent otherwise."""
+
+    def __init__(self, stream=None, enabled=None):
+        self.stream = stream or sys.stderr
+        self.enabled = self.stream.isatty() if enabled is None else enabled
+        self.bar = None
+        self.failed = 0
+
+    def start(self, total, already):
+        if self.enabled:
+            from tqdm import tqdm
+
+            self.bar = tqdm(total=total, initial=already, unit="run", file=self.stream,
+                            dynamic_ncols=True, smoothing=0.1)
+
+    def advance(self, n, failed):
+        if self.bar is not None:
+            self.failed += failed
+            if self.failed:
+                self.bar.set_postfix(failed=self.failed, refresh=False)
+            self.bar.update(n)
+
+    def close(self):
+        if self.bar is not None:
+            self.bar.close()

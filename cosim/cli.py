@@ -67,27 +67,45 @@ def cmd_run(args):
 
 
 def cmd_batch(args):
-    sc = _scenario(args)
-    if args.runs < 1:
-        raise UsageError("--runs: allowed: an integer >= 1")
-    if args.seed < 0:
-        raise UsageError("--seed: allowed: an integer >= 0")
+    if args.resume:
+        meta = batch_mod.read_batch_meta(args.resume)
+        sc, runs, seed = meta["scenario"], meta["runs"], meta["seed"]
+        for flag, given, there in (("--runs", args.runs, runs), ("--seed", args.seed, seed)):
+            if given is not None and given != there:
+                raise UsageError(f"{flag}: got {given}, but the batch in {args.resume} has "
+                                 f"{there}; allowed: leave it out or give the same")
+        if args.scenario or args.set:
+            raise UsageError("--resume: takes the scenario from the batch folder; allowed: "
+                             "no NAME|FILE and no --set with --resume")
+        out = Path(args.resume)
+    else:
+        if not args.scenario:
+            raise UsageError("NAME|FILE: missing; allowed: a built-in scenario or a TOML file "
+                             "(or --resume DIR)")
+        for flag, value in (("--runs", args.runs), ("--seed", args.seed), ("--out", args.out)):
+            if value is None:
+                raise UsageError(f"{flag}: missing; allowed: see cosim batch --help")
+        sc = _scenario(args)
+        runs, seed = args.runs, args.seed
+        if runs < 1:
+            raise UsageError("--runs: allowed: an integer >= 1")
+        if seed < 0:
+            raise UsageError("--seed: allowed: an integer >= 0")
+        out = _out_dir(args.out)
     if args.workers is not None and args.workers < 1:
         raise UsageError("--workers: allowed: an integer >= 1")
-    out = _out_dir(args.out)
+    workers = args.workers or batch_mod.default_workers()
     t0 = time.perf_counter()
-    result = batch_mod.run_batch(sc, args.runs, args.seed, args.workers)
-    out.mkdir(parents=True, exist_ok=True)
-    doc = outputs.write_batch(out, result, sc, args.seed, args.runs)
+    doc = batch_mod.run_batch_to_dir(sc, runs, seed, out, workers, args.backend,
+                                     args.scheduler, resume=bool(args.resume),
+                                     progress=batch_mod.Progress())
     wall = time.perf_counter() - t0
-    at = doc["rmse_at_s"]["rrel"]
-    print(f"{sc['name']}: {doc['runs_ok']}/{args.runs} runs in {wall:.1f} s "
-          f"({args.workers or batch_mod.default_workers()} workers); RMSE rrel at 5/10/15 s: "
-          + ", ".join(_fmt(at.get(k)) for k in ("5", "10", "15")))
+    for line in outputs.summary_table(doc):
+        print(line)
     for f in doc["failed"]:
         print(f"  run {f['run']} failed: {f['reason']}", file=sys.stderr)
-    print(f"wrote {out}/metrics.json, runs.parquet, run_facts.parquet, scenario.toml, "
-          "versions.json")
+    print(f"{wall:.1f} s on {workers} workers ({args.backend}); wrote {out}/metrics.json, "
+          "runs.parquet, run_facts.parquet, scenario.toml, versions.json")
     return 0 if doc["runs_ok"] else 1
 
 
@@ -106,8 +124,8 @@ def build_parser():
     )
     sub = p.add_subparsers(dest="command", required=True, metavar="COMMAND")
 
-    def common(sp):
-        sp.add_argument("scenario", metavar="NAME|FILE",
+    def common(sp, optional=False):
+        sp.add_argument("scenario", metavar="NAME|FILE", nargs="?" if optional else None,
                         help=f"a built-in scenario ({names}) or a TOML file")
         sp.add_argument("--set", action="append", metavar="KEY=VALUE",
                         help="override a scenario key with a TOML value (lists are replaced "
@@ -133,20 +151,31 @@ def build_parser():
     sp.add_argument("--out", default="out/run", metavar="DIR", help="output folder")
     sp.set_defaults(func=cmd_run)
 
-    sp = sub.add_parser("batch", help="seeded runs on local processes: metrics and tables",
-                        description="Run N seeded encounters on local processes (spawn) and "
-                                    "write DIR/metrics.json, runs.parquet, run_facts.parquet, "
-                                    "scenario.toml and versions.json. The same seed gives the "
-                                    "same runs.parquet bytes with any number of workers.",
-                        epilog="example:\n  cosim batch thesis-A --runs 30 --seed 1 --out out/A "
-                               "--workers 2",
+    sp = sub.add_parser("batch", help="seeded runs on processes or a cluster: metrics, tables",
+                        description="Run N seeded encounters on local processes (spawn), a Dask "
+                                    "or a Ray cluster and write DIR/metrics.json, runs.parquet, "
+                                    "run_facts.parquet, scenario.toml and versions.json. Runs "
+                                    "are streamed to DIR/parts/ as chunks finish, so --resume "
+                                    "DIR finishes a killed batch. The same seed gives the same "
+                                    "runs.parquet bytes with any --workers or --backend.",
+                        epilog="examples:\n  cosim batch thesis-A --runs 30 --seed 1 --out out/A "
+                               "--workers 2\n  cosim batch --resume out/A\n"
+                               "  cosim batch thesis-A --runs 5000 --seed 1 --out out/big "
+                               "--backend dask --scheduler tcp://host:8786",
                         formatter_class=argparse.RawDescriptionHelpFormatter)
-    common(sp)
-    sp.add_argument("--runs", type=int, required=True, help="number of runs")
-    sp.add_argument("--seed", type=int, required=True, help="root seed")
-    sp.add_argument("--out", required=True, metavar="DIR", help="output folder")
+    common(sp, optional=True)
+    sp.add_argument("--runs", type=int, help="number of runs")
+    sp.add_argument("--seed", type=int, help="root seed")
+    sp.add_argument("--out", metavar="DIR", help="output folder")
     sp.add_argument("--workers", type=int, default=None,
                     help="worker processes (default: all cores)")
+    sp.add_argument("--backend", choices=batch_mod.BACKENDS, default="processes",
+                    help="where the chunks run (dask and ray are optional extras)")
+    sp.add_argument("--scheduler", metavar="ADDRESS", default=None,
+                    help="an existing Dask scheduler or Ray cluster address (default: a local "
+                         "one)")
+    sp.add_argument("--resume", metavar="DIR", default=None,
+                    help="finish the batch in DIR without redoing its finished runs")
     sp.set_defaults(func=cmd_batch)
     return p
 
@@ -156,7 +185,7 @@ def main(argv=None):
     args = parser.parse_args(argv)
     try:
         return args.func(args)
-    except (ScenarioError, UsageError) as exc:
+    except (ScenarioError, UsageError, batch_mod.BatchError) as exc:
         print(f"cosim {args.command}: error: {exc}", file=sys.stderr)
         return 2
 

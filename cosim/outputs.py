@@ -41,9 +41,11 @@ def _umask():
     return mask
 
 
-def _atomic_write(path: Path, write):
+def atomic_write(path: Path, write, suffix=""):
+    """Write through ``write(tmp)`` to a temporary file beside ``path``, then rename it into
+    place: a reader never sees half a file, and a failed write leaves none."""
     path = Path(path)
-    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", dir=path.parent)
+    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=suffix, dir=path.parent)
     os.close(fd)
     try:
         write(tmp)
@@ -59,7 +61,7 @@ def write_text(path, text):
     def w(tmp):
         with open(tmp, "w", encoding="utf-8") as fh:
             fh.write(text)
-    _atomic_write(path, w)
+    atomic_write(path, w)
 
 
 def write_json(path, obj):
@@ -86,7 +88,7 @@ def _clean(obj):
 def write_table(path, columns: dict):
     table = pa.table({k: pa.array(v if isinstance(v, list) else np.asarray(v))
                       for k, v in columns.items()})
-    _atomic_write(path, lambda tmp: pq.write_table(table, tmp, compression="zstd"))
+    atomic_write(path, lambda tmp: pq.write_table(table, tmp, compression="zstd"))
 
 
 def versions():
@@ -109,11 +111,10 @@ def at_times(t, series, times=REPORT_TIMES_S):
     return out
 
 
-def metrics_document(batch, scenario, seed, runs_requested):
+def metrics_document(sums, t, failed, scenario, seed, runs_requested, runs_ok):
     """metrics.json: the contract the team's checks read (see the README)."""
-    t = batch.t
-    if batch.runs:
-        s = metrics.summarise(_as_result(batch), batch.z_true)
+    if sums is not None:
+        s = sums.finish()
     else:
         nan = np.full(len(t), np.nan)
         s = {"n_tracks": np.zeros(len(t), int), "rmse": np.full((len(t), 6), np.nan),
@@ -138,8 +139,8 @@ def metrics_document(batch, scenario, seed, runs_requested):
         "rmse_at_s": {k: at_times(t, v) for k, v in (("rrel", rmse["rrel"]),
                                                      ("ttg", rmse["ttg"]))},
         "runs": runs_requested,
-        "runs_ok": len(batch.runs),
-        "failed": [{"run": r, "reason": why} for r, why in batch.failed.items()],
+        "runs_ok": runs_ok,
+        "failed": [{"run": r, "reason": why} for r, why in failed.items()],
         "seed": seed,
         "units": UNITS,
     }
@@ -149,18 +150,10 @@ def metrics_document(batch, scenario, seed, runs_requested):
     return doc
 
 
-class _as_result:
-    """A BatchResult seen as the TrackResult that ``metrics.summarise`` reads."""
-
-    def __init__(self, b):
-        self.t, self.z, self.P, self.live = b.t, b.z, b.P, b.live
-        self.updated, self.nis, self.model_probabilities = b.updated, b.nis, b.mu
-
-
-def runs_columns(batch):
-    """runs.parquet: one row per run per sample, sorted by run then time."""
+def runs_columns(runs, columns):
+    """Run-table rows of the given runs: one per run per sample, sorted by run then time."""
     cols = {}
-    for run, c in zip(batch.runs, batch.columns, strict=True):
+    for run, c in zip(runs, columns, strict=True):
         n = len(c["t_s"])
         part = {"run": np.full(n, run, np.int64)}
         part.update(c)
@@ -171,17 +164,39 @@ def runs_columns(batch):
     return {k: np.concatenate(v) for k, v in cols.items()}
 
 
-def write_batch(out_dir, batch, scenario, seed, runs_requested):
+def write_batch_summary(out_dir, sums, t, facts, failed, scenario, seed, runs_requested,
+                        runs_ok):
+    """Everything of a batch beside runs.parquet; returns the metrics document."""
     out = Path(out_dir)
-    write_table(out / "runs.parquet", runs_columns(batch))
-    per_run = [{"run": r, **f} for r, f in zip(batch.runs, batch.facts, strict=True)]
-    if per_run:  # one row per run: closest approach, view exit, end of track, initial errors
-        write_table(out / "run_facts.parquet", {k: [p[k] for p in per_run] for k in per_run[0]})
-    doc = metrics_document(batch, scenario, seed, runs_requested)
+    if facts:  # one row per run: closest approach, view exit, end of track, draws
+        keys = list(dict.fromkeys(k for f in facts for k in f))
+        write_table(out / "run_facts.parquet", {k: [f.get(k) for f in facts] for k in keys})
+    doc = metrics_document(sums, t, failed, scenario, seed, runs_requested, runs_ok)
     write_json(out / "metrics.json", doc)
     write_text(out / "scenario.toml", to_toml(scenario))
     write_json(out / "versions.json", versions())
     return doc
+
+
+def summary_table(doc, times=("5", "10", "15")):
+    """The lines printed at the end of a batch."""
+    at = doc["rmse_at_s"]
+    anees = np.array([np.nan if v is None else v for v in doc["anees"]], float)
+    bands = np.array([[np.nan, np.nan] if b is None or b[0] is None else b
+                      for b in doc["nees_band_95"]], float)
+    live = np.isfinite(anees)
+    inside = ((anees >= bands[:, 0]) & (anees <= bands[:, 1]))[live]
+    lines = [f"runs {doc['runs_ok']} of {doc['runs']} ({len(doc['failed'])} failed), "
+             f"scenario {doc['scenario']}, filter {doc['filter']}, seed {doc['seed']}",
+             f"{'':14s}" + "".join(f"{t + ' s':>10s}" for t in times)]
+    for name, unit in (("rrel", ""), ("ttg", " [s]")):
+        vals = [at[name].get(t) for t in times]
+        lines.append(f"{'RMSE ' + name + unit:14s}" + "".join(
+            f"{'n/a' if v is None else format(v, '.4f'):>10s}" for v in vals))
+    if live.any():
+        lines.append(f"ANEES (6 dof): time mean {np.nanmean(anees):.2f}; inside its 95 % band "
+                     f"at {100 * inside.mean():.0f} % of {int(live.sum())} steps")
+    return lines
 
 
 def run_summary(batch, scenario, seed):

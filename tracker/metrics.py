@@ -114,29 +114,87 @@ def chi2_band(n_runs, dof, confidence=0.95):
     return band
 
 
+class MetricSums:
+    """Per-step sums over runs from which every statistic of ``summarise`` follows.
+
+    Sums are what a batch needs to stream: each chunk of runs gives its sums, and the sums of
+    chunks add. Added in a fixed order (chunk by chunk) they give the same bits whatever the
+    split of the work. A value enters a sum where its run is live and the value is not NaN.
+    """
+
+    FIELDS = ("n_live", "sq_err", "n_err", "sq_rrel", "n_rrel", "sq_ttg", "n_ttg", "p_diag",
+              "n_p", "nees", "n_nees", "nis", "n_nis", "mu", "n_mu")
+
+    def __init__(self, t, arrays):
+        self.t = np.asarray(t, float)
+        self.arrays = arrays
+
+    @staticmethod
+    def _sum(values, mask):
+        v = np.asarray(values, float)
+        m = np.asarray(mask, bool).reshape(mask.shape + (1,) * (v.ndim - mask.ndim))
+        ok = m & ~np.isnan(v)
+        return np.where(ok, v, 0.0).sum(axis=0), ok.sum(axis=0)
+
+    @classmethod
+    def from_result(cls, result, z_true):
+        live = np.asarray(result.live, bool)
+        err = state_error(result.z, z_true)
+        rrel = relative_range_error(result.z, z_true)
+        ttg_err = time_to_go(result.z) - time_to_go(z_true)
+        a = {"n_live": live.sum(axis=0)}
+        a["sq_err"], a["n_err"] = cls._sum(err**2, live)
+        a["sq_rrel"], a["n_rrel"] = cls._sum(rrel**2, live)
+        a["sq_ttg"], a["n_ttg"] = cls._sum(ttg_err**2, live)
+        a["p_diag"], a["n_p"] = cls._sum(np.diagonal(result.P, axis1=-2, axis2=-1), live)
+        a["nees"], a["n_nees"] = cls._sum(nees(np.where(live[..., None], err, np.nan),
+                                               result.P), live)
+        a["nis"], a["n_nis"] = cls._sum(result.nis, np.asarray(result.updated, bool) & live)
+        a["mu"], a["n_mu"] = cls._sum(result.model_probabilities, live)
+        return cls(result.t, a)
+
+    def __add__(self, other):
+        return MetricSums(self.t, {f: self.arrays[f] + other.arrays[f] for f in self.FIELDS})
+
+    def save(self, path):
+        np.savez(path, t=self.t, **self.arrays)
+
+    @classmethod
+    def load(cls, path):
+        with np.load(path) as f:
+            return cls(f["t"], {k: f[k] for k in cls.FIELDS})
+
+    def finish(self):
+        """The statistics: the dict ``summarise`` returns (without the per-run NEES)."""
+        a = self.arrays
+
+        def mean(s, n):
+            with np.errstate(invalid="ignore", divide="ignore"):
+                return np.where(n > 0, s / np.maximum(n, 1), np.nan)
+        out = {
+            "t": self.t,
+            "n_tracks": a["n_live"],
+            "rmse": np.sqrt(mean(a["sq_err"], a["n_err"])),
+            "rmse_rrel": np.sqrt(mean(a["sq_rrel"], a["n_rrel"])),
+            "rmse_ttg": np.sqrt(mean(a["sq_ttg"], a["n_ttg"])),
+            "sigma": np.sqrt(mean(a["p_diag"], a["n_p"])),
+            "anees": mean(a["nees"], a["n_nees"]),
+            "nees_band_95": chi2_band(a["n_nees"], 6),
+            "anis": mean(a["nis"], a["n_nis"]),
+            "nis_band_95": chi2_band(a["n_nis"], 2),
+            "model_probabilities": mean(a["mu"], a["n_mu"]),
+        }
+        out["rmse_time_mean"] = time_mean(out["rmse"])
+        return out
+
+
 def summarise(result, z_true):
-    """The standard set of metrics of a ``TrackResult`` against the true MSC states (N, K, 6)."""
+    """The standard set of metrics of a ``TrackResult`` against the true MSC states (N, K, 6):
+    RMSE per step and state, rrel and time-to-go RMSE, mean sigma, ANEES and ANIS with their
+    95 % bands for the runs counted at each step, mean model probabilities; and ``nees``, the
+    per-run NEES (N, K)."""
+    out = MetricSums.from_result(result, z_true).finish()
     live = result.live
     err = state_error(result.z, z_true)
-    rrel = relative_range_error(result.z, z_true)
-    ttg_err = time_to_go(result.z) - time_to_go(z_true)
-    nees_runs = nees(np.where(live[..., None], err, np.nan), result.P)
-    anees, n_nees = average_over_runs(nees_runs, live)
-    upd = result.updated & live
-    anis, n_nis = average_over_runs(result.nis, upd)
-    out = {
-        "t": result.t,
-        "n_tracks": count_live(live),
-        "rmse": rmse(err, live),  # (K, 6)
-        "rmse_rrel": rmse(rrel, live),
-        "rmse_ttg": rmse(ttg_err, live),
-        "sigma": mean_sigma(result.P, live),
-        "nees": nees_runs,
-        "anees": anees,
-        "nees_band_95": chi2_band(n_nees, 6),
-        "anis": anis,
-        "nis_band_95": chi2_band(n_nis, 2),
-        "model_probabilities": average_over_runs(result.model_probabilities, live)[0],
-    }
-    out["rmse_time_mean"] = time_mean(out["rmse"])
+    out["nees"] = nees(np.where(live[..., None], err, np.nan), result.P)
     return out

@@ -22,7 +22,7 @@ def test_help_says_what_and_gives_examples():
     assert top.returncode == 0 and "examples:" in top.stdout and "cosim batch" in top.stdout
     for sub in ("show", "run", "batch"):
         out = cosim(sub, "--help")
-        assert out.returncode == 0 and "example:" in out.stdout and f"cosim {sub}" in out.stdout
+        assert out.returncode == 0 and "example" in out.stdout and f"cosim {sub}" in out.stdout
 
 
 def test_show_prints_the_resolved_scenario(capsys):

@@ -1,0 +1,101 @@
+"""Batches at scale: streaming, resume after a kill, backends, failures, progress."""
+
+import io
+import json
+import signal
+import subprocess
+import sys
+import time
+
+import pyarrow.parquet as pq
+import pytest
+
+from cosim import batch
+from cosim.batch import CHUNK_RUNS
+from cosim.cli import main
+
+
+def cosim_cmd(*args):
+    return [sys.executable, "-m", "cosim.cli", *args]
+
+
+def test_killed_batch_resumes_to_the_same_bytes(tmp_path):
+    runs = str(6 * CHUNK_RUNS)
+    args = ["thesis-A", "--runs", runs, "--seed", "3", "--workers", "1", "--set",
+            "tracker.filter=imm"]
+    assert main(["batch", *args, "--out", str(tmp_path / "whole")]) == 0
+    killed = tmp_path / "killed"
+    proc = subprocess.Popen(cosim_cmd("batch", *args, "--out", str(killed)),
+                            stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    deadline = time.time() + 300
+    while time.time() < deadline and len(list((killed / "parts").glob("*.json"))) < 2:
+        time.sleep(0.01)
+    proc.send_signal(signal.SIGKILL)
+    proc.wait()
+    done = len(list((killed / "parts").glob("*.json")))
+    assert 2 <= done < 6 and not (killed / "runs.parquet").exists()
+    assert main(["batch", "--resume", str(killed)]) == 0
+    assert (killed / "runs.parquet").read_bytes() == (tmp_path / "whole" / "runs.parquet"
+                                                      ).read_bytes()
+    a = json.loads((killed / "metrics.json").read_text())
+    b = json.loads((tmp_path / "whole" / "metrics.json").read_text())
+    assert a == b and not (killed / "parts").exists()
+
+
+def test_resume_refuses_a_different_batch(tmp_path, capsys):
+    assert main(["batch", "thesis-A", "--runs", "3", "--seed", "1", "--out", str(tmp_path),
+                 "--workers", "1"]) == 0
+    assert main(["batch", "--resume", str(tmp_path), "--seed", "2"]) == 2
+    assert "--seed: got 2, but the batch" in capsys.readouterr().err
+    assert main(["batch", "--resume", str(tmp_path / "nothing")]) == 2
+
+
+def test_dask_backend_gives_the_same_bytes(tmp_path):
+    pytest.importorskip("dask.distributed")
+    runs = str(2 * CHUNK_RUNS + 7)
+    common = ["thesis-B", "--runs", runs, "--seed", "5", "--set",
+              "tracker.random_initial_errors=true"]
+    assert main(["batch", *common, "--out", str(tmp_path / "p"), "--workers", "2"]) == 0
+    assert main(["batch", *common, "--out", str(tmp_path / "d"), "--workers", "2",
+                 "--backend", "dask"]) == 0
+    assert (tmp_path / "p" / "runs.parquet").read_bytes() == \
+        (tmp_path / "d" / "runs.parquet").read_bytes()
+
+
+def test_ray_backend_gives_the_same_bytes(tmp_path):
+    pytest.importorskip("ray")
+    common = ["thesis-A", "--runs", str(CHUNK_RUNS + 3), "--seed", "2"]
+    assert main(["batch", *common, "--out", str(tmp_path / "p"), "--workers", "1"]) == 0
+    assert main(["batch", *common, "--out", str(tmp_path / "r"), "--workers", "2",
+                 "--backend", "ray"]) == 0
+    assert (tmp_path / "p" / "runs.parquet").read_bytes() == \
+        (tmp_path / "r" / "runs.parquet").read_bytes()
+
+
+def test_an_aircraft_that_cannot_trim_fails_its_run_only(tmp_path):
+    """UAV speeds drawn per run from 40-150 m/s: the c172x does not trim at the fast ones;
+    those runs fail with JSBSim's reason and the others complete."""
+    speed = 'sample={"geometry.uav_speed_mps" = {dist = "uniform", low = 40, high = 150}}'
+    assert main(["batch", "jsbsim-A", "--runs", "6", "--seed", "4", "--out", str(tmp_path),
+                 "--workers", "2", "--set", speed, "--set", "duration_s=6"]) == 0
+    m = json.loads((tmp_path / "metrics.json").read_text())
+    assert 0 < len(m["failed"]) < 6
+    assert all("TrimError" in f["reason"] and "c172x" in f["reason"] for f in m["failed"])
+    facts = pq.read_table(tmp_path / "run_facts.parquet").to_pydict()
+    assert len(facts["run"]) == 6 - len(m["failed"])
+    assert max(facts["drawn:geometry.uav_speed_mps"]) < 100
+
+
+def test_progress_bar_on_a_terminal_and_silent_otherwise(tmp_path, capsys):
+    stream = io.StringIO()
+    bar = batch.Progress(stream, enabled=True)
+    bar.start(10, 0)
+    bar.advance(4, 1)
+    bar.close()
+    text = stream.getvalue()
+    assert "4/10" in text and "failed=1" in text and "run/s" in text
+    assert main(["batch", "thesis-A", "--runs", "2", "--seed", "1", "--out", str(tmp_path),
+                 "--workers", "1"]) == 0
+    captured = capsys.readouterr()
+    assert "it/s" not in captured.err and "run/s" not in captured.err  # not a terminal
+    assert "RMSE rrel" in captured.out and "ANEES" in captured.out
