@@ -109,6 +109,24 @@ def cmd_batch(args):
     return 0 if doc["runs_ok"] else 1
 
 
+def cmd_regress(args):
+    from . import regress
+
+    checks = regress.run_suite(args.suite, update=args.update, workers=args.workers or 1,
+                               only=args.case)
+    failures = [c for c in checks if not c.ok]
+    cases = sorted({c.case for c in checks})
+    if args.update:
+        print(f"wrote goldens of {len(cases)} cases in {args.suite}/golden")
+        return 0
+    for line in regress.table(checks, failures_only=not args.verbose):
+        print(line)
+    better = [c for c in checks if c.note == "better"]
+    print(f"{len(cases)} cases, {len(checks)} metrics: {len(failures)} worse than their golden"
+          + (f", {len(better)} better (pin them with --update)" if better else ""))
+    return 1 if failures else 0
+
+
 def _fmt(v):
     return "n/a" if v is None or v != v else f"{v:.4f}"
 
@@ -177,6 +195,23 @@ def build_parser():
     sp.add_argument("--resume", metavar="DIR", default=None,
                     help="finish the batch in DIR without redoing its finished runs")
     sp.set_defaults(func=cmd_batch)
+    from .regress import SUITE_DIR
+
+    sp = sub.add_parser("regress", help="the fixed-seed regression suite against its goldens",
+                        description="Run the committed regression suite (fixed-seed cases with "
+                                    "golden metrics) and fail with a table (case, metric, "
+                                    "golden, now, tolerance) where the tracker got worse.",
+                        epilog="examples:\n  cosim regress\n  cosim regress --update   # "
+                               "after a change you mean",
+                        formatter_class=argparse.RawDescriptionHelpFormatter)
+    sp.add_argument("--suite", default=str(SUITE_DIR), metavar="DIR",
+                    help="suite folder with suite.toml and golden/ (default: the committed one)")
+    sp.add_argument("--update", action="store_true", help="rewrite the goldens")
+    sp.add_argument("--case", action="append", help="run only this case (repeatable)")
+    sp.add_argument("--workers", type=int, default=None, help="worker processes per case")
+    sp.add_argument("--verbose", action="store_true", help="print every metric, not only "
+                    "failures")
+    sp.set_defaults(func=cmd_regress)
     return p
 
 
