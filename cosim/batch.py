@@ -145,14 +145,23 @@ def default_workers():
 
 
 def _run_chunk_task(args):
-    scenario, seed, runs, index, keep = args
-    return run_chunk(scenario, seed, runs, index, keep)
+    """A worker's task. With an output folder the worker writes the chunk's part files itself
+    (in parallel with the others) and returns only what the progress bar needs."""
+    scenario, seed, runs, index, keep, out = args
+    chunk = run_chunk(scenario, seed, runs, index, keep)
+    if out is None:
+        return chunk
+    write_part(out, chunk)
+    return ChunkResult(index, chunk.runs, chunk.t, [], [], chunk.failed)
 
 
 def iter_chunks(scenario, seed, work, workers, backend="processes", scheduler=None,
-                keep_arrays=False):
-    """Yield ChunkResults as they finish (any order). ``work``: [(index, runs), ...]."""
-    tasks = [(scenario, seed, runs, i, keep_arrays) for i, runs in work]
+                keep_arrays=False, out=None):
+    """Yield ChunkResults as they finish (any order). ``work``: [(index, runs), ...]. With
+    ``out`` each chunk's parts are written there by its worker (the folder must be reachable
+    from the workers: a shared file system on a cluster)."""
+    tasks = [(scenario, seed, runs, i, keep_arrays, None if out is None else str(out))
+             for i, runs in work]
     if backend not in BACKENDS:
         raise BatchError(f"--backend: got {backend!r}; allowed: " + " | ".join(BACKENDS))
     if backend == "processes" and (workers == 1 or len(tasks) <= 1):
@@ -174,9 +183,12 @@ def _result_or_failure(get, task, scenario):
     try:
         return get()
     except Exception as exc:  # noqa: BLE001 - a dead worker fails its chunk only
-        _, _, runs, index, _ = task
-        return ChunkResult(index, [], engine.sample_times(scenario), [], [],
-                           {r: f"worker failed: {_reason(exc)}" for r in runs})
+        _, _, runs, index, _, out = task
+        chunk = ChunkResult(index, [], engine.sample_times(scenario), [], [],
+                            {r: f"worker failed: {_reason(exc)}" for r in runs})
+        if out is not None:  # its worker could not write the part: record the failures
+            write_part(out, chunk)
+        return chunk
 
 
 def _iter_dask(tasks, workers, scheduler, scenario):
@@ -336,8 +348,7 @@ def run_batch_to_dir(scenario, runs, seed, out, workers=None, backend="processes
     work = [(i, c) for i, c in enumerate(chunks(runs)) if i not in done]
     if progress is not None:
         progress.start(runs, sum(len(c) for i, c in enumerate(chunks(runs)) if i in done))
-    for chunk in iter_chunks(scenario, seed, work, workers, backend, scheduler):
-        write_part(out, chunk)
+    for chunk in iter_chunks(scenario, seed, work, workers, backend, scheduler, out=out):
         if progress is not None:
             progress.advance(len(chunk.runs) + len(chunk.failed), len(chunk.failed))
     if progress is not None:
@@ -366,7 +377,7 @@ def merge_parts(out, scenario, runs, seed):
             facts += [{"run": r, **f} for r, f in zip(part["runs"], part["facts"], strict=True)]
             table = pq.read_table(table_path)
             if writer is None:
-                writer = pq.ParquetWriter(tmp_runs, table.schema, compression="zstd")
+                writer = pq.ParquetWriter(tmp_runs, table.schema, compression=outputs.COMPRESSION)
             writer.write_table(table)
             s = metrics.MetricSums.load(sums_path)
             sums = s if sums is None else sums + s

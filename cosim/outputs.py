@@ -33,6 +33,8 @@ UNITS = {
 }
 MODEL_NAMES = ["cv", "ct_pos", "ct_neg"]
 REPORT_TIMES_S = (2.0, 5.0, 8.0, 10.0, 12.0, 15.0, 20.0)
+# lz4: about as small as zstd on these float tables here, and faster to write and read
+COMPRESSION = "lz4"
 
 
 def _umask():
@@ -88,7 +90,7 @@ def _clean(obj):
 def write_table(path, columns: dict):
     table = pa.table({k: pa.array(v if isinstance(v, list) else np.asarray(v))
                       for k, v in columns.items()})
-    atomic_write(path, lambda tmp: pq.write_table(table, tmp, compression="zstd"))
+    atomic_write(path, lambda tmp: pq.write_table(table, tmp, compression=COMPRESSION))
 
 
 def versions():

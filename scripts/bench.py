@@ -1,6 +1,7 @@
 """Benchmarks, each measured side by side in one run and printed as ratios.
 
     python scripts/bench.py tracker   # cost per update: ours vs filterpy's objects
+    python scripts/bench.py batch     # encounters per second on 1 and 2 workers, efficiency
 
 Wall-clock numbers on shared machines are noisy: each case takes the best of several repeats,
 and only ratios measured in the same run are meant to be compared.
@@ -68,14 +69,80 @@ def bench_tracker(repeats, batch_runs):
         print(f"{name:8s} {label:28s} {us:10.2f} {ratio:20.1f}x")
 
 
+def _busy(n):
+    x = 0
+    for i in range(n):
+        x += i
+    return x
+
+
+def machine_ceiling(workers, n=20_000_000):
+    """Efficiency of ``workers`` independent CPU-bound processes on this machine: the best any
+    batch can scale to here (shared virtual CPUs often give far less than 100 %)."""
+    import multiprocessing as mp
+
+    ctx = mp.get_context("spawn")
+    with ctx.Pool(workers) as pool:
+        pool.map(_busy, [1000] * workers)  # start the workers before timing
+        t0 = time.perf_counter()
+        pool.map(_busy, [n])
+        one = time.perf_counter() - t0
+        t0 = time.perf_counter()
+        pool.map(_busy, [n] * workers)
+        many = time.perf_counter() - t0
+    return one / many
+
+
+def bench_batch(kinematic_runs, jsbsim_runs, workers_list=(1, 2)):
+    """Whole batches through the CLI's path (chunks, parts on disk, merge), timed end to end,
+    including starting the worker processes."""
+    import tempfile
+
+    from cosim import batch
+    from cosim.scenario import resolve
+
+    # JSBSim flights do not depend on the seed and are flown once per scenario and process;
+    # a drawn geometry makes every run fly its own, as a Monte Carlo over geometry does.
+    draw = 'sample={"geometry.az0_deg" = {dist = "uniform", low = -1, high = 1}}'
+    cases = [
+        ("kinematic, MSC-EKF", "thesis-A", [], kinematic_runs),
+        ("kinematic, IMM", "thesis-A", ["tracker.filter=imm"], kinematic_runs),
+        ("JSBSim, MSC-EKF, one flight per run", "jsbsim-A", [draw, "duration_s=12"],
+         jsbsim_runs),
+        ("JSBSim, MSC-EKF, shared flight", "jsbsim-A", [], kinematic_runs // 2),
+    ]
+    print(f"batch: encounters per second, whole batches ({batch.CHUNK_RUNS} runs per chunk)")
+    print(f"{'case':38s} {'runs':>6s} " + " ".join(f"{f'{w} worker(s)':>12s}"
+                                                 for w in workers_list) + "  efficiency")
+    for label, name, sets, runs in cases:
+        sc = resolve(name, sets)
+        rates = []
+        for w in workers_list:
+            with tempfile.TemporaryDirectory() as tmp:
+                t0 = time.perf_counter()
+                batch.run_batch_to_dir(sc, runs, 1, tmp, workers=w)
+                rates.append(runs / (time.perf_counter() - t0))
+        eff = rates[-1] / rates[0] / workers_list[-1]
+        print(f"{label:38s} {runs:6d} " + " ".join(f"{r:12.1f}" for r in rates)
+              + f"  {100 * eff:9.0f} %")
+    ceiling = machine_ceiling(workers_list[-1])
+    print(f"{'this machine: pure-CPU processes':38s} {'':6s} {'':12s} {'':12s}  "
+          f"{100 * ceiling:9.0f} %  (the ceiling: {workers_list[-1]} independent busy loops "
+          "against one)")
+
+
 def main(argv=None):
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawTextHelpFormatter)
-    ap.add_argument("what", choices=["tracker"])
+    ap.add_argument("what", choices=["tracker", "batch"])
     ap.add_argument("--repeats", type=int, default=5)
     ap.add_argument("--batch-runs", type=int, default=200)
+    ap.add_argument("--kinematic-runs", type=int, default=4000)
+    ap.add_argument("--jsbsim-runs", type=int, default=100)
     args = ap.parse_args(argv)
     if args.what == "tracker":
         bench_tracker(args.repeats, args.batch_runs)
+    elif args.what == "batch":
+        bench_batch(args.kinematic_runs, args.jsbsim_runs)
 
 
 if __name__ == "__main__":
