@@ -71,8 +71,30 @@ class ChunkResult:
     encounters: list | None = None  # the runs' Encounters (in-memory batches, for recording)
 
 
-def run_chunk(scenario, seed, runs, index=0, keep_arrays=False) -> ChunkResult:
-    """Simulate and track the given runs (a worker's unit of work)."""
+@dataclass(frozen=True)
+class RecordSpec:
+    """Which runs of a batch get a Rerun recording, and where."""
+
+    folder: str
+    runs: frozenset = frozenset()
+    failed: bool = False  # also runs whose track diverged or whose run-averaged NEES lies
+    # outside its 95 % band
+
+    def path(self, run):
+        return Path(self.folder) / f"run-{run:06d}.rrd"
+
+
+def _nees_outside_band(mean_nees, steps):
+    if mean_nees is None or not steps:
+        return False
+    lo, hi = metrics.chi2_band(steps, 6)[0]
+    return not lo <= mean_nees <= hi
+
+
+def run_chunk(scenario, seed, runs, index=0, keep_arrays=False, record=None) -> ChunkResult:
+    """Simulate and track the given runs (a worker's unit of work); with ``record`` (a
+    RecordSpec) also write the chosen runs' Rerun recordings (in this process: the run's arrays
+    are here)."""
     failed, encs, ok = {}, [], []
     for r in runs:
         try:
@@ -116,10 +138,28 @@ def run_chunk(scenario, seed, runs, index=0, keep_arrays=False) -> ChunkResult:
                  mean_nees=float(live_nees.mean()) if live_nees.size else None,
                  nees_steps=int(live_nees.size),
                  **{f"drawn:{k}": v for k, v in enc.drawn.items()})
+        if record is not None and (keep_runs[i] in record.runs or (
+                record.failed and (end_reason[i] == "diverged"
+                                   or _nees_outside_band(f["mean_nees"], f["nees_steps"])))):
+            f["recording"] = _record(record, scenario, seed, keep_runs[i], enc, view, i)
         facts.append(f)
     arrays = dict(cat, z_true=z_true, mu=cat["model_probabilities"]) if keep_arrays else None
     return ChunkResult(index, keep_runs, t, columns, facts, dict(sorted(failed.items())), sums,
                        arrays, keep_encs if keep_arrays else None)
+
+
+def _record(spec, scenario, seed, run, enc, view, i):
+    """Write one run's recording; a failure is reported in its facts, not raised."""
+    from .recording import RecordingError, write_run_recording
+
+    path = spec.path(run)
+    try:
+        write_run_recording(path, enc, view, i,
+                            recording_id=f"{scenario['name']}-seed{seed}-run{run:06d}",
+                            properties={"seed": seed, "run": run})
+        return str(path)
+    except RecordingError as exc:
+        return f"error: {exc}"
 
 
 class _ResultView:
@@ -147,8 +187,8 @@ def default_workers():
 def _run_chunk_task(args):
     """A worker's task. With an output folder the worker writes the chunk's part files itself
     (in parallel with the others) and returns only what the progress bar needs."""
-    scenario, seed, runs, index, keep, out = args
-    chunk = run_chunk(scenario, seed, runs, index, keep)
+    scenario, seed, runs, index, keep, out, record = args
+    chunk = run_chunk(scenario, seed, runs, index, keep, record)
     if out is None:
         return chunk
     write_part(out, chunk)
@@ -156,11 +196,11 @@ def _run_chunk_task(args):
 
 
 def iter_chunks(scenario, seed, work, workers, backend="processes", scheduler=None,
-                keep_arrays=False, out=None):
+                keep_arrays=False, out=None, record=None):
     """Yield ChunkResults as they finish (any order). ``work``: [(index, runs), ...]. With
     ``out`` each chunk's parts are written there by its worker (the folder must be reachable
     from the workers: a shared file system on a cluster)."""
-    tasks = [(scenario, seed, runs, i, keep_arrays, None if out is None else str(out))
+    tasks = [(scenario, seed, runs, i, keep_arrays, None if out is None else str(out), record)
              for i, runs in work]
     if backend not in BACKENDS:
         raise BatchError(f"--backend: got {backend!r}; allowed: " + " | ".join(BACKENDS))
@@ -183,7 +223,7 @@ def _result_or_failure(get, task, scenario):
     try:
         return get()
     except Exception as exc:  # noqa: BLE001 - a dead worker fails its chunk only
-        _, _, runs, index, _, out = task
+        _, _, runs, index, _, out, _ = task
         chunk = ChunkResult(index, [], engine.sample_times(scenario), [], [],
                             {r: f"worker failed: {_reason(exc)}" for r in runs})
         if out is not None:  # its worker could not write the part: record the failures
@@ -259,12 +299,13 @@ class BatchResult:
     encounters: list
 
 
-def run_batch(scenario, runs, seed, workers=None, backend="processes", scheduler=None):
+def run_batch(scenario, runs, seed, workers=None, backend="processes", scheduler=None,
+              record=None):
     """A batch in memory: every run's arrays, merged by run."""
     workers = workers or default_workers()
     work = list(enumerate(chunks(runs)))
     results = sorted(iter_chunks(scenario, seed, work, workers, backend, scheduler,
-                                 keep_arrays=True), key=lambda c: c.index)
+                                 keep_arrays=True, record=record), key=lambda c: c.index)
     ok = [r for r in results if r.runs]
     failed = {k: v for r in results for k, v in r.failed.items()}
     t = results[0].t
@@ -327,7 +368,7 @@ def read_batch_meta(out):
 
 
 def run_batch_to_dir(scenario, runs, seed, out, workers=None, backend="processes",
-                     scheduler=None, resume=False, progress=None):
+                     scheduler=None, resume=False, progress=None, record=None):
     """Run (or finish) a batch into ``out``; returns the metrics document."""
     out = Path(out)
     workers = workers or default_workers()
@@ -348,7 +389,10 @@ def run_batch_to_dir(scenario, runs, seed, out, workers=None, backend="processes
     work = [(i, c) for i, c in enumerate(chunks(runs)) if i not in done]
     if progress is not None:
         progress.start(runs, sum(len(c) for i, c in enumerate(chunks(runs)) if i in done))
-    for chunk in iter_chunks(scenario, seed, work, workers, backend, scheduler, out=out):
+    if record is not None:
+        Path(record.folder).mkdir(parents=True, exist_ok=True)
+    for chunk in iter_chunks(scenario, seed, work, workers, backend, scheduler, out=out,
+                             record=record):
         if progress is not None:
             progress.advance(len(chunk.runs) + len(chunk.failed), len(chunk.failed))
     if progress is not None:

@@ -8,6 +8,7 @@ and nothing written.
 from __future__ import annotations
 
 import argparse
+import os
 import sys
 import time
 from pathlib import Path
@@ -19,6 +20,7 @@ from .scenario import ScenarioError, builtin_names, resolve, to_toml
 EPILOG_MAIN = """examples:
   cosim show thesis-A
   cosim run thesis-A --seed 1 --out out/run1
+  cosim run jsbsim-A --seed 1 --rrd encounter.rrd      # then: rerun encounter.rrd
   cosim batch thesis-A --runs 30 --seed 1 --out out/A --set tracker.filter="imm"
 
 built-in scenarios: {names}
@@ -50,10 +52,25 @@ def cmd_run(args):
     if args.seed < 0:
         raise UsageError("--seed: allowed: an integer >= 0")
     out = _out_dir(args.out)
-    result = batch_mod.run_batch(sc, runs=1, seed=args.seed, workers=1)
+    record = None
+    if args.rrd:
+        rrd = Path(args.rrd)
+        if rrd.suffix != ".rrd":
+            raise UsageError(f"--rrd {args.rrd}: allowed: a file name ending in .rrd")
+        if not rrd.parent.is_dir():
+            raise UsageError(f"--rrd {args.rrd}: the folder {rrd.parent} does not exist")
+        record = batch_mod.RecordSpec(str(rrd.parent), frozenset([0]))
+    result = batch_mod.run_batch(sc, runs=1, seed=args.seed, workers=1, record=record)
     if result.failed:
         print(f"cosim run: the run failed: {result.failed[0]}", file=sys.stderr)
         return 1
+    if record is not None:
+        written = result.facts[0].get("recording", "")
+        if written.startswith("error: "):
+            print(f"cosim run: {written[len('error: '):]}", file=sys.stderr)
+            return 1
+        os.replace(written, args.rrd)
+        print(f"wrote {args.rrd} (open it with: rerun {args.rrd})")
     out.mkdir(parents=True, exist_ok=True)
     outputs.write_table(out / "run.parquet", result.columns[0])
     summary = outputs.run_summary(result, sc, args.seed)
@@ -95,18 +112,63 @@ def cmd_batch(args):
     if args.workers is not None and args.workers < 1:
         raise UsageError("--workers: allowed: an integer >= 1")
     workers = args.workers or batch_mod.default_workers()
+    record = _record_spec(args, runs)
     t0 = time.perf_counter()
     doc = batch_mod.run_batch_to_dir(sc, runs, seed, out, workers, args.backend,
                                      args.scheduler, resume=bool(args.resume),
-                                     progress=batch_mod.Progress())
+                                     progress=batch_mod.Progress(), record=record)
     wall = time.perf_counter() - t0
     for line in outputs.summary_table(doc):
         print(line)
     for f in doc["failed"]:
         print(f"  run {f['run']} failed: {f['reason']}", file=sys.stderr)
+    if record is not None:
+        _report_recordings(out)
     print(f"{wall:.1f} s on {workers} workers ({args.backend}); wrote {out}/metrics.json, "
           "runs.parquet, run_facts.parquet, scenario.toml, versions.json")
     return 0 if doc["runs_ok"] else 1
+
+
+def _record_spec(args, runs):
+    if not args.rrd_dir:
+        if args.rrd_runs or args.rrd_failed:
+            raise UsageError("--rrd-runs/--rrd-failed: allowed only with --rrd-dir DIR")
+        return None
+    chosen = set()
+    for part in (args.rrd_runs or "").split(","):
+        if not part.strip():
+            continue
+        try:
+            r = int(part)
+        except ValueError:
+            raise UsageError(f"--rrd-runs: got {part!r}; allowed: run indices like 0,5,7"
+                             ) from None
+        if not 0 <= r < runs:
+            raise UsageError(f"--rrd-runs: run {r} is not in the batch; allowed: 0 .. "
+                             f"{runs - 1}")
+        chosen.add(r)
+    if not chosen and not args.rrd_failed:
+        raise UsageError("--rrd-dir: allowed with --rrd-runs 0,5,7 and/or --rrd-failed")
+    folder = Path(args.rrd_dir)
+    if folder.exists() and not folder.is_dir():
+        raise UsageError(f"--rrd-dir {args.rrd_dir}: exists and is not a directory")
+    return batch_mod.RecordSpec(str(folder), frozenset(chosen), bool(args.rrd_failed))
+
+
+def _report_recordings(out):
+    import pyarrow.parquet as pq
+
+    path = Path(out) / "run_facts.parquet"
+    if not path.exists():
+        return
+    facts = pq.read_table(path).to_pydict()
+    for run, rec in zip(facts["run"], facts.get("recording", []), strict=False):
+        if rec is None:
+            continue
+        if rec.startswith("error: "):
+            print(f"  run {run}: recording failed: {rec[len('error: '):]}", file=sys.stderr)
+        else:
+            print(f"  run {run}: {rec}")
 
 
 def cmd_regress(args):
@@ -161,12 +223,16 @@ def build_parser():
                         description="Simulate and track one encounter; write DIR/run.parquet "
                                     "(one row per sample: truth, bearing, estimate, sigma, "
                                     "model probabilities) and DIR/summary.json.",
-                        epilog="example:\n  cosim run thesis-A --seed 1 --out out/run1",
+                        epilog="examples:\n  cosim run thesis-A --seed 1 --out out/run1\n"
+                               "  cosim run jsbsim-A --seed 1 --rrd encounter.rrd   "
+                               "# then: rerun encounter.rrd",
                         formatter_class=argparse.RawDescriptionHelpFormatter)
     common(sp)
     sp.add_argument("--seed", type=int, default=0, help="root seed (default 0); the run is "
                     "run 0 of a batch with this seed")
     sp.add_argument("--out", default="out/run", metavar="DIR", help="output folder")
+    sp.add_argument("--rrd", metavar="FILE", help="also write a Rerun recording of the run "
+                    "(open it with: rerun FILE)")
     sp.set_defaults(func=cmd_run)
 
     sp = sub.add_parser("batch", help="seeded runs on processes or a cluster: metrics, tables",
@@ -194,6 +260,11 @@ def build_parser():
                          "one)")
     sp.add_argument("--resume", metavar="DIR", default=None,
                     help="finish the batch in DIR without redoing its finished runs")
+    sp.add_argument("--rrd-dir", metavar="DIR", help="write Rerun recordings of chosen runs "
+                    "here (run-NNNNNN.rrd)")
+    sp.add_argument("--rrd-runs", metavar="LIST", help="runs to record, e.g. 0,5,7")
+    sp.add_argument("--rrd-failed", action="store_true", help="also record runs whose track "
+                    "diverged or whose run-averaged NEES lies outside its 95 %% band")
     sp.set_defaults(func=cmd_batch)
     from .regress import SUITE_DIR
 

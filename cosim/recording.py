@@ -1,0 +1,608 @@
+"""One encounter run as a Rerun recording (.rrd) that opens on a useful layout.
+
+``write_run_recording(path, enc, res, i, recording_id=..., properties=...)`` writes run ``i``
+of a ``TrackResult`` together with its ``Encounter`` to one ``.rrd`` file: the truth, the
+bearings, the estimate with its covariance, the filter's own signals and, for JSBSim truth,
+the autopilots; plus the run's recording properties and a default blueprint (a 3D view beside
+the time series). Open it with ``rerun FILE``. docs/recording.md lists every entity path.
+
+Everything is logged once per run from the arrays the simulator already holds, with column
+sends (``send_columns``); there is no Rerun call in any physics or filter loop. The recording is
+encoded in memory, written to a temporary file beside ``path``, read back to check that it is a
+complete recording, and only then renamed into place; any failure raises ``RecordingError``
+naming the path and the cause and leaves neither the target nor the temporary file behind.
+
+Timeline ``time``: durations from the start of the run, in integer nanoseconds (times are
+rounded to the nanosecond once, here). The aircraft poses use the 120 Hz JSBSim states where
+the run has them (``Encounter.full_rate``), with the sample-time rows replaced by the run's own
+sample values so that the two agree exactly; everything else is on the sample grid.
+
+World frame: the scenario's local North-East-Down frame, declared to the viewer as
+``ViewCoordinates.FRD`` (x north = "forward", y east = "right", z down: right-handed, up is -z).
+
+The 3-sigma position ellipsoid of the estimate comes from the Cartesian position covariance
+``C = J P J^T`` (``J`` the position rows of the MSC-to-Cartesian Jacobian at the estimate). With
+angle-only measurements the range is poorly known early on: ``C`` is a linearisation at the
+estimated range and its range axis can be many kilometres long (even reach behind the
+own-ship). For display each semi-axis is clipped at ``ELLIPSOID_CLIP_RANGES`` times the
+estimated range and at ``ELLIPSOID_MAX_SEMI_AXIS_M``; a row where any axis was clipped is drawn
+in ``CLIPPED_COLOR`` instead of ``ELLIPSOID_COLOR``, so a bounded ellipsoid never passes for a
+covariance.
+"""
+
+from __future__ import annotations
+
+import functools
+import math
+import os
+import uuid
+import warnings
+from pathlib import Path
+
+import numpy as np
+import pyarrow as pa
+import rerun as rr
+import rerun.blueprint as rrb
+
+from tracker import metrics
+from tracker.msc import jacobian_msc_to_cartesian, los_basis, msc_to_cartesian
+
+APPLICATION_ID = "uav-cosim"
+TIMELINE = "time"
+
+# Display bounds (see the module docstring and docs/recording.md).
+ELLIPSOID_SIGMA = 3.0
+ELLIPSOID_CLIP_RANGES = 1.0  # semi-axes at most this many estimated ranges
+ELLIPSOID_MAX_SEMI_AXIS_M = 10_000.0
+TRAIL_MAX_POINTS = 100  # about this many points per trail strip at most
+TRAIL_MAX_ROWS = 1000  # trail strips per run (every sample up to this many samples)
+
+UAV_COLOR = (66, 133, 244)
+TARGET_COLOR = (234, 67, 53)
+ESTIMATE_COLOR = (52, 190, 90)
+ELLIPSOID_COLOR = (230, 90, 230, 230)
+CLIPPED_COLOR = (255, 150, 0, 200)
+BEARING_COLOR = (251, 200, 5)
+LOS_COLOR = (140, 140, 140, 160)
+FOV_COLOR = (230, 230, 230, 170)
+TRUE_COLOR = (200, 200, 200)
+BAND_COLOR = (150, 150, 150)
+MODEL_NAMES = ("CV", "CT+ (right)", "CT- (left)")
+MODEL_COLORS = ((66, 133, 244), (234, 67, 53), (251, 188, 5))
+# Autopilot series (enc.columns "<side>_<key>", radians), plotted in deg/s and deg.
+AUTOPILOT_SERIES = (
+    ("turn_rate_cmd_rad_s", "turn rate cmd (deg/s)", (255, 255, 255), 1.0),
+    ("turn_rate_rad_s", "turn rate (deg/s)", (66, 133, 244), 2.0),
+    ("bank_cmd_rad", "bank cmd (deg)", (251, 188, 5), 1.0),
+    ("roll_rad", "bank (deg)", (234, 67, 53), 2.0),
+)
+
+# Entity paths.
+WORLD = "world"
+UAV = "world/uav"
+CAMERA = "world/uav/camera"
+BEARING = "world/uav/camera/bearing"
+TARGET = "world/intruder"
+LOS = "world/line_of_sight"
+ESTIMATE = "world/estimate"
+ELLIPSOID = "world/estimate/covariance"
+TRAIL_UAV = "world/trails/uav"
+TRAIL_TARGET = "world/trails/intruder"
+TRAIL_ESTIMATE = "world/trails/estimate"
+PLOTS = "plots"
+
+
+class RecordingError(Exception):
+    """A recording that could not be written; the message names the path and the cause."""
+
+    def __init__(self, path, cause):
+        self.path = Path(path)
+        self.cause = cause
+        super().__init__(f"cannot write Rerun recording {self.path}: {cause}")
+
+
+def write_run_recording(path, enc, res, i=0, *, recording_id, properties=None, name=None,
+                        application_id=APPLICATION_ID, fsync=False) -> Path:
+    """Write run ``i`` of ``res`` (a ``TrackResult``) with its ``Encounter`` ``enc`` to ``path``.
+
+    ``recording_id``: the recording's id (give each run its own, e.g. "<batch>-run0007");
+    ``properties``: values (str, int, float, bool) attached as the recording property "run",
+    on top of the scenario name, truth, filter and run index taken from the run itself;
+    ``name``: the recording name shown in the viewer (default: scenario, run and seed).
+    Returns the path. Raises ``RecordingError`` (the target untouched, no temporary file left)
+    if the file cannot be written or read back complete.
+    """
+    path = Path(path)
+    props = _properties(enc, i, properties)
+    if name is None:
+        name = f"{props['scenario']} run {props['run_index']}"
+        if "seed" in props:
+            name += f" seed {props['seed']}"
+    rec = rr.RecordingStream(application_id, recording_id=str(recording_id),
+                             send_properties=False)
+    if not rec.is_enabled():
+        raise RecordingError(path, "Rerun logging is disabled (is the RERUN environment "
+                                   "variable set to off?)")
+    try:
+        memory = rec.memory_recording()
+        rec.send_recording_name(str(name))
+        rec.send_property("run", rr.AnyValues(**props))
+        entities = log_run(rec, enc, res, i)
+        rec.send_blueprint(default_blueprint(enc, res), make_active=True, make_default=True)
+        data = memory.drain_as_bytes()
+    finally:
+        rec.disconnect()
+    _write_verified(path, data, str(recording_id), entities, fsync)
+    return path
+
+
+def _properties(enc, i, properties):
+    sc = enc.scenario
+    props = {"scenario": str(sc.get("name", "")), "truth": str(sc.get("truth", "")),
+             "filter": str(sc.get("tracker", {}).get("filter", "")), "run_index": int(i)}
+    for key, value in (properties or {}).items():
+        if value is None:
+            continue
+        if isinstance(value, np.generic):
+            value = value.item()
+        props[str(key)] = value if isinstance(value, str | bool | int | float) else str(value)
+    return props
+
+
+def _write_verified(path, data, recording_id, entities, fsync=False):
+    """Write ``data`` to a temporary file beside ``path``, check it reads back as a complete
+    recording with the expected entities, then rename it into place."""
+    tmp = path.with_name(f".{path.name}.{uuid.uuid4().hex[:12]}.tmp")
+    try:
+        fd = os.open(tmp, os.O_WRONLY | os.O_CREAT | os.O_EXCL, 0o666)
+        with os.fdopen(fd, "wb") as f:
+            f.write(data)
+            if fsync:
+                f.flush()
+                os.fsync(f.fileno())
+        problem = _check_readable(tmp, recording_id, entities)
+        if problem:
+            raise RecordingError(path, f"the written file does not read back: {problem}")
+        os.replace(tmp, path)
+    except OSError as exc:
+        _unlink(tmp)
+        raise RecordingError(path, f"{exc.strerror or exc}") from exc
+    except BaseException:
+        _unlink(tmp)
+        raise
+
+
+def _unlink(p):
+    try:
+        os.unlink(p)
+    except FileNotFoundError:
+        pass
+
+
+def _check_readable(file, recording_id, entities):
+    """None if ``file`` holds our recording (with its footer) and every expected entity."""
+    from rerun.chunk import RrdReader
+
+    try:
+        with warnings.catch_warnings():  # a file without its footer warns, then fails below
+            warnings.simplefilter("ignore")
+            reader = RrdReader(file)
+        stores = reader.recordings()
+        if [s.recording_id for s in stores] != [recording_id]:
+            return f"expected recording {recording_id!r}, found {stores}"
+        if not reader.blueprints():
+            return "no blueprint"
+        summary = reader.store().summary()
+    except (ValueError, RuntimeError) as exc:  # a truncated or corrupt file
+        return str(exc)
+    present = {line.split()[0] for line in summary.splitlines() if line.strip()}
+    missing = sorted(e for e in entities if "/" + e not in present)
+    return f"entities missing: {', '.join(missing)}" if missing else None
+
+
+# ----------------------------------------------------------------------------------------------
+# Logging
+#
+# Cost model (rerun-sdk 0.41): each chunk (one send_columns or one static log) costs about
+# 0.15 ms to log and encode plus ~2 KB of schema and manifest in the file, whatever its size. So
+# styling (colours, widths, names) travels as columns of the data's own chunk rather than as a
+# separate static chunk, and related series share one entity (one instance per series).
+
+
+def _ns(t):
+    """Seconds to the integer-nanosecond durations of the timeline (rounded, not truncated:
+    rerun's own float conversion truncates, which puts 0.3 s at 299999999 ns)."""
+    return np.round(np.asarray(t, float) * 1e9).astype(np.int64).astype("timedelta64[ns]")
+
+
+def _send(rec, entity, t, columns):
+    rec.send_columns(entity, indexes=[rr.TimeColumn(TIMELINE, duration=_ns(t))],
+                     columns=list(columns), strict=True)
+
+
+def _static(rec, entity, *archetypes):
+    rec.log(entity, *archetypes, static=True, strict=True)
+
+
+def _rgba(color):
+    """A colour (r, g, b[, a]) as rerun's packed 0xRRGGBBAA."""
+    r, g, b, *a = color
+    return np.uint32((r << 24) | (g << 16) | (b << 8) | (a[0] if a else 255))
+
+
+def euler_quaternions(euler_rpy):
+    """Body-to-NED rotations of Z-Y-X roll, pitch, yaw (n, 3) as unit quaternions xyzw (n, 4):
+    q = q_z(yaw) q_y(pitch) q_x(roll), as scipy's ``Rotation.from_euler("ZYX", ...)`` (in
+    closed form: scipy's is slow on short arrays)."""
+    e = 0.5 * np.atleast_2d(np.asarray(euler_rpy, float))
+    cr, sr = np.cos(e[:, 0]), np.sin(e[:, 0])
+    cp, sp = np.cos(e[:, 1]), np.sin(e[:, 1])
+    cy, sy = np.cos(e[:, 2]), np.sin(e[:, 2])
+    return np.column_stack([sr * cp * cy - cr * sp * sy, cr * sp * cy + sr * cp * sy,
+                            cr * cp * sy - sr * sp * cy, cr * cp * cy + sr * sp * sy])
+
+
+def velocity_attitude(velocity):
+    """Roll 0, pitch and yaw of the velocity direction: the attitude shown where none is known
+    (kinematic truth)."""
+    v = np.asarray(velocity, float)
+    yaw = np.arctan2(v[:, 1], v[:, 0])
+    pitch = np.arctan2(-v[:, 2], np.hypot(v[:, 0], v[:, 1]))
+    return np.column_stack([np.zeros(len(v)), pitch, yaw])
+
+
+def aircraft_pose(enc, side):
+    """Times, NED positions and roll/pitch/yaw of one aircraft ("uav" or "target") to log: the
+    120 Hz JSBSim states where the run has them, with the sample-time rows set to the run's own
+    (origin-frame) values; else the sample grid. Kinematic truth has no target attitude: the
+    target is shown along its velocity."""
+    pos = getattr(enc, f"{side}_position")
+    if side == "uav":
+        att = enc.uav_attitude
+    elif enc.target_attitude is not None:
+        att = enc.target_attitude
+    else:
+        att = velocity_attitude(enc.target_velocity)
+    fr = enc.full_rate
+    if not fr or f"{side}_north_m" not in fr:
+        return enc.t, pos, att
+    t = np.asarray(fr["t"], float)
+    p = np.column_stack([fr[f"{side}_north_m"], fr[f"{side}_east_m"], fr[f"{side}_down_m"]])
+    a = np.column_stack([fr[f"{side}_roll_rad"], fr[f"{side}_pitch_rad"], fr[f"{side}_yaw_rad"]])
+    k = np.clip(np.searchsorted(t, enc.t), 0, len(t) - 1)
+    hit = np.abs(t[k] - enc.t) < 1e-9
+    p[k[hit]] = pos[hit]
+    a[k[hit]] = att[hit]
+    return t, p, a
+
+
+def aircraft_model(size):
+    """Line strips of a small aircraft in its body frame (x forward, y right, z down)."""
+    s = float(size)
+    return [
+        np.array([[-0.5, 0, 0], [0.6, 0, 0]]) * s,  # fuselage
+        np.array([[0.05, -0.6, 0], [0.2, 0, 0], [0.05, 0.6, 0]]) * s,  # swept wing
+        np.array([[-0.5, -0.22, 0], [-0.4, 0, 0], [-0.5, 0.22, 0]]) * s,  # tailplane
+        np.array([[-0.4, 0, 0], [-0.5, 0, -0.25]]) * s,  # fin (up is -z)
+    ]
+
+
+def fov_outline(fov_az, fov_el, radius, step=0.035):
+    """The camera's angular limits |az| <= fov_az, |el| <= fov_el as line strips on a sphere of
+    ``radius`` in the camera frame: the outline, and the boresight meridian (az = 0)."""
+    n_az = max(2, math.ceil(2 * fov_az / step) + 1)
+    n_el = max(2, math.ceil(2 * fov_el / step) + 1)
+    az = np.linspace(-fov_az, fov_az, n_az)
+    el = np.linspace(-fov_el, fov_el, n_el)
+    az_path = np.concatenate([az, np.full(n_el, fov_az), az[::-1], np.full(n_el, -fov_az)])
+    el_path = np.concatenate([np.full(n_az, fov_el), el[::-1], np.full(n_az, -fov_el), el])
+    u, _, _ = los_basis(az_path, el_path)
+    mid, _, _ = los_basis(np.zeros(n_el), el)
+    return [radius * u, radius * mid]
+
+
+def trail_strips(points, max_points=TRAIL_MAX_POINTS, max_rows=TRAIL_MAX_ROWS):
+    """Trail rows of a path ``points`` (n, 3): the row indices k, and the strips (one per row)
+    as one concatenated point array with the strip lengths. Row k's strip is the path so far:
+    every ``step``-th point of points[0..k] and the current point k, with one fixed
+    ``step = ceil(n / max_points)`` per path (a fixed subset, so the trail does not shimmer as
+    it grows). At most ``max_rows`` rows (every ``ceil(n / max_rows)``-th sample), always the
+    last."""
+    n = len(points)
+    if n == 0:
+        return np.zeros(0, int), np.zeros((0, 3)), np.zeros(0, int)
+    step = max(1, math.ceil(n / max_points))
+    rows = np.arange(0, n, max(1, math.ceil(n / max_rows)))
+    if rows[-1] != n - 1:
+        rows = np.append(rows, n - 1)
+    counts = rows // step + 1 + (rows % step != 0)
+    starts = np.cumsum(counts) - counts
+    idx = (np.arange(int(counts.sum())) - np.repeat(starts, counts)) * step
+    idx[starts + counts - 1] = rows  # each strip ends at its own sample
+    return rows, points[idx], counts
+
+
+_STRIP_TYPE = rr.components.LineStrip3DBatch._ARROW_DATATYPE
+
+
+def strip_array(points, lengths):
+    """A LineStrip3D Arrow array of consecutive strips of ``lengths`` points from ``points``
+    (built directly: rerun's own conversion goes strip by strip in Python)."""
+    flat = pa.array(np.ascontiguousarray(points, np.float32).reshape(-1), pa.float32())
+    inner = pa.FixedSizeListArray.from_arrays(flat, type=_STRIP_TYPE.value_type)
+    offsets = np.concatenate([[0], np.cumsum(lengths)]).astype(np.int32)
+    return pa.ListArray.from_arrays(pa.array(offsets), inner, type=_STRIP_TYPE)
+
+
+def _send_strips(rec, entity, t, points, point_counts, strips_per_row, color, width=1.5):
+    """Line strips, one row per time: row k holds ``strips_per_row[k]`` strips (0: the row
+    clears the entity), whose point counts are the next entries of ``point_counts``."""
+    n = len(point_counts)
+    columns = rr.LineStrips3D.columns(
+        strips=strip_array(points, point_counts), colors=np.full(n, _rgba(color)),
+        radii=np.full(n, rr.Radius.ui_points(width), np.float32))
+    _send(rec, entity, t, columns.partition(np.asarray(strips_per_row, int)))
+
+
+def covariance_ellipsoids(z, P, sigma=ELLIPSOID_SIGMA, clip_ranges=ELLIPSOID_CLIP_RANGES,
+                          max_semi_axis=ELLIPSOID_MAX_SEMI_AXIS_M):
+    """Display ellipsoids of MSC estimates z (n, 6) with covariances P (n, 6, 6).
+
+    Returns half_sizes (n, 3), quaternions xyzw (n, 4) of the principal axes (ellipsoid to
+    world), a clipped mask (n,), and the unclipped semi-axes. The covariance is the Cartesian
+    position covariance J P J^T (J the position rows of the MSC-to-Cartesian Jacobian); each
+    ``sigma``-semi-axis is clipped at ``clip_ranges`` times the estimated range 1/z1 and at
+    ``max_semi_axis`` metres.
+    """
+    J = jacobian_msc_to_cartesian(z)[:, :3, :]
+    C = J @ P @ np.swapaxes(J, 1, 2)
+    C = 0.5 * (C + np.swapaxes(C, 1, 2))
+    w, V = np.linalg.eigh(C)
+    V[np.linalg.det(V) < 0, :, 2] *= -1.0  # a proper rotation
+    semi = sigma * np.sqrt(np.clip(w, 0.0, None))
+    bound = np.minimum(clip_ranges / z[:, 0], max_semi_axis)[:, None]
+    half = np.minimum(semi, bound)
+    clipped = np.any(semi > bound, axis=1)
+    quats = matrix_quaternions(V)
+    return half, quats, clipped, semi
+
+
+def matrix_quaternions(R):
+    """Rotation matrices (n, 3, 3) as unit quaternions xyzw (n, 4) (Shepperd's method, branch
+    by the largest of w, x, y, z; closed form as scipy's ``Rotation.from_matrix`` is slow on
+    short arrays)."""
+    R = np.asarray(R, float)
+    tr = np.trace(R, axis1=1, axis2=2)
+    d = np.stack([tr, R[:, 0, 0], R[:, 1, 1], R[:, 2, 2]], axis=1)
+    k = np.argmax(d, axis=1)
+    q = np.empty((len(R), 4))
+    for case in range(4):
+        m = k == case
+        if not m.any():
+            continue
+        r = R[m]
+        if case == 0:
+            s = 2.0 * np.sqrt(1.0 + tr[m])
+            q[m] = np.column_stack([(r[:, 2, 1] - r[:, 1, 2]) / s, (r[:, 0, 2] - r[:, 2, 0]) / s,
+                                    (r[:, 1, 0] - r[:, 0, 1]) / s, 0.25 * s])
+            continue
+        i = case - 1
+        j, h = (i + 1) % 3, (i + 2) % 3
+        s = 2.0 * np.sqrt(1.0 + r[:, i, i] - r[:, j, j] - r[:, h, h])
+        v = np.empty((len(r), 4))
+        v[:, i] = 0.25 * s
+        v[:, j] = (r[:, j, i] + r[:, i, j]) / s
+        v[:, h] = (r[:, h, i] + r[:, i, h]) / s
+        v[:, 3] = (r[:, h, j] - r[:, j, h]) / s
+        q[m] = v
+    return q / np.linalg.norm(q, axis=1, keepdims=True)
+
+
+def estimate_mask(res, i):
+    """Samples of run i with an estimate to show: live, finite, positive 1/r."""
+    z, P = res.z[i], res.P[i]
+    return (np.asarray(res.live[i], bool) & np.all(np.isfinite(z), axis=1)
+            & np.all(np.isfinite(P), axis=(1, 2)) & (z[:, 0] > 0))
+
+
+@functools.lru_cache(maxsize=32)
+def _aircraft_marker(size, color, label):
+    model = aircraft_model(size)
+    return rr.LineStrips3D(model, colors=color, radii=rr.Radius.ui_points(2.5),
+                           labels=[label] + [""] * (len(model) - 1), show_labels=True)
+
+
+@functools.lru_cache(maxsize=32)
+def _camera(mounting, fov_az, fov_el, radius):
+    return (rr.Transform3D(quaternion=euler_quaternions(mounting)[0]),
+            rr.LineStrips3D(fov_outline(fov_az, fov_el, radius), colors=FOV_COLOR,
+                            radii=rr.Radius.ui_points(1.0)))
+
+
+def log_run(rec, enc, res, i=0, *, fov_radius=None, marker_size=None):
+    """Log run ``i`` of ``res`` and its encounter ``enc`` to ``rec``: the 3D scene and the time
+    series. Returns the entity paths logged. ``fov_radius`` (m): the sphere the field-of-view
+    outline is drawn on (default a fifth of the initial range); ``marker_size`` (m): the
+    aircraft markers' length (default 3 % of the initial range: true size would be a pixel)."""
+    t = np.asarray(enc.t, float)
+    scale = float(enc.scenario.get("geometry", {}).get("range_m", 3000.0))
+    fov_radius = 0.2 * scale if fov_radius is None else float(fov_radius)
+    marker_size = 0.03 * scale if marker_size is None else float(marker_size)
+    entities = [WORLD, UAV, TARGET, CAMERA, BEARING, LOS, TRAIL_UAV, TRAIL_TARGET]
+
+    _static(rec, WORLD, rr.ViewCoordinates.FRD)  # NED: x north, y east, z down
+    # Aircraft: pose (the entity's Transform3D) and a body-frame marker.
+    for side, entity, color, label in (("uav", UAV, UAV_COLOR, "UAV"),
+                                       ("target", TARGET, TARGET_COLOR, "intruder")):
+        tp, p, a = aircraft_pose(enc, side)
+        _send(rec, entity, tp,
+              rr.Transform3D.columns(translation=p, quaternion=euler_quaternions(a)))
+        _static(rec, entity, _aircraft_marker(marker_size, color, label))
+    # The camera, mounted in the body, with its field-of-view outline; the measured bearings in
+    # the camera frame, drawn out to the true range.
+    sen = enc.scenario["sensor"]
+    _static(rec, CAMERA, *_camera(tuple(float(x) for x in enc.mounting),
+                                  math.radians(sen["fov_az_deg"]),
+                                  math.radians(sen["fov_el_deg"]), fov_radius))
+    r_true = np.linalg.norm(enc.target_position - enc.uav_position, axis=1)
+    bearing = np.asarray(enc.valid, bool) & np.isfinite(enc.az) & np.isfinite(enc.el)
+    rays = np.zeros((int(bearing.sum()), 2, 3))
+    rays[:, 1] = los_basis(enc.az[bearing], enc.el[bearing])[0] * r_true[bearing, None]
+    _send_strips(rec, BEARING, t, rays.reshape(-1, 3), np.full(len(rays), 2), bearing,
+                 BEARING_COLOR, 1.0)
+    # The true line of sight where there is no bearing (out of view), in grey.
+    none = ~bearing
+    los = np.stack([enc.uav_position[none], enc.target_position[none]], axis=1)
+    _send_strips(rec, LOS, t, los.reshape(-1, 3), np.full(len(los), 2), none, LOS_COLOR)
+    # Trails up to the time cursor: each row is the path so far.
+    for entity, points, color in ((TRAIL_UAV, enc.uav_position, UAV_COLOR),
+                                  (TRAIL_TARGET, enc.target_position, TARGET_COLOR)):
+        rows, pts, lengths = trail_strips(np.asarray(points, float))
+        _send_strips(rec, entity, t[rows], pts, lengths, np.ones(len(rows), int), color, 2.5)
+    # The estimate, its bounded 3-sigma ellipsoid and its trajectory (where the track is live).
+    ok = estimate_mask(res, i)
+    if ok.any():
+        z, P = res.z[i][ok], res.P[i][ok]
+        n = len(z)
+        p_est = enc.uav_position[ok] + msc_to_cartesian(z)[:, :3]
+        half, quats, clipped, _ = covariance_ellipsoids(z, P)
+        per_row = ok.astype(int)
+        _send(rec, ESTIMATE, t, rr.Points3D.columns(
+            positions=p_est, colors=np.full(n, _rgba(ESTIMATE_COLOR)),
+            radii=np.full(n, rr.Radius.ui_points(6.0), np.float32)).partition(per_row))
+        _send(rec, ELLIPSOID, t, rr.Ellipsoids3D.columns(
+            centers=p_est, half_sizes=half, quaternions=quats,
+            colors=np.where(clipped, _rgba(CLIPPED_COLOR), _rgba(ELLIPSOID_COLOR)),
+            line_radii=np.full(n, rr.Radius.ui_points(2.5), np.float32),
+            fill_mode=[rr.components.FillMode.MajorWireframe] * n).partition(per_row))
+        rows, pts, lengths = trail_strips(p_est)
+        _send_strips(rec, TRAIL_ESTIMATE, t[ok][rows], pts, lengths, np.ones(len(rows), int),
+                     ESTIMATE_COLOR, 1.0)
+        entities += [ESTIMATE, ELLIPSOID, TRAIL_ESTIMATE]
+    return entities + log_time_series(rec, enc, res, i)
+
+
+def _series(rec, entity, t, values, names, colors, widths):
+    """Line series sharing one entity: ``values`` (n, m), one scalar instance per series, NaN
+    where a series has no value (the viewer draws a gap; every row keeps all m instances, as
+    the viewer warns about a count that varies). Rows where no series has a value are left
+    out. Returns [entity], or [] if nothing was logged."""
+    v = np.asarray(values, float).reshape(len(t), -1)
+    keep = np.any(np.isfinite(v), axis=1)
+    if not keep.any():
+        return []
+    _static(rec, entity, _series_style(tuple(names), tuple(colors), tuple(widths)))
+    _send(rec, entity, t[keep], rr.Scalars.columns(scalars=v[keep].reshape(-1)).partition(
+        np.full(int(keep.sum()), v.shape[1])))
+    return [entity]
+
+
+@functools.lru_cache(maxsize=64)
+def _series_style(names, colors, widths):
+    return rr.SeriesLines(names=list(names), colors=list(colors), widths=list(widths))
+
+
+@functools.lru_cache(maxsize=8)
+def _chi2_band(dof):
+    return tuple(metrics.chi2_band(1, dof)[0])
+
+
+def log_time_series(rec, enc, res, i=0):
+    """The time series of run ``i`` (entities under ``plots/``); returns their paths."""
+    t = np.asarray(enc.t, float)
+    z, P, live = res.z[i], res.P[i], np.asarray(res.live[i], bool)
+    zl = np.where(live[:, None], z, np.nan)
+    est, true, band = ESTIMATE_COLOR, TRUE_COLOR, BAND_COLOR
+    with np.errstate(divide="ignore", invalid="ignore"):
+        nees = metrics.nees(metrics.state_error(zl, enc.z_true)[None], P[None])[0]
+        out = _series(rec, f"{PLOTS}/range", t,
+                      np.column_stack([1.0 / enc.z_true[:, 0], 1.0 / zl[:, 0]]),
+                      ["true", "estimate"], [true, est], [1.5, 2.0])
+        out += _series(rec, f"{PLOTS}/range_error", t,
+                       metrics.relative_range_error(zl, enc.z_true),
+                       ["(r_est - r) / r"], [est], [2.0])
+        out += _series(rec, f"{PLOTS}/time_to_go", t,
+                       np.column_stack([metrics.time_to_go(enc.z_true), metrics.time_to_go(zl)]),
+                       ["true", "estimate"], [true, est], [1.5, 2.0])
+    for key, values, dof in (("nees", nees, 6), ("nis", res.nis[i], 2)):
+        lo, hi = _chi2_band(dof)
+        out += _series(rec, f"{PLOTS}/{key}", t,
+                       np.column_stack([values, np.full(len(t), lo), np.full(len(t), hi)]),
+                       [key.upper(), f"chi2({dof}) 2.5 %", f"chi2({dof}) 97.5 %"],
+                       [est, band, band], [2.0, 1.0, 1.0])
+    mu = res.model_probabilities[i]
+    if mu.shape[1] > 1:
+        m = mu.shape[1]
+        out += _series(rec, f"{PLOTS}/model_probability", t, np.where(live[:, None], mu, np.nan),
+                       [MODEL_NAMES[j] if j < len(MODEL_NAMES) else f"model {j + 1}"
+                        for j in range(m)],
+                       [MODEL_COLORS[j % len(MODEL_COLORS)] for j in range(m)], [2.0] * m)
+    cols = enc.columns or {}
+    for side, label in (("uav", "UAV"), ("target", "intruder")):
+        keys = [f"{side}_{key}" for key, *_ in AUTOPILOT_SERIES]
+        if all(k in cols for k in keys):
+            out += _series(rec, f"{PLOTS}/autopilot/{side}", t,
+                           np.rad2deg(np.column_stack([cols[k] for k in keys])),
+                           [f"{label} {name}" for _, name, _, _ in AUTOPILOT_SERIES],
+                           [c for *_, c, _ in AUTOPILOT_SERIES],
+                           [w for *_, w in AUTOPILOT_SERIES])
+    return out
+
+
+# ----------------------------------------------------------------------------------------------
+# Blueprint
+
+
+def default_blueprint(enc, res):
+    """A 3D view of the encounter beside the time series (the layout the file opens on)."""
+    g = enc.scenario.get("geometry", {})
+    scale = float(g.get("range_m", 3000.0))
+    duration = float(enc.t[-1])
+    heading = math.radians(float(g.get("uav_heading_deg", 0.0)))
+    fwd = np.array([math.cos(heading), math.sin(heading), 0.0])
+    right = np.array([-math.sin(heading), math.cos(heading), 0.0])
+    up = np.array([0.0, 0.0, -1.0])
+    # The eye follows the UAV, from behind, left of and above it, looking ahead along its
+    # initial track (the intruder comes down that line).
+    p0 = enc.uav_position[0]
+    eye = p0 + scale * (-0.3 * fwd - 0.25 * right + 0.2 * up)
+    view3d = rrb.Spatial3DView(
+        origin=WORLD, name="Encounter (NED, m)",
+        eye_controls=rrb.EyeControls3D(position=eye, look_target=p0 + 0.2 * scale * fwd,
+                                       eye_up=up, tracking_entity=UAV))
+    # A close-up following the intruder, from its right and above: the estimate and its
+    # ellipsoid (a needle along the line of sight once the angles are known) next to the truth.
+    q0 = enc.target_position[0]
+    close = rrb.Spatial3DView(
+        origin=WORLD, name="Intruder close-up (m)",
+        eye_controls=rrb.EyeControls3D(
+            position=q0 + scale * (0.01 * fwd + 0.05 * right + 0.03 * up), look_target=q0,
+            eye_up=up, tracking_entity=TARGET))
+
+    def plot(key, name, y_range=None, legend=None):
+        return rrb.TimeSeriesView(
+            origin=f"{PLOTS}/{key}", name=name,
+            axis_y=None if y_range is None else rrb.ScalarAxis(range=y_range),
+            plot_legend=legend)
+
+    left_top = rrb.components.Corner2D.LeftTop
+    plots = [
+        plot("range", "Range (m)", (0.0, 1.5 * scale)),
+        plot("range_error", "Relative range error", (-1.0, 1.0)),
+        plot("time_to_go", "Time to go (s)", (-5.0, 1.5 * duration)),
+        plot("nees", "NEES (6 dof), 95 % band", (0.0, 30.0), left_top),
+        plot("nis", "NIS (2 dof), 95 % band", (0.0, 15.0), left_top),
+    ]
+    if res.model_probabilities.shape[2] > 1:
+        plots.append(plot("model_probability", "IMM model probabilities", (0.0, 1.0)))
+    if enc.columns:
+        plots += [plot("autopilot/uav", "UAV autopilot (deg/s, deg)"),
+                  plot("autopilot/target", "Intruder autopilot (deg/s, deg)", None,
+                       rrb.components.Corner2D.RightTop)]
+    plots.append(close)
+    return rrb.Blueprint(
+        rrb.Horizontal(view3d, rrb.Grid(*plots, grid_columns=2), column_shares=[3, 2]),
+        rrb.TimePanel(timeline=TIMELINE, state="collapsed"),
+        rrb.BlueprintPanel(state="collapsed"),
+        rrb.SelectionPanel(state="collapsed"),
+    )
