@@ -298,6 +298,12 @@ class BatchResult:
     failed: dict
     encounters: list
 
+    def track_view(self):
+        """The batch as the TrackResult-like view that ``tracker.metrics`` reads."""
+        return _ResultView(self.t, {"z": self.z, "P": self.P, "live": self.live,
+                                    "updated": self.updated, "nis": self.nis,
+                                    "model_probabilities": self.mu})
+
 
 def run_batch(scenario, runs, seed, workers=None, backend="processes", scheduler=None,
               record=None):

@@ -51,7 +51,7 @@ def case_metrics(case, suite_dir, workers=1):
     res = batch.run_batch(sc, case["runs"], case["seed"], workers=workers)
     from tracker import metrics
 
-    s = metrics.summarise(_View(res), res.z_true) if res.runs else None
+    s = metrics.summarise(res.track_view(), res.z_true) if res.runs else None
     out = {"failed_runs": len(res.failed)}
     if s is None:
         return out
@@ -62,12 +62,6 @@ def case_metrics(case, suite_dir, workers=1):
     out["anees_mean"] = float(np.nanmean(s["anees"]))
     out["anis_mean"] = float(np.nanmean(s["anis"]))
     return {k: (None if v is None or not math.isfinite(v) else float(v)) for k, v in out.items()}
-
-
-class _View:
-    def __init__(self, b):
-        self.t, self.z, self.P, self.live = b.t, b.z, b.P, b.live
-        self.updated, self.nis, self.model_probabilities = b.updated, b.nis, b.mu
 
 
 def load_suite(suite_dir=SUITE_DIR):

@@ -581,11 +581,14 @@ def imm_monte_carlo(R):
                         f"innovation likelihood: rrel {f(i14)} at 13.5 s, max {f(i18, 2)} over "
                         f"14-18 s, mean CV probability 14.5-18 s {f(100 * cv, 0)} %; Gaussian "
                         f"(log-domain) likelihood: max {f(g18, 2)} over 14-18 s",
-                        "agrees" if fails else "differs",
-                        "Our log-domain Gaussian IMM does better than the thesis's alternative "
-                        "on this scenario, but neither tracks it: the thesis's diagnosis "
-                        "(maneuvers hard to tell from noise when the target comes from the "
-                        "side) stands." if fails else ""))
+                        ("agrees" if i14 < 0.3 or name == "C" else "partly") if fails
+                        else "differs",
+                        ("It fails as the thesis says" + ("" if i14 < 0.3 or name == "C" else
+                         ", but already during the target's maneuver, not after it")
+                         + ". Our log-domain Gaussian IMM does better than the thesis's "
+                         "alternative likelihood here, but neither tracks it: the thesis's "
+                         "diagnosis (maneuvers hard to tell from noise when the target comes "
+                         "from the side) stands.") if fails else ""))
     return rows
 
 

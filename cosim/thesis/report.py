@@ -46,7 +46,7 @@ def run_case(case):
     out["t"] = t
     if not res.runs:
         return out
-    s = metrics.summarise(_View(res), res.z_true)
+    s = metrics.summarise(res.track_view(), res.z_true)
     out.update(
         n_tracks=s["n_tracks"], rmse_rrel=s["rmse_rrel"], rmse_ttg=s["rmse_ttg"],
         rmse=s["rmse"], sigma=s["sigma"], anees=s["anees"], anis=s["anis"],
@@ -57,12 +57,6 @@ def run_case(case):
         * metrics.average_over_runs(1.0 / res.z_true[..., 0], res.live)[0],
     )
     return out
-
-
-class _View:
-    def __init__(self, b):
-        self.t, self.z, self.P, self.live = b.t, b.z, b.P, b.live
-        self.updated, self.nis, self.model_probabilities = b.updated, b.nis, b.mu
 
 
 def bound_for(case):
