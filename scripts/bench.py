@@ -2,6 +2,7 @@
 
     python scripts/bench.py tracker   # cost per update: ours vs filterpy's objects
     python scripts/bench.py batch     # encounters per second on 1 and 2 workers, efficiency
+    python scripts/bench.py logging   # a run's Rerun recording against the run itself
 
 Wall-clock numbers on shared machines are noisy: each case takes the best of several repeats,
 and only ratios measured in the same run are meant to be compared.
@@ -131,9 +132,35 @@ def bench_batch(kinematic_runs, jsbsim_runs, workers_list=(1, 2)):
           "against one)")
 
 
+def bench_logging(repeats):
+    """Cost of writing one run's .rrd (cosim.recording) against simulating and tracking it."""
+    import tempfile
+
+    from cosim import batch, engine, jsbsim_truth
+    from cosim.recording import write_run_recording
+    from cosim.scenario import resolve
+
+    print(f"logging: one run's recording against the run, best of {repeats}")
+    print(f"{'scenario':10s} {'run [s]':>9s} {'recording [s]':>14s} {'recording / run':>16s}")
+    for name in ("thesis-A", "jsbsim-A"):
+        sc = resolve(name)
+        holder = {}
+
+        def run(sc=sc, holder=holder):
+            jsbsim_truth._fly_cached.cache_clear()  # a run flies its aircraft
+            enc = engine.simulate(sc, batch.run_seed(1, 0))
+            holder["enc"], holder["res"] = enc, engine.track(sc, [enc])
+
+        t_run = best_of(run, repeats)
+        with tempfile.TemporaryDirectory() as tmp:
+            t_rec = best_of(lambda tmp=tmp, h=holder: write_run_recording(
+                f"{tmp}/run.rrd", h["enc"], h["res"], 0, recording_id="bench"), repeats)
+        print(f"{name:10s} {t_run:9.3f} {t_rec:14.3f} {100 * t_rec / t_run:15.0f} %")
+
+
 def main(argv=None):
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawTextHelpFormatter)
-    ap.add_argument("what", choices=["tracker", "batch"])
+    ap.add_argument("what", choices=["tracker", "batch", "logging"])
     ap.add_argument("--repeats", type=int, default=5)
     ap.add_argument("--batch-runs", type=int, default=200)
     ap.add_argument("--kinematic-runs", type=int, default=4000)
@@ -143,6 +170,8 @@ def main(argv=None):
         bench_tracker(args.repeats, args.batch_runs)
     elif args.what == "batch":
         bench_batch(args.kinematic_runs, args.jsbsim_runs)
+    elif args.what == "logging":
+        bench_logging(args.repeats)
 
 
 if __name__ == "__main__":
