@@ -8,9 +8,13 @@ the time series). Open it with ``rerun FILE``. docs/recording.md lists every ent
 
 Everything is logged once per run from the arrays the simulator already holds, with column
 sends (``send_columns``); there is no Rerun call in any physics or filter loop. The recording is
-encoded in memory, written to a temporary file beside ``path``, read back to check that it is a
-complete recording, and only then renamed into place; any failure raises ``RecordingError``
-naming the path and the cause and leaves neither the target nor the temporary file behind.
+encoded in memory (a memory sink, not ``RecordingStream.save``: a file sink writes from a
+background thread, and under a file-size limit its flush and disconnect hung, raising nothing,
+over a truncated file), written by Python to a temporary file beside ``path``, read back with
+``rerun.chunk.RrdReader`` to check that it is complete, and only then renamed into place; any
+failure raises ``RecordingError`` naming the path and the cause and leaves neither the target
+nor the temporary file behind. A Rerun stream is not fork-safe: worker processes that log
+should be started with ``spawn``.
 
 Timeline ``time``: durations from the start of the run, in integer nanoseconds (times are
 rounded to the nanosecond once, here). The aircraft poses use the 120 Hz JSBSim states where
@@ -19,6 +23,10 @@ sample values so that the two agree exactly; everything else is on the sample gr
 
 World frame: the scenario's local North-East-Down frame, declared to the viewer as
 ``ViewCoordinates.FRD`` (x north = "forward", y east = "right", z down: right-handed, up is -z).
+
+Trails: each row of a trail entity is the whole path so far (a line strip), so a trail is right
+at any time cursor in any view, without depending on a blueprint's visible-time-range override
+(which a view the user adds would not have). Its cost is bounded by ``trail_strips``.
 
 The 3-sigma position ellipsoid of the estimate comes from the Cartesian position covariance
 ``C = J P J^T`` (``J`` the position rows of the MSC-to-Cartesian Jacobian at the estimate). With
@@ -107,7 +115,8 @@ def write_run_recording(path, enc, res, i=0, *, recording_id, properties=None, n
 
     ``recording_id``: the recording's id (give each run its own, e.g. "<batch>-run0007");
     ``properties``: values (str, int, float, bool) attached as the recording property "run",
-    on top of the scenario name, truth, filter and run index taken from the run itself;
+    on top of the scenario name, truth and filter taken from the run (and ``run_index`` = i
+    unless ``properties`` names the run as "run" or "run_index");
     ``name``: the recording name shown in the viewer (default: scenario, run and seed).
     Returns the path. Raises ``RecordingError`` (the target untouched, no temporary file left)
     if the file cannot be written or read back complete.
@@ -115,7 +124,7 @@ def write_run_recording(path, enc, res, i=0, *, recording_id, properties=None, n
     path = Path(path)
     props = _properties(enc, i, properties)
     if name is None:
-        name = f"{props['scenario']} run {props['run_index']}"
+        name = f"{props['scenario']} run {props.get('run', props.get('run_index'))}"
         if "seed" in props:
             name += f" seed {props['seed']}"
     rec = rr.RecordingStream(application_id, recording_id=str(recording_id),
@@ -137,15 +146,20 @@ def write_run_recording(path, enc, res, i=0, *, recording_id, properties=None, n
 
 
 def _properties(enc, i, properties):
+    """The recording property "run": the scenario's name, truth and filter, the caller's
+    ``properties`` over them, and ``run_index`` = i unless the caller names the run ("run" or
+    "run_index"). Values other than str, bool, int, float are stored as their str()."""
     sc = enc.scenario
     props = {"scenario": str(sc.get("name", "")), "truth": str(sc.get("truth", "")),
-             "filter": str(sc.get("tracker", {}).get("filter", "")), "run_index": int(i)}
+             "filter": str(sc.get("tracker", {}).get("filter", ""))}
     for key, value in (properties or {}).items():
         if value is None:
             continue
         if isinstance(value, np.generic):
             value = value.item()
         props[str(key)] = value if isinstance(value, str | bool | int | float) else str(value)
+    if "run" not in props and "run_index" not in props:
+        props["run_index"] = int(i)
     return props
 
 
@@ -204,14 +218,15 @@ def _check_readable(file, recording_id, entities):
 # Logging
 #
 # Cost model (rerun-sdk 0.41): each chunk (one send_columns or one static log) costs about
-# 0.15 ms to log and encode plus ~2 KB of schema and manifest in the file, whatever its size. So
-# styling (colours, widths, names) travels as columns of the data's own chunk rather than as a
-# separate static chunk, and related series share one entity (one instance per series).
+# 0.15 ms to log and encode plus ~2 KB of schema and manifest in the file, whatever its size;
+# building columns in rerun's Python wrappers costs as much again. So the 3D entities carry their
+# colours and radii as columns of their own data chunk, related series share one entity (one
+# scalar instance per series), and the few static archetypes are built once per process.
 
 
 def _ns(t):
     """Seconds to the integer-nanosecond durations of the timeline (rounded, not truncated:
-    rerun's own float conversion truncates, which puts 0.3 s at 299999999 ns)."""
+    rerun's own float conversion truncates, which puts t = 41/10 s at 4099999999 ns)."""
     return np.round(np.asarray(t, float) * 1e9).astype(np.int64).astype("timedelta64[ns]")
 
 

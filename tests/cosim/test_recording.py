@@ -1,0 +1,491 @@
+"""Rerun recordings of real runs: written, read back with rerun's own chunk reader, checked
+against the run's arrays, verified by the `rerun` CLI; and the failures (no folder, an
+unwritable folder, a full disk) that must leave nothing behind."""
+
+from __future__ import annotations
+
+import os
+import subprocess
+import sys
+import textwrap
+from pathlib import Path
+
+import numpy as np
+import pyarrow as pa
+import pytest
+import rerun as rr
+from rerun.chunk import RrdReader
+from scipy.spatial.transform import Rotation
+
+from cosim import batch, engine, recording
+from cosim.recording import RecordingError, write_run_recording
+from cosim.scenario import resolve
+from tracker import metrics
+from tracker.msc import jacobian_msc_to_cartesian, los_basis, msc_to_cartesian
+
+ROOT = Path(__file__).resolve().parents[2]
+F32 = dict(rtol=1e-6, atol=2e-3)  # positions are stored as float32 (m, at a few km)
+
+
+# ----------------------------------------------------------------------------------------------
+# Reading a recording back
+
+
+class Rec:
+    """A recording read back: per entity its static values and its time-sorted rows."""
+
+    def __init__(self, path):
+        reader = RrdReader(path)
+        self.stores = reader.recordings()
+        self.blueprints = reader.blueprints()
+        self.static, parts = {}, {}
+        for chunk in reader.stream():
+            batch_ = chunk.to_record_batch()
+            cols = {n: batch_.column(n) for n in batch_.schema.names
+                    if n != "rerun.controls.RowId"}
+            if chunk.is_static:
+                self.static.setdefault(chunk.entity_path, {}).update(
+                    {n: c[0].as_py() for n, c in cols.items()})
+            else:
+                parts.setdefault(chunk.entity_path, []).append(pa.table(cols))
+        self.rows = {}
+        for entity, tables in parts.items():
+            table = pa.concat_tables(tables, promote_options="default")
+            self.rows[entity] = table.sort_by("time")
+        self.blueprint_chunks = []
+        for store in self.blueprints:
+            for chunk in reader.stream(store=store):
+                b = chunk.to_record_batch()
+                self.blueprint_chunks.append((chunk.entity_path, {
+                    n: b.column(n).to_pylist() for n in b.schema.names
+                    if pa.types.is_list(b.schema.field(n).type)}))  # components, not times
+
+    @property
+    def entities(self):
+        return set(self.static) | set(self.rows)
+
+    def times(self, entity):
+        return self.rows[entity].column("time").cast(pa.int64()).to_numpy()
+
+    def column(self, entity, component):
+        return self.rows[entity].column(component).to_pylist()
+
+    def one_per_row(self, entity, component):
+        """(n, ...) array of a component with exactly one instance in every row."""
+        values = self.column(entity, component)
+        assert all(v is not None and len(v) == 1 for v in values), component
+        return np.array([v[0] for v in values], float)
+
+
+def rerun_verify(path):
+    out = subprocess.run([sys.executable, "-m", "rerun", "rrd", "verify", str(path)],
+                         capture_output=True, text=True, timeout=120)
+    assert out.returncode == 0, out.stdout + out.stderr
+    assert "verified without error" in out.stdout + out.stderr
+
+
+def write_and_read(tmp_path, name, overrides=(), seed=1, run=0):
+    sc = resolve(name, list(overrides))
+    enc = engine.simulate(sc, batch.run_seed(seed, run))
+    res = engine.track(sc, [enc])
+    path = tmp_path / f"{name}.rrd"
+    rid = f"{name}-seed{seed}-run{run}"
+    assert write_run_recording(path, enc, res, 0, recording_id=rid,
+                               properties={"seed": seed, "run": run}) == path
+    rerun_verify(path)
+    assert sorted(p.name for p in tmp_path.iterdir()) == [path.name]  # no temporary left
+    return enc, res, Rec(path), rid
+
+
+@pytest.fixture(scope="module")
+def kinematic(tmp_path_factory):
+    return write_and_read(tmp_path_factory.mktemp("kin"), "thesis-A")
+
+
+@pytest.fixture(scope="module")
+def jsbsim(tmp_path_factory):
+    return write_and_read(tmp_path_factory.mktemp("jsb"), "jsbsim-A")
+
+
+@pytest.fixture(scope="module")
+def imm(tmp_path_factory):
+    return write_and_read(tmp_path_factory.mktemp("imm"), "thesis-A", ['tracker.filter="imm"'])
+
+
+@pytest.fixture(params=["kinematic", "jsbsim"])
+def run(request):
+    return request.getfixturevalue(request.param)
+
+
+def ns(t):
+    return np.round(np.asarray(t) * 1e9).astype(np.int64)
+
+
+# ----------------------------------------------------------------------------------------------
+# What is in a recording
+
+
+WORLD_ENTITIES = {"/world", "/world/uav", "/world/intruder", "/world/uav/camera",
+                  "/world/uav/camera/bearing", "/world/line_of_sight", "/world/trails/uav",
+                  "/world/trails/intruder", "/world/trails/estimate", "/world/estimate",
+                  "/world/estimate/covariance"}
+PLOT_ENTITIES = {"/plots/range", "/plots/range_error", "/plots/time_to_go", "/plots/nees",
+                 "/plots/nis"}
+AUTOPILOT = {"/plots/autopilot/uav", "/plots/autopilot/target"}
+
+
+def test_entity_paths(kinematic, jsbsim, imm):
+    props = {"/__properties", "/__properties/run"}
+    assert kinematic[2].entities == WORLD_ENTITIES | PLOT_ENTITIES | props
+    assert jsbsim[2].entities == WORLD_ENTITIES | PLOT_ENTITIES | AUTOPILOT | props
+    assert imm[2].entities == (WORLD_ENTITIES | PLOT_ENTITIES | props
+                               | {"/plots/model_probability"})
+
+
+def test_one_row_per_sample_on_a_nanosecond_duration_timeline(run):
+    enc, res, rec, _ = run
+    k = len(enc.t)
+    live = res.live[0]
+    per_sample = ["/world/uav/camera/bearing", "/world/line_of_sight", "/world/trails/uav",
+                  "/world/trails/intruder", "/world/estimate", "/world/estimate/covariance",
+                  "/plots/range", "/plots/time_to_go", "/plots/nees", "/plots/nis"]
+    for entity in per_sample:
+        assert rec.rows[entity].column("time").type == pa.duration("ns")
+        np.testing.assert_array_equal(rec.times(entity), ns(enc.t), err_msg=entity)
+    for entity in ("/world/trails/estimate", "/plots/range_error"):
+        np.testing.assert_array_equal(rec.times(entity), ns(enc.t[live]), err_msg=entity)
+    # Aircraft poses: at 120 Hz where JSBSim flew the run, else at the samples.
+    t_pose = enc.full_rate["t"] if enc.full_rate else enc.t
+    for entity in ("/world/uav", "/world/intruder"):
+        np.testing.assert_array_equal(rec.times(entity), ns(t_pose))
+    assert rec.rows["/world/uav"].num_rows == (3001 if enc.full_rate else k)
+
+
+def test_the_world_is_declared_ned(run):
+    xyz = run[2].static["/world"]["ViewCoordinates:xyz"]
+    frd = rr.ViewCoordinates.FRD  # x "forward" = north, y "right" = east, z down: NED
+    assert "Forward: 5" in repr(frd) and "Right: 3" in repr(frd) and "Down: 2" in repr(frd)
+    assert xyz == [[5, 3, 2]] == frd.as_component_batches()[0].as_arrow_array().to_pylist()
+
+
+def test_aircraft_poses_are_the_truth(run):
+    enc, _, rec, _ = run
+    for entity, pos, att in (("/world/uav", enc.uav_position, enc.uav_attitude),
+                             ("/world/intruder", enc.target_position, enc.target_attitude)):
+        t = rec.times(entity)
+        at = np.searchsorted(t, ns(enc.t))
+        p = rec.one_per_row(entity, "Transform3D:translation")[at]
+        np.testing.assert_allclose(p, pos, **F32)
+        q = rec.one_per_row(entity, "Transform3D:quaternion")[at]
+        if att is None:  # kinematic truth: the target is shown along its velocity
+            att = recording.velocity_attitude(enc.target_velocity)
+        want = Rotation.from_euler("ZYX", att[:, ::-1])
+        angle = (Rotation.from_quat(q) * want.inv()).magnitude()
+        assert angle.max() < 1e-5
+    if enc.full_rate:  # between samples, the 120 Hz states
+        p = rec.one_per_row("/world/uav", "Transform3D:translation")
+        fr = enc.full_rate
+        np.testing.assert_allclose(
+            p, np.column_stack([fr["uav_north_m"], fr["uav_east_m"], fr["uav_down_m"]]), **F32)
+
+
+def test_bearings_in_the_camera_frame_and_the_line_of_sight_without_them(run):
+    enc, _, rec, _ = run
+    strips = rec.column("/world/uav/camera/bearing", "LineStrips3D:strips")
+    has = np.array([len(s) for s in strips])
+    np.testing.assert_array_equal(has, enc.valid.astype(int))
+    v = np.flatnonzero(enc.valid)
+    end = np.array([strips[k][0][1] for k in v])
+    np.testing.assert_allclose([strips[k][0][0] for k in v], 0.0)
+    r = np.linalg.norm(enc.target_position - enc.uav_position, axis=1)[v]
+    u, _, _ = los_basis(enc.az[v], enc.el[v])
+    np.testing.assert_allclose(end, u * r[:, None], rtol=1e-6, atol=1e-3)
+    los = rec.column("/world/line_of_sight", "LineStrips3D:strips")
+    np.testing.assert_array_equal([len(s) for s in los], (~enc.valid).astype(int))
+    for k in np.flatnonzero(~enc.valid)[:5]:
+        np.testing.assert_allclose(los[k][0], [enc.uav_position[k], enc.target_position[k]],
+                                   **F32)
+    assert (~enc.valid).any() and enc.valid.any()  # scenario A leaves the view at 18.5 s
+
+
+def test_trails_are_the_path_so_far(run):
+    enc, _, rec, _ = run
+    strips = rec.column("/world/trails/uav", "LineStrips3D:strips")
+    for k in (0, 1, 50, len(enc.t) - 1):
+        (strip,) = strips[k]
+        step = max(1, -(-len(enc.t) // recording.TRAIL_MAX_POINTS))  # ceil
+        want = list(range(0, k + 1, step)) + ([k] if k % step else [])
+        np.testing.assert_allclose(strip, enc.uav_position[want], **F32)
+    last = rec.column("/world/trails/intruder", "LineStrips3D:strips")[-1][0]
+    np.testing.assert_allclose(last[-1], enc.target_position[-1], **F32)
+    np.testing.assert_allclose(last[0], enc.target_position[0], **F32)
+
+
+def test_estimate_and_its_bounded_ellipsoid(run):
+    enc, res, rec, _ = run
+    z, P, live = res.z[0], res.P[0], res.live[0]
+    pts = rec.column("/world/estimate", "Points3D:positions")
+    np.testing.assert_array_equal([len(p) for p in pts], live.astype(int))
+    want = enc.uav_position[live] + msc_to_cartesian(z[live])[:, :3]
+    np.testing.assert_allclose([p[0] for p in pts if p], want, **F32)
+    ell = rec.rows["/world/estimate/covariance"]
+    got = {c: [v[0] for v in ell.column(f"Ellipsoids3D:{c}").to_pylist() if v]
+           for c in ("centers", "half_sizes", "quaternions", "colors")}
+    np.testing.assert_allclose(got["centers"], want, **F32)
+    half = np.array(got["half_sizes"])
+    r_est = 1.0 / z[live, 0]
+    assert np.all(half <= np.minimum(r_est, recording.ELLIPSOID_MAX_SEMI_AXIS_M)[:, None] + 1e-3)
+    # Where not clipped: the 3-sigma axes of J P J^T, along its eigenvectors.
+    J = jacobian_msc_to_cartesian(z[live])[:, :3]
+    C = J @ P[live] @ np.swapaxes(J, 1, 2)
+    w, V = np.linalg.eigh(C)
+    semi = 3.0 * np.sqrt(np.clip(w, 0, None))
+    clipped = np.any(semi > r_est[:, None], axis=1)
+    assert clipped.any() and (~clipped).any()  # the early range is poorly known
+    colors = np.array(got["colors"])
+    np.testing.assert_array_equal(colors == recording._rgba(recording.CLIPPED_COLOR), clipped)
+    np.testing.assert_allclose(half[~clipped], semi[~clipped], rtol=1e-5, atol=1e-3)
+    rot = Rotation.from_quat(np.array(got["quaternions"])[~clipped]).as_matrix()
+    long_axis = rot[:, :, 2]  # the largest eigenvalue is the last
+    dots = np.abs(np.sum(long_axis * V[~clipped][:, :, 2], axis=1))
+    np.testing.assert_allclose(dots, 1.0, atol=1e-5)
+    trail = rec.column("/world/trails/estimate", "LineStrips3D:strips")[-1][0]
+    np.testing.assert_allclose(trail[-1], want[-1], **F32)
+
+
+def scalars(rec, entity):
+    return np.array([v for v in rec.column(entity, "Scalars:scalars")], float)
+
+
+def test_time_series_equal_the_runs_arrays(run):
+    enc, res, rec, _ = run
+    z, live = res.z[0], res.live[0]
+    with np.errstate(divide="ignore", invalid="ignore"):
+        rng = scalars(rec, "/plots/range")
+        np.testing.assert_allclose(rng[:, 0], 1.0 / enc.z_true[:, 0], rtol=1e-12)
+        np.testing.assert_allclose(rng[live, 1], 1.0 / z[live, 0], rtol=1e-12)
+        assert np.all(np.isnan(rng[~live, 1]))
+        np.testing.assert_allclose(scalars(rec, "/plots/range_error")[:, 0],
+                                   metrics.relative_range_error(z[live], enc.z_true[live]))
+        ttg = scalars(rec, "/plots/time_to_go")
+        np.testing.assert_allclose(ttg[:, 0], metrics.time_to_go(enc.z_true))
+        np.testing.assert_allclose(ttg[live, 1], metrics.time_to_go(z[live]))
+    err = metrics.state_error(np.where(live[:, None], z, np.nan), enc.z_true)
+    nees = scalars(rec, "/plots/nees")
+    np.testing.assert_allclose(nees[:, 0], metrics.nees(err[None], res.P[:1])[0])
+    np.testing.assert_allclose(nees[:, 1:], np.broadcast_to(metrics.chi2_band(1, 6), (len(z), 2)))
+    nis = scalars(rec, "/plots/nis")
+    np.testing.assert_allclose(nis[:, 0], res.nis[0])
+    np.testing.assert_allclose(nis[:, 1:], np.broadcast_to(metrics.chi2_band(1, 2), (len(z), 2)))
+    assert np.isfinite(nis[:, 0]).sum() == res.updated[0].sum()
+    names = rec.static["/plots/nees"]["SeriesLines:names"]
+    assert names == ["NEES", "chi2(6) 2.5 %", "chi2(6) 97.5 %"]
+
+
+def test_autopilot_series(jsbsim, kinematic):
+    enc, _, rec, _ = jsbsim
+    for side in ("uav", "target"):
+        got = scalars(rec, f"/plots/autopilot/{side}")
+        keys = ["turn_rate_cmd_rad_s", "turn_rate_rad_s", "bank_cmd_rad", "roll_rad"]
+        want = np.rad2deg(np.column_stack([enc.columns[f"{side}_{k}"] for k in keys]))
+        np.testing.assert_allclose(got, want)
+    assert np.abs(scalars(rec, "/plots/autopilot/uav")[:, 0]).max() == pytest.approx(4.0)
+    assert not any(e.startswith("/plots/autopilot") for e in kinematic[2].entities)
+
+
+def test_imm_model_probabilities(imm):
+    enc, res, rec, _ = imm
+    mu = scalars(rec, "/plots/model_probability")
+    live = res.live[0]
+    np.testing.assert_array_equal(rec.times("/plots/model_probability"), ns(enc.t[live]))
+    np.testing.assert_allclose(mu, res.model_probabilities[0][live])
+    np.testing.assert_allclose(mu.sum(axis=1), 1.0)
+    assert rec.static["/plots/model_probability"]["SeriesLines:names"] == list(
+        recording.MODEL_NAMES)
+
+
+def test_properties_name_and_ids(run):
+    enc, _, rec, rid = run
+    assert [s.recording_id for s in rec.stores] == [rid]
+    assert rec.stores[0].application_id == recording.APPLICATION_ID
+    props = rec.static["/__properties/run"]
+    name = enc.scenario["name"]
+    assert props == {"scenario": [name], "truth": [enc.scenario["truth"]],
+                     "filter": ["msc-ekf"], "seed": [1], "run": [0]}
+    assert rec.static["/__properties"]["RecordingInfo:name"] == [f"{name} run 0 seed 1"]
+
+
+def test_default_blueprint_is_embedded(run):
+    enc, _, rec, _ = run
+    assert len(rec.blueprints) == 1
+    views = [cols for path, cols in rec.blueprint_chunks
+             if "ViewBlueprint:class_identifier" in cols]
+    kinds = sorted((c["ViewBlueprint:class_identifier"][0][0],
+                    c["ViewBlueprint:space_origin"][0][0]) for c in views)
+    plots = [("TimeSeries", p[1:]) for p in sorted(PLOT_ENTITIES)]
+    if enc.full_rate:
+        plots += [("TimeSeries", p[1:]) for p in sorted(AUTOPILOT)]
+    assert kinds == sorted([("3D", "world"), ("3D", "world")] + plots)
+    eyes = [cols for path, cols in rec.blueprint_chunks
+            if "EyeControls3D:tracking_entity" in cols]
+    assert sorted(e["EyeControls3D:tracking_entity"][0][0] for e in eyes) == [
+        "world/intruder", "world/uav"]
+
+
+# ----------------------------------------------------------------------------------------------
+# Helpers against scipy and by construction
+
+
+def test_quaternions_against_scipy():
+    rng = np.random.default_rng(3)
+    e = rng.uniform(-np.pi, np.pi, (500, 3))
+    e[:, 1] /= 2.0
+    q = recording.euler_quaternions(e)
+    want = Rotation.from_euler("ZYX", e[:, ::-1])
+    assert (Rotation.from_quat(q) * want.inv()).magnitude().max() < 1e-12
+    m = np.concatenate([Rotation.random(500, random_state=4).as_matrix(),
+                        Rotation.from_rotvec(np.pi * np.eye(3)).as_matrix(), np.eye(3)[None]])
+    q = recording.matrix_quaternions(m)
+    np.testing.assert_allclose(Rotation.from_quat(q).as_matrix(), m, atol=1e-12)
+
+
+def test_fov_outline_is_the_angular_limits_on_a_sphere():
+    fov_az, fov_el, radius = np.deg2rad(110), np.deg2rad(15), 500.0
+    outline, meridian = recording.fov_outline(fov_az, fov_el, radius)
+    for strip in (outline, meridian):
+        np.testing.assert_allclose(np.linalg.norm(strip, axis=1), radius)
+    az = np.arctan2(outline[:, 1], outline[:, 0])
+    el = np.arctan2(-outline[:, 2], np.hypot(outline[:, 0], outline[:, 1]))
+    assert az.min() == pytest.approx(-fov_az) and az.max() == pytest.approx(fov_az)
+    assert el.min() == pytest.approx(-fov_el) and el.max() == pytest.approx(fov_el)
+    np.testing.assert_allclose(outline[0], outline[-1], atol=1e-9)  # closed
+    on_edge = (np.isclose(np.abs(az), fov_az) | np.isclose(np.abs(el), fov_el))
+    assert on_edge.all()
+
+
+def test_trail_strips_bounded():
+    pts = np.arange(5000.0)[:, None] * np.ones(3)
+    rows, flat, counts = recording.trail_strips(pts, max_points=100, max_rows=1000)
+    assert len(rows) <= 1001 and rows[-1] == 4999 and counts.max() <= 101
+    assert counts.sum() == len(flat)
+    last = flat[-counts[-1]:, 0]
+    assert last[0] == 0 and last[-1] == 4999 and np.all(np.diff(last) > 0)
+
+
+def test_ellipsoid_clip_bounds():
+    z = np.array([[1 / 2000.0, 0.1, 0.0, -0.05, 0.0, 0.0]])
+    P = np.diag([(1 / 2000.0) ** 2, 1e-8, 1e-8, 1e-4, 1e-6, 1e-6])[None]  # 100 % in 1/r
+    half, _, clipped, semi = recording.covariance_ellipsoids(z, P)
+    assert clipped[0] and semi[0].max() == pytest.approx(6000.0, rel=1e-6)
+    assert half[0].max() == pytest.approx(2000.0)
+    half, _, clipped, _ = recording.covariance_ellipsoids(z, P / 1e4)
+    assert not clipped[0] and half[0].max() == pytest.approx(60.0, rel=1e-6)
+
+
+def test_no_rerun_in_the_tracker():
+    for f in (ROOT / "tracker").glob("*.py"):
+        assert "rerun" not in f.read_text(), f
+
+
+# ----------------------------------------------------------------------------------------------
+# Failures: a clear RecordingError naming the path and the cause, and nothing left behind
+
+
+@pytest.fixture(scope="module")
+def small_run():
+    sc = resolve("thesis-A")
+    enc = engine.simulate(sc, batch.run_seed(1, 0))
+    return enc, engine.track(sc, [enc])
+
+
+def test_missing_folder(tmp_path, small_run):
+    path = tmp_path / "nope" / "run.rrd"
+    with pytest.raises(RecordingError, match="No such file or directory") as e:
+        write_run_recording(path, *small_run, recording_id="x")
+    assert str(path) in str(e.value) and e.value.path == path
+    assert list(tmp_path.iterdir()) == []
+
+
+def test_target_is_a_folder(tmp_path, small_run):
+    path = tmp_path / "run.rrd"
+    path.mkdir()
+    with pytest.raises(RecordingError, match=str(path)):
+        write_run_recording(path, *small_run, recording_id="x")
+    assert [p.name for p in tmp_path.iterdir()] == ["run.rrd"] and path.is_dir()
+
+
+def test_overwrites_in_place(tmp_path, small_run):
+    path = tmp_path / "run.rrd"
+    path.write_bytes(b"old")
+    write_run_recording(path, *small_run, recording_id="new")
+    assert [s.recording_id for s in RrdReader(path).recordings()] == ["new"]
+    assert [p.name for p in tmp_path.iterdir()] == ["run.rrd"]
+    rerun_verify(path)
+
+
+def unwritable_folder(tmp_path):
+    """A folder this process cannot create files in: a read-only one, or (as root, whom file
+    modes do not stop) sysfs."""
+    d = tmp_path / "ro"
+    d.mkdir()
+    d.chmod(0o500)
+    try:
+        (d / "probe").touch()
+    except PermissionError:
+        return d
+    (d / "probe").unlink()
+    d.chmod(0o700)
+    try:
+        (Path("/sys") / "probe.rrd").touch()
+    except PermissionError:
+        return Path("/sys")
+    pytest.skip("no folder here refuses this user")
+
+
+def test_unwritable_folder(tmp_path, small_run):
+    d = unwritable_folder(tmp_path)
+    path = d / "run.rrd"
+    try:
+        with pytest.raises(RecordingError, match="Permission denied") as e:
+            write_run_recording(path, *small_run, recording_id="x")
+        assert str(path) in str(e.value)
+        assert not path.exists() and not list(d.glob(".run.rrd.*"))
+    finally:
+        if d != Path("/sys"):
+            d.chmod(0o700)
+
+
+CHILD = textwrap.dedent("""
+    import resource, signal, sys
+    from cosim import batch, engine
+    from cosim.recording import RecordingError, write_run_recording
+    from cosim.scenario import resolve
+    sc = resolve("thesis-A")
+    enc = engine.simulate(sc, batch.run_seed(1, 0))
+    res = engine.track(sc, [enc])
+    signal.signal(signal.SIGXFSZ, signal.SIG_IGN)  # the write fails (EFBIG), no kill
+    resource.setrlimit(resource.RLIMIT_FSIZE, (int(sys.argv[2]), int(sys.argv[2])))
+    try:
+        write_run_recording(sys.argv[1], enc, res, 0, recording_id="full-disk")
+    except RecordingError as exc:
+        print(exc, file=sys.stderr)
+        sys.exit(3)
+    print("written")
+""")
+
+
+def test_disk_full_leaves_nothing(tmp_path):
+    """A file-size limit (as a full disk would) makes the write fail part way."""
+    path = tmp_path / "run.rrd"
+    env = dict(os.environ, PYTHONPATH=str(ROOT), PYTHONDONTWRITEBYTECODE="1")
+    out = subprocess.run([sys.executable, "-c", CHILD, str(path), "50000"], cwd=ROOT, env=env,
+                         capture_output=True, text=True, timeout=120)
+    assert out.returncode == 3, out.stdout + out.stderr
+    assert f"cannot write Rerun recording {path}: File too large" in out.stderr
+    assert list(tmp_path.iterdir()) == []
+    # The same child with room to write succeeds: the limit is what failed it.
+    out = subprocess.run([sys.executable, "-c", CHILD, str(path), str(50 * 2**20)], cwd=ROOT,
+                         env=env, capture_output=True, text=True, timeout=120)
+    assert out.returncode == 0 and "written" in out.stdout, out.stderr
+    assert [p.name for p in tmp_path.iterdir()] == ["run.rrd"]
+    rerun_verify(path)
