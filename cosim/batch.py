@@ -68,7 +68,6 @@ class ChunkResult:
     failed: dict = field(default_factory=dict)  # run -> reason
     sums: metrics.MetricSums | None = None  # None when no run succeeded
     arrays: dict | None = None  # z, P, live, updated, nis, mu, z_true (in-memory batches)
-    encounters: list | None = None  # the runs' Encounters (in-memory batches, for recording)
 
 
 @dataclass(frozen=True)
@@ -145,7 +144,7 @@ def run_chunk(scenario, seed, runs, index=0, keep_arrays=False, record=None) -> 
         facts.append(f)
     arrays = dict(cat, z_true=z_true, mu=cat["model_probabilities"]) if keep_arrays else None
     return ChunkResult(index, keep_runs, t, columns, facts, dict(sorted(failed.items())), sums,
-                       arrays, keep_encs if keep_arrays else None)
+                       arrays)
 
 
 def _record(spec, scenario, seed, run, enc, view, i):
@@ -296,7 +295,6 @@ class BatchResult:
     columns: list
     facts: list
     failed: dict
-    encounters: list
 
     def track_view(self):
         """The batch as the TrackResult-like view that ``tracker.metrics`` reads."""
@@ -326,7 +324,7 @@ def run_batch(scenario, runs, seed, workers=None, backend="processes", scheduler
         cat("updated", np.empty((0, k), bool)), cat("nis", np.empty((0, k))),
         cat("mu", np.empty((0, k, 1))), cat("z_true", np.empty((0, k, 6))),
         [c for r in ok for c in r.columns], [f for r in ok for f in r.facts],
-        dict(sorted(failed.items())), [e for r in ok for e in r.encounters],
+        dict(sorted(failed.items())),
     )
 
 

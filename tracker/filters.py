@@ -205,7 +205,6 @@ class Imm:
         self.mu = np.where(mask[:, None], mode_probability_update(self.mu, loglik), self.mu)
         self.zm, self.Pm = res.z, res.P
         self._combine()
-        self.last_loglik = loglik
         return res
 
     def _combine(self):
