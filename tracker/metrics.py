@@ -17,7 +17,6 @@ from __future__ import annotations
 import warnings
 
 import numpy as np
-from scipy.stats import chi2
 
 from .msc import wrap_angle
 
@@ -104,6 +103,8 @@ def average_over_runs(values, mask):
 
 def chi2_band(n_runs, dof, confidence=0.95):
     """Two-sided band for the average of n_runs chi-square(dof) values: (K, 2), NaN where 0."""
+    from scipy.stats import chi2  # here: scipy.stats costs half a second to import
+
     n = np.atleast_1d(np.asarray(n_runs, float))
     a = (1.0 - confidence) / 2.0
     with np.errstate(invalid="ignore", divide="ignore"):

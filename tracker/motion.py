@@ -17,7 +17,6 @@ Everything is vectorised: ``omega`` and ``dt`` broadcast against the leading axe
 from __future__ import annotations
 
 import numpy as np
-from filterpy.common import Q_continuous_white_noise
 
 
 def turn_blocks(omega, dt):
@@ -85,17 +84,14 @@ class StepModel:
 
 
 def process_noise(dt, sigma_q):
-    """Cartesian white-acceleration CV covariance Q (..., 6, 6) for state [p(3), v(3)].
+    """Cartesian white-acceleration CV covariance Q (..., 6, 6) for state [p(3), v(3)]:
+    sigma_q^2 [[T^3/3 I, T^2/2 I], [T^2/2 I, T I]].
 
-    filterpy's helper orders the state [x, vx, y, vy, ...] by default; order_by_dim=False gives
-    ours, [x, y, z, vx, vy, vz] (pinned in a test).
+    The closed form is filterpy's Q_continuous_white_noise(dim=2, block_size=3,
+    order_by_dim=False) (its default ordering [x, vx, y, vy, ...] is not ours); a test holds the
+    two equal. Written out here, vectorised over dt, to spare every worker process the import.
     """
     dt = np.asarray(dt, float)
-    if dt.ndim == 0:
-        return Q_continuous_white_noise(
-            dim=2, dt=float(dt), spectral_density=sigma_q**2, block_size=3, order_by_dim=False
-        )
-    # Vectorised over steps: the same closed form, without a Python loop.
     q = sigma_q**2
     Q = np.zeros(dt.shape + (6, 6))
     i3 = np.eye(3)

@@ -76,7 +76,11 @@ def test_process_noise_ordering_and_values():
     thesis = sq**2 * np.block([[T**3 / 3 * np.eye(3), T**2 / 2 * np.eye(3)],
                                [T**2 / 2 * np.eye(3), T * np.eye(3)]])
     np.testing.assert_allclose(process_noise(T, sq), thesis, rtol=1e-12)
-    # filterpy's default ordering is per axis [x, vx, y, vy, z, vz]: not ours.
+    # Equal to filterpy's helper with order_by_dim=False; its default ordering is per axis
+    # [x, vx, y, vy, z, vz]: not ours.
+    ours = Q_continuous_white_noise(dim=2, dt=T, spectral_density=sq**2, block_size=3,
+                                    order_by_dim=False)
+    np.testing.assert_allclose(process_noise(T, sq), ours, rtol=1e-12, atol=0)
     default = Q_continuous_white_noise(dim=2, dt=T, spectral_density=sq**2, block_size=3)
     assert not np.allclose(default, thesis, rtol=1e-6, atol=0)
     # The vectorised path gives the same matrices.
