@@ -117,11 +117,11 @@ def mix_msc(weights, z, P):
     zu = z.copy()
     ref = z[..., :1, 1]
     zu[..., 1] = ref + wrap_angle(z[..., 1] - ref)
-    zm = np.einsum("...io,...ik->...ok", weights, zu)
-    d = zu[..., :, None, :] - zm[..., None, :, :]  # (..., M_in, M_out, 6)
-    Pm = np.einsum("...io,...ikl->...okl", weights, P) + np.einsum(
-        "...io,...iok,...iol->...okl", weights, d, d
-    )
+    wt = np.swapaxes(weights, -1, -2)  # (..., M_out, M_in)
+    zm = wt @ zu
+    d = zu[..., None, :, :] - zm[..., :, None, :]  # (..., M_out, M_in, 6)
+    # Spread of the means as one batched matmul: sum_i w_io d_oi d_oi^T.
+    Pm = np.einsum("...oi,...ikl->...okl", wt, P) + np.swapaxes(d * wt[..., None], -1, -2) @ d
     zm[..., 1] = wrap_angle(zm[..., 1])
     return zm, ekf.symmetrise(Pm)
 
