@@ -26,11 +26,6 @@ from .sensor import camera_bearings
 STREAMS = ("uav", "target", "sensor", "initial_errors", "sampling", "navigation")
 
 
-def run_seeds(seed, runs):
-    """One SeedSequence child per run: a run's numbers do not depend on the batch's split."""
-    return np.random.SeedSequence(seed).spawn(runs)
-
-
 def sample_times(scenario):
     rate = scenario["sensor"]["rate_hz"]
     n = int(np.floor(scenario["duration_s"] * rate + 1e-9)) + 1

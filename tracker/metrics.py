@@ -34,10 +34,6 @@ def _masked(values, live):
     return np.where(m, values, np.nan), m
 
 
-def count_live(live):
-    return np.asarray(live, bool).sum(axis=0)
-
-
 def rmse(err, live):
     """Root mean square over live runs, per step (and trailing dims): (N, K, ...) -> (K, ...)."""
     v, m = _masked(np.asarray(err, float) ** 2, live)

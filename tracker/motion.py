@@ -39,33 +39,11 @@ def turn_blocks(omega, dt):
     return F, G
 
 
-def transition(omega, dt):
-    """State transition A (..., 6, 6) of the relative state for a target turning at omega."""
-    F, G = turn_blocks(omega, dt)
-    A = np.zeros(F.shape[:-2] + (6, 6))
-    A[..., :3, :3] = np.eye(3)
-    A[..., :3, 3:] = F
-    A[..., 3:, 3:] = G
-    return A
-
-
-def own_ship_input(omega, dt, own_velocity, own_displacement, own_velocity_change):
-    """Known input u (..., 6) from the own-ship's velocity at the step's start and its actual
-    displacement and velocity change over the step (all NED, (..., 3))."""
-    F, G = turn_blocks(omega, dt)
-    v_o = np.asarray(own_velocity, float)
-    Fv = np.einsum("...ij,...j->...i", F, v_o)
-    Gv = np.einsum("...ij,...j->...i", G, v_o)
-    dp = np.asarray(own_displacement, float)
-    dv = np.asarray(own_velocity_change, float)
-    return np.concatenate([Fv - dp, Gv - v_o - dv], axis=-1)
-
-
 class StepModel:
     """A, Q and the input map of one step for target turn rate(s) omega, built once per dt
     (filters on a regular grid reuse it every step)."""
 
-    def __init__(self, omega, dt, sigma_q):
+    def __init__(self, omega, dt, sigma_q=0.0):
         self.omega, self.dt = np.asarray(omega, float), float(dt)
         self.F, self.G = turn_blocks(self.omega, self.dt)
         self.A = np.zeros(self.F.shape[:-2] + (6, 6))
@@ -75,12 +53,23 @@ class StepModel:
         self.Q = process_noise(self.dt, sigma_q)
 
     def input(self, own_velocity, own_displacement, own_velocity_change):
-        """u (..., 6), as ``own_ship_input``."""
+        """Known input u (..., 6) from the own-ship's velocity at the step's start and its
+        actual displacement and velocity change over the step (all NED, (..., 3))."""
         v_o = np.asarray(own_velocity, float)[..., None]
         u = np.empty(np.broadcast_shapes(v_o.shape[:-2], self.F.shape[:-2]) + (6,))
         u[..., :3] = (self.F @ v_o)[..., 0] - own_displacement
         u[..., 3:] = (self.G @ v_o)[..., 0] - v_o[..., 0] - own_velocity_change
         return u
+
+
+def transition(omega, dt):
+    """State transition A (..., 6, 6) of the relative state for a target turning at omega."""
+    return StepModel(omega, dt).A
+
+
+def own_ship_input(omega, dt, own_velocity, own_displacement, own_velocity_change):
+    """Known input u (..., 6) of one step (see ``StepModel.input``)."""
+    return StepModel(omega, dt).input(own_velocity, own_displacement, own_velocity_change)
 
 
 def process_noise(dt, sigma_q):

@@ -128,7 +128,7 @@ def validate(rec: BearingRecord):
             )
 
 
-def _as_bool(col, name):
+def _as_bool(col):
     if col.dtype == bool:
         return col
     if col.dtype.kind in "iuf":
@@ -159,7 +159,7 @@ def record_from_columns(columns: dict) -> BearingRecord:
         except (TypeError, ValueError) as exc:
             raise RecordError(f"{name}: not numeric ({exc})") from None
     k = num["t_s"].shape[0]
-    valid = _as_bool(np.asarray(columns["valid"]), "valid") if "valid" in columns else True
+    valid = _as_bool(np.asarray(columns["valid"])) if "valid" in columns else True
     mount = np.stack([num.get(c, np.zeros(k)) for c in MOUNT_COLUMNS], axis=1)
     return BearingRecord(
         t=num["t_s"], az=num["az_rad"], el=num["el_rad"], valid=valid,
