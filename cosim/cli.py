@@ -13,8 +13,8 @@ import sys
 import time
 from pathlib import Path
 
-from . import batch as batch_mod
-from . import outputs
+from .io import outputs
+from .run import batch as batch_mod
 from .scenario import ScenarioError, builtin_names, resolve, to_toml
 
 EPILOG_MAIN = """examples:

@@ -22,9 +22,9 @@ from pathlib import Path
 
 import numpy as np
 
-from . import batch
-from .outputs import at_times, write_json
-from .scenario import BUILTIN_DIR, resolve
+from .io.outputs import at_times, write_json
+from .run import batch
+from .scenario.schema import BUILTIN_DIR, resolve
 
 SUITE_DIR = Path(__file__).resolve().parents[1] / "tests" / "regression"
 RMSE_TIMES_S = (5.0, 8.0, 10.0, 12.0, 15.0)

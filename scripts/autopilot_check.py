@@ -1,4 +1,4 @@
-"""Fly the autopilot checks of tests/cosim/test_aircraft.py and print the measured figures.
+"""Fly the autopilot checks of tests/cosim/truth/test_aircraft.py and print the measured figures.
 
 For each aircraft at its study condition (c172x UAV at 50 m/s turning 4 deg/s, t6texan2
 intruder at 100 m/s turning 10 deg/s, 1500 m), right and left: a steady turn after a step
@@ -12,7 +12,7 @@ from __future__ import annotations
 
 import math
 
-from cosim.aircraft import (
+from cosim.truth.autopilot_check import (
     CHECK_CONDITIONS,
     measure_s_turn,
     measure_straight_and_level,

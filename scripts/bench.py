@@ -99,7 +99,7 @@ def bench_batch(kinematic_runs, jsbsim_runs, workers_list=(1, 2)):
     including starting the worker processes."""
     import tempfile
 
-    from cosim import batch
+    from cosim.run import batch
     from cosim.scenario import resolve
 
     # JSBSim flights do not depend on the seed and are flown once per scenario and process;
@@ -133,12 +133,13 @@ def bench_batch(kinematic_runs, jsbsim_runs, workers_list=(1, 2)):
 
 
 def bench_logging(repeats):
-    """Cost of writing one run's .rrd (cosim.recording) against simulating and tracking it."""
+    """Cost of writing one run's .rrd (cosim.io.recording) against simulating and tracking it."""
     import tempfile
 
-    from cosim import batch, engine, jsbsim_truth
-    from cosim.recording import write_run_recording
+    from cosim.io.recording import write_run_recording
+    from cosim.run import batch, engine
     from cosim.scenario import resolve
+    from cosim.truth import jsbsim as jsbsim_truth
 
     print(f"logging: one run's recording against the run, best of {repeats}")
     print(f"{'scenario':10s} {'run [s]':>9s} {'recording [s]':>14s} {'recording / run':>16s}")

@@ -8,7 +8,7 @@ Writes DIR/report.md, one PNG per study, and DIR/cases/*.json (every case's metr
 
 import argparse
 
-from cosim.batch import default_workers
+from cosim.run.batch import default_workers
 from cosim.thesis.report import reproduce
 
 

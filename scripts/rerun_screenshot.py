@@ -34,7 +34,9 @@ from pathlib import Path
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
-from cosim import batch, engine, recording, scenario  # noqa: E402
+from cosim import scenario  # noqa: E402
+from cosim.io import recording  # noqa: E402
+from cosim.run import batch, engine  # noqa: E402
 
 LAVAPIPE_ICD = "/usr/share/vulkan/icd.d/lvp_icd.x86_64.json"
 MAX_BYTES = 480_000

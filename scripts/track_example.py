@@ -16,9 +16,9 @@ from pathlib import Path
 
 import numpy as np
 
-from cosim.kinematics import fly, heading_of, target_start
-from cosim.maneuvers import schedule
-from cosim.sensor import camera_bearings
+from cosim.sensing.camera import camera_bearings
+from cosim.truth.kinematic import fly, heading_of, target_start
+from cosim.truth.maneuvers import schedule
 from tracker import BearingRecord, TrackerConfig, load_record, save_record, track_record
 from tracker.msc import cartesian_to_msc
 

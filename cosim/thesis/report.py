@@ -20,8 +20,8 @@ from tracker import metrics
 from tracker.crlb import pcrlb_range, prior_covariance
 from tracker.msc import msc_to_cartesian
 
-from .. import batch, engine
-from ..outputs import write_json
+from ..io.outputs import write_json
+from ..run import batch, engine
 from ..scenario import resolve
 from . import findings as findings_mod
 from .studies import SEED, all_studies, quick

@@ -15,7 +15,7 @@ from tracker import ekf
 from tracker.initialisation import initial_state
 from tracker.motion import process_noise, transition
 
-from .. import batch, engine
+from ..run import batch, engine
 from ..scenario import resolve
 
 

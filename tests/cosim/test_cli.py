@@ -8,8 +8,8 @@ import numpy as np
 import pyarrow.parquet as pq
 import pytest
 
-from cosim.batch import CHUNK_RUNS
 from cosim.cli import main
+from cosim.run.batch import CHUNK_RUNS
 
 
 def cosim(*args):

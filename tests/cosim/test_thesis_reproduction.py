@@ -35,7 +35,7 @@ def test_body_frame_formulation_with_the_transpose_equals_ours():
     level-frame tracker's numbers; as printed it diverges."""
     import numpy as np
 
-    from cosim import batch, engine
+    from cosim.run import batch, engine
     from cosim.scenario import resolve
     from cosim.thesis.variants import body_frame_rrel
     from tracker import metrics

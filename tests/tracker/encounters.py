@@ -2,8 +2,8 @@
 
 import numpy as np
 
-from cosim.kinematics import fly, heading_of, target_start
-from cosim.maneuvers import schedule
+from cosim.truth.kinematic import fly, heading_of, target_start
+from cosim.truth.maneuvers import schedule
 from tracker.msc import bearing_of, cartesian_to_msc
 
 UAV_S_TURN = [{"kind": "s-turn", "start_s": 5.0, "duration_s": 4.0, "direction": "right",

@@ -1,6 +1,6 @@
 import numpy as np
 
-from cosim.kinematics import target_start
+from cosim.truth.kinematic import target_start
 from tests.tracker.conftest import random_cartesian
 from tests.tracker.encounters import encounter
 from tracker.crlb import bearing_jacobian, pcrlb_range, prior_covariance

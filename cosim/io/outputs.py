@@ -21,7 +21,7 @@ import pyarrow.parquet as pq
 
 from tracker import metrics
 
-from .scenario import to_toml
+from ..scenario import to_toml
 
 STATES = [f"z{j + 1}" for j in range(6)]
 UNITS = {

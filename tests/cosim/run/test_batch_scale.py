@@ -10,9 +10,9 @@ import time
 import pyarrow.parquet as pq
 import pytest
 
-from cosim import batch
-from cosim.batch import CHUNK_RUNS
 from cosim.cli import main
+from cosim.run import batch
+from cosim.run.batch import CHUNK_RUNS
 
 
 def cosim_cmd(*args):

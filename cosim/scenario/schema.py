@@ -6,18 +6,19 @@ A scenario is resolved in three layers, each replacing what it names (lists whol
 
 and then validated against ``SCHEMA``: an unknown key, a wrong type or a value out of range
 raises ``ScenarioError`` with one line naming the key and what is allowed. Integers are
-accepted where a float is expected. Built-in scenarios live in ``cosim/scenarios/*.toml``.
+accepted where a float is expected. Built-in scenarios live in ``cosim/scenario/builtin/*.toml``.
 """
 
 from __future__ import annotations
 
 import copy
 import math
+import re
 import tomllib
 from dataclasses import dataclass
 from pathlib import Path
 
-BUILTIN_DIR = Path(__file__).parent / "scenarios"
+BUILTIN_DIR = Path(__file__).parent / "builtin"
 # JSBSim models our autopilot has gains for (cosim.aircraft.AIRCRAFT_TYPES; kept literal here
 # so that reading a scenario does not import JSBSim)
 AIRCRAFT_MODELS = ("c172x", "t6texan2")
@@ -383,14 +384,73 @@ def resolve(name_or_file, overrides=()):
     for text in overrides:
         path, value = parse_override(text)
         apply_override(scenario, path, value)
-    from .sampling import check_samples
-
     out = validate(scenario)
     check_samples(out, out["sample"])
     rate = out["sensor"]["rate_hz"]
     if out["truth"] == "jsbsim" and abs(120.0 / rate - round(120.0 / rate)) > 1e-9:
         raise ScenarioError(f"sensor.rate_hz: got {rate:g}; allowed with truth = \"jsbsim\": a "
                             "divisor of the 120 Hz simulation rate (e.g. 10, 20, 30, 60, 120)")
+    return out
+
+
+# ---------------------------------------------------------------- sampled keys ([sample])
+
+SAMPLEABLE_PREFIXES = ("geometry.", "uav.", "target.", "sensor.fov_", "tracker.range_error_m",
+                       "tracker.speed_error_mps")
+DISTRIBUTIONS = {"normal": ("mean", "sigma"), "uniform": ("low", "high")}
+_PART = re.compile(r"^([A-Za-z_][\w-]*)((?:\[\d+\])*)$")
+
+
+def parse_path(key):
+    """'target.maneuvers[0].rate_dps' -> ['target', 'maneuvers', 0, 'rate_dps']."""
+    out = []
+    for part in key.split("."):
+        m = _PART.match(part)
+        if not m:
+            raise ScenarioError(f"sample.{key}: not a key path; allowed: e.g. "
+                                "\"target.maneuvers[0].rate_dps\"")
+        out.append(m.group(1))
+        out.extend(int(i) for i in re.findall(r"\[(\d+)\]", m.group(2)))
+    return out
+
+
+def _get(node, path, key):
+    for p in path:
+        try:
+            node = node[p]
+        except (KeyError, IndexError, TypeError):
+            raise ScenarioError(f"sample.{key}: the scenario has no such key") from None
+    return node
+
+
+def check_samples(scenario, samples):
+    """Validate the [sample] table against the resolved scenario; returns [(key, path, spec)]."""
+    if not isinstance(samples, dict):
+        raise ScenarioError("sample: allowed: a table of key = {dist = ..., ...}")
+    out = []
+    for key, spec in samples.items():
+        if not key.startswith(SAMPLEABLE_PREFIXES):
+            raise ScenarioError(f"sample.{key}: cannot be sampled per run; allowed: keys under "
+                                + ", ".join(SAMPLEABLE_PREFIXES))
+        path = parse_path(key)
+        value = _get(scenario, path, key)
+        if isinstance(value, bool) or not isinstance(value, int | float):
+            raise ScenarioError(f"sample.{key}: is {value!r}; allowed: a numeric key")
+        if not isinstance(spec, dict) or spec.get("dist") not in DISTRIBUTIONS:
+            raise ScenarioError(f"sample.{key}: allowed: {{dist = \"normal\", mean, sigma}} or "
+                                "{dist = \"uniform\", low, high}")
+        params = DISTRIBUTIONS[spec["dist"]]
+        extra = set(spec) - {"dist", *params}
+        if extra or any(not isinstance(spec.get(p), int | float) or isinstance(spec.get(p), bool)
+                        for p in params):
+            raise ScenarioError(f"sample.{key}: a {spec['dist']!r} needs numbers "
+                                + ", ".join(params) + (f"; unknown: {', '.join(sorted(extra))}"
+                                                       if extra else ""))
+        if spec["dist"] == "normal" and spec["sigma"] < 0:
+            raise ScenarioError(f"sample.{key}.sigma: got {spec['sigma']}; allowed: >= 0")
+        if spec["dist"] == "uniform" and spec["high"] < spec["low"]:
+            raise ScenarioError(f"sample.{key}: high < low; allowed: low <= high")
+        out.append((key, path, spec))
     return out
 
 

@@ -17,11 +17,12 @@ from tracker.msc import cartesian_to_msc
 from tracker.records import BearingRecord
 from tracker.track import TrackerConfig, TrackResult, track_batch
 
-from . import jsbsim_truth
-from .kinematics import fly, target_start, unbanked_attitude
-from .maneuvers import schedule
-from .sampling import draw
-from .sensor import camera_bearings
+from ..scenario.sampling import draw
+from ..sensing import navigation
+from ..sensing.camera import camera_bearings
+from ..truth import jsbsim as jsbsim_truth
+from ..truth.kinematic import fly, target_start, unbanked_attitude
+from ..truth.maneuvers import schedule
 
 STREAMS = ("uav", "target", "sensor", "initial_errors", "sampling", "navigation")
 
@@ -87,20 +88,10 @@ def simulate(scenario, seed_sequence) -> Encounter:
         dv = float(rngs["initial_errors"].normal(0.0, trk["speed_error_mps"]))
     else:
         dr, dv = trk["range_error_m"], trk["speed_error_mps"]
-    nav_attitude = navigation_attitude(scenario["uav"], att, rngs["navigation"])
+    nav_attitude = navigation.navigation_attitude(scenario["uav"], att, rngs["navigation"])
     z_true = cartesian_to_msc(np.concatenate([pt - pu, vt - vu], axis=1))
     return Encounter(t, pu, vu, att, pt, vt, az, el, valid, z_true, dr, dv, scenario, drawn,
                      mounting, nav_attitude, **extra)
-
-
-def navigation_attitude(uav, attitude, rng):
-    """The attitude the tracker receives: the true one plus a constant bias and white noise
-    (mrad, per axis); a real attitude error goes straight into the level-frame bearings."""
-    bias = 1e-3 * np.array([uav["nav_roll_bias_mrad"], uav["nav_pitch_bias_mrad"],
-                            uav["nav_yaw_bias_mrad"]])
-    sigma = 1e-3 * uav["nav_attitude_noise_mrad"]
-    noise = rng.normal(0.0, sigma, attitude.shape) if sigma > 0 else 0.0
-    return attitude + bias + noise
 
 
 def kinematic_truth(scenario, t, rngs):

@@ -7,15 +7,9 @@ its ``FGFDMExec``; FDMs are not picklable, so build the object inside the proces
 it. Importing this module has no side effects.
 
 Adding our system to a stock aircraft
-    JSBSim looks for ``<system file="...">`` in the aircraft's own folder first, so the object
-    builds a throw-away aircraft folder: symbolic links to the stock model's files (copies
-    where links are not allowed), the stock ``<model>.xml`` re-written with one
-    ``<system file="cosim_autopilot"/>`` before its ``<flight_control>`` and without its
-    ``<output>`` elements (the c172x would otherwise write ``JSBout172B.csv`` into the working
-    directory), and a link to ``aircraft/autopilot.xml``. JSBSim reads every file at load time,
-    so the folder is deleted as soon as the model is loaded. Nothing of JSBSim's is copied into
-    the repository; the stock engines and systems are found through the package's own paths.
-    While loading and trimming, JSBSim's log goes to a collector (it would print a page per
+    :mod:`cosim.truth.aircraft_folder` builds a throw-away aircraft folder of links to the stock
+    model with our ``<system>`` added; nothing of JSBSim's is copied into the repository. While
+    loading and trimming, JSBSim's log goes to a collector (it would print a page per
     aircraft), and a failed trim's report goes into the :class:`TrimError`.
 
 Per-aircraft numbers
@@ -40,42 +34,29 @@ Frames
     turn rates are JSBSim's own, relative to the local level where the aircraft is, which is
     what its autopilot flies. Altitude is ``position/h-sl-ft``, which the autopilot holds.
 
-Heading targets
-    With a finite roll rate a timed S-turn does not end on its initial heading. :class:`HeadingLegs`
-    flies such maneuvers as heading targets instead: turn at the maneuver's rate to
-    ``psi0 + offset``, then back to ``psi0``, with :func:`heading_capture_turn_rate` saturating the
-    command at the maneuver's rate and making it proportional to the heading error near each
-    target. An S-turn of whole duration ``D`` at rate ``w`` uses ``offset = w D / 2``, the heading
-    the kinematic S-turn reaches.
-
-Checks
-    :func:`measure_turn`, :func:`measure_straight_and_level` and :func:`measure_s_turn` fly the
-    standard checks and return their figures; ``tests/cosim/test_aircraft.py`` asserts on them
-    and ``scripts/autopilot_check.py`` prints them.
+Heading targets and checks
+    :mod:`cosim.truth.guidance` flies S-, SS- and single turns as heading targets;
+    :mod:`cosim.truth.autopilot_check` flies the standard checks.
 """
 
 from __future__ import annotations
 
 import math
-import os
 import shutil
 import tempfile
 import warnings
-import xml.etree.ElementTree as ET
-from collections.abc import Callable, Sequence
-from contextlib import contextmanager
-from dataclasses import asdict, dataclass, field, fields
+from collections.abc import Sequence
+from dataclasses import asdict, dataclass, fields
 from pathlib import Path
 
 import jsbsim
 import numpy as np
 
+from .aircraft_folder import jsbsim_log_captured, write_aircraft_folder
+from .guidance import wrap_pi
+
 FT = 0.3048  # m per ft
 RATE_HZ = 120
-AUTOPILOT_XML = Path(__file__).resolve().parent.parent / "aircraft" / "autopilot.xml"
-# The name our system takes inside the temporary aircraft folder: distinct from the stock
-# systems/Autopilot.xml, which "autopilot.xml" would shadow on a case-insensitive disk.
-_SYSTEM_NAME = "cosim_autopilot"
 
 
 class TrimError(RuntimeError):
@@ -335,81 +316,6 @@ _SETUP_PROPERTIES = (
 _GEAR_PROPERTIES = ("gear/gear-cmd-norm", "gear/gear-pos-norm")
 
 
-class _CapturingLogger(jsbsim.FGLogger):
-    """Collects JSBSim's log records instead of printing them."""
-
-    def __init__(self):
-        super().__init__()
-        self.records: list[str] = []
-        self._parts: list[str] = []
-
-    def set_level(self, level):
-        self._parts = []
-
-    def file_location(self, filename, line):
-        pass
-
-    def message(self, message):
-        self._parts.append(message)
-
-    def format(self, format):
-        pass
-
-    def flush(self):
-        if self._parts:
-            self.records.append("".join(self._parts))
-        self._parts = []
-
-
-@contextmanager
-def _jsbsim_log_captured():
-    """JSBSim's logger is per thread: collect while inside, then put the previous one back."""
-    previous = jsbsim.get_logger()
-    logger = _CapturingLogger()
-    jsbsim.set_logger(logger)
-    try:
-        yield logger
-    finally:
-        jsbsim.set_logger(previous)
-
-
-def _link_or_copy(src: Path, dst: Path) -> None:
-    try:
-        os.symlink(src, dst, target_is_directory=src.is_dir())
-    except OSError:  # e.g. Windows without the symlink privilege
-        if src.is_dir():
-            shutil.copytree(src, dst)
-        else:
-            shutil.copy2(src, dst)
-
-
-def write_aircraft_folder(model: str, stock_dir: Path, dest_dir: Path) -> None:
-    """Write the stock aircraft folder ``stock_dir`` to ``dest_dir`` with our autopilot added.
-
-    See the module docstring; ``dest_dir`` must not exist.
-    """
-    dest_dir.mkdir(parents=True)
-    for entry in stock_dir.iterdir():
-        if entry.name != f"{model}.xml":
-            _link_or_copy(entry, dest_dir / entry.name)
-    _link_or_copy(AUTOPILOT_XML, dest_dir / f"{_SYSTEM_NAME}.xml")
-
-    tree = ET.parse(stock_dir / f"{model}.xml")
-    root = tree.getroot()
-    for output in root.findall("output"):
-        root.remove(output)
-    tags = [child.tag for child in root]
-    if "flight_control" not in tags:
-        raise ValueError(f"{model}: no <flight_control> to insert the autopilot before")
-    system = ET.Element("system", {"file": _SYSTEM_NAME})
-    system.tail = "\n"
-    root.insert(tags.index("flight_control"), system)
-    tree.write(dest_dir / f"{model}.xml", encoding="utf-8", xml_declaration=True)
-
-
-def _wrap_pi(angle: float) -> float:
-    return (angle + math.pi) % (2.0 * math.pi) - math.pi
-
 
 def _matrix(get) -> np.ndarray:
     # The binding builds numpy.matrix objects, which warn on creation; we take plain arrays
@@ -452,7 +358,7 @@ class Aircraft:
         self.gains = gains if gains is not None else self.type.gains
         self.origin = origin
         self._extra_nodes: dict[str, object] = {}
-        with _jsbsim_log_captured() as log:
+        with jsbsim_log_captured() as log:
             self._fdm = self._load(log)
             self._nodes = self._check_properties()
             for f in fields(self.gains):
@@ -669,7 +575,7 @@ class Aircraft:
             roll_rad=v["phi"],
             pitch_rad=v["theta"],
             yaw_rad=v["psi"],
-            track_rad=_wrap_pi(v["track"]),
+            track_rad=wrap_pi(v["track"]),
             turn_rate_rad_s=v["track_rate"],
             yaw_rate_rad_s=v["psidot"],
             sideslip_rad=v["beta"],
@@ -708,275 +614,3 @@ class Aircraft:
             "an Aircraft holds a JSBSim FDM, which cannot be pickled: build it in the process "
             "that flies it"
         )
-
-
-# ----- heading targets -----
-
-
-def heading_capture_turn_rate(
-    heading_rad: float, target_rad: float, rate_rad_s: float, capture_time_s: float = 1.0
-) -> float:
-    """Turn-rate command that flies to ``target_rad`` at ``|rate_rad_s|`` and captures it.
-
-    Far from the target the command is the maneuver's rate toward the target; within
-    ``|rate_rad_s| * capture_time_s`` of it the command is the heading error over
-    ``capture_time_s``, so the heading settles on the target with that time constant instead of
-    overshooting by the roll-out. The error is taken as given, not wrapped: pass unwrapped
-    headings for turns beyond 180 deg.
-    """
-    rate = abs(rate_rad_s)
-    return float(np.clip((target_rad - heading_rad) / capture_time_s, -rate, rate))
-
-
-@dataclass
-class HeadingLegs:
-    """A maneuver flown as a sequence of heading targets, each at the maneuver's rate.
-
-    ``offsets_rad`` are targets relative to the track at ``start_s`` (positive right), flown in
-    order with :func:`heading_capture_turn_rate` at ``rate_rad_s``. A leg ends once the track is
-    within ``switch_tolerance_rad`` of its target; the last target is then held. The track is
-    unwrapped as it is fed in, so a maneuver may turn any number of times. Each leg reaches its
-    target heading, so the maneuver lasts longer than its kinematic counterpart by about the
-    roll-in and roll-out times, but passes through the kinematic headings and ends on the last.
-    """
-
-    start_s: float
-    offsets_rad: tuple[float, ...]
-    rate_rad_s: float
-    capture_time_s: float = 1.0
-    switch_tolerance_rad: float = math.radians(0.5)
-    _initial: float | None = field(default=None, init=False, repr=False)
-    _unwrapped: float | None = field(default=None, init=False, repr=False)
-    _leg: int = field(default=0, init=False, repr=False)
-
-    @classmethod
-    def s_turn(cls, start_s, duration_s, rate_rad_s, **kw) -> HeadingLegs:
-        """S-turn of whole ``duration_s``; ``rate_rad_s`` is signed, positive turns right first.
-
-        The first target is ``rate * duration / 2``, the heading the kinematic S-turn reaches.
-        """
-        offset = rate_rad_s * duration_s / 2.0
-        return cls(start_s, (offset, 0.0), abs(rate_rad_s), **kw)
-
-    @classmethod
-    def ss_turn(cls, start_s, duration_s, rate_rad_s, **kw) -> HeadingLegs:
-        """Right-left-left-right (for a positive rate), the kinematic one's quarter headings."""
-        offset = rate_rad_s * duration_s / 4.0
-        return cls(start_s, (offset, 0.0, -offset, 0.0), abs(rate_rad_s), **kw)
-
-    @classmethod
-    def turn(cls, start_s, duration_s, rate_rad_s, **kw) -> HeadingLegs:
-        """One turn through ``rate_rad_s * duration_s``."""
-        return cls(start_s, (rate_rad_s * duration_s,), abs(rate_rad_s), **kw)
-
-    @property
-    def initial_heading_rad(self) -> float | None:
-        """The (unwrapped) track at ``start_s``, once the maneuver has started."""
-        return self._initial
-
-    @property
-    def on_last_leg(self) -> bool:
-        return self._initial is not None and self._leg == len(self.offsets_rad) - 1
-
-    def target_rad(self) -> float:
-        """The current leg's (unwrapped) target heading."""
-        return self._initial + self.offsets_rad[self._leg]
-
-    def turn_rate(self, t_s: float, track_rad: float) -> float:
-        """The turn-rate command at time ``t_s`` for the current (wrapped) track angle.
-
-        Call it every step: it unwraps the track from one call to the next.
-        """
-        if self._unwrapped is None:
-            self._unwrapped = track_rad
-        else:
-            self._unwrapped += _wrap_pi(track_rad - self._unwrapped)
-        if t_s < self.start_s:
-            return 0.0
-        if self._initial is None:
-            self._initial = self._unwrapped
-        while (
-            self._leg < len(self.offsets_rad) - 1
-            and abs(self.target_rad() - self._unwrapped) < self.switch_tolerance_rad
-        ):
-            self._leg += 1
-        return heading_capture_turn_rate(
-            self._unwrapped, self.target_rad(), self.rate_rad_s, self.capture_time_s
-        )
-
-
-# ----- checks -----
-
-# Where the checks fly: Linkoping, the seed thesis's home, at the study's 1500 m
-CHECK_ORIGIN = Geodetic(math.radians(58.41), math.radians(15.62), 1500.0)
-# The study's conditions: the UAV at 50 m/s turning 4 deg/s, the intruder at 100 m/s, 10 deg/s
-CHECK_CONDITIONS = {
-    "c172x": (50.0, math.radians(4.0)),
-    "t6texan2": (100.0, math.radians(10.0)),
-}
-
-
-@dataclass(frozen=True)
-class Flight:
-    """Samples of a flight, one per frame, as arrays named after :class:`AircraftState`."""
-
-    samples: dict[str, np.ndarray]
-
-    def __getitem__(self, name: str) -> np.ndarray:
-        return self.samples[name]
-
-    def window(self, t0_s: float, t1_s: float) -> np.ndarray:
-        t = self.samples["t_s"]
-        return (t >= t0_s) & (t < t1_s)
-
-
-def fly(aircraft: Aircraft, duration_s: float, command: Callable[[AircraftState], float]):
-    """Fly ``duration_s``, setting the turn rate to ``command(state)`` every frame."""
-    rows = []
-    state = aircraft.state()
-    for _ in range(round(duration_s * RATE_HZ)):
-        aircraft.set_turn_rate(command(state))
-        aircraft.step()
-        state = aircraft.state()
-        rows.append(state)
-    return Flight({k: np.array([getattr(r, k) for r in rows]) for k in rows[0].as_dict()})
-
-
-@dataclass(frozen=True)
-class TurnFigures:
-    """A steady turn after a step command, measured over a window after the roll-in."""
-
-    model: str
-    rate_cmd_rad_s: float
-    rate_achieved_rad_s: float  # slope of the unwrapped track over the window
-    max_abs_sideslip_rad: float  # over the window
-    max_abs_sideslip_roll_in_rad: float  # over the whole turn, roll-in included
-    max_altitude_error_m: float  # over the window, from the altitude hold
-    max_airspeed_error_mps: float  # over the window, from the airspeed hold
-    steady_bank_rad: float  # mean bank over the window
-    roll_in_s: float  # from the step to 90 % of the steady bank
-
-    @property
-    def rate_ratio(self) -> float:
-        return self.rate_achieved_rad_s / self.rate_cmd_rad_s
-
-
-def measure_turn(
-    model: str,
-    rate_rad_s: float | None = None,
-    *,
-    airspeed_mps: float | None = None,
-    straight_s: float = 3.0,
-    turn_s: float = 20.0,
-    window_s: tuple[float, float] = (5.0, 20.0),
-) -> TurnFigures:
-    """Fly straight, step the turn-rate command to ``rate_rad_s``, hold it; measure."""
-    default_speed, default_rate = CHECK_CONDITIONS[model]
-    speed = default_speed if airspeed_mps is None else airspeed_mps
-    rate = default_rate if rate_rad_s is None else rate_rad_s
-    with Aircraft(model, origin=CHECK_ORIGIN, airspeed_mps=speed) as ac:
-        altitude_hold, airspeed_hold = ac.altitude_hold_m, ac.airspeed_hold_mps
-        t_step = ac.time_s + straight_s
-        flight = fly(ac, straight_s + turn_s, lambda s: rate if s.t_s >= t_step else 0.0)
-    t = flight["t_s"]
-    w = flight.window(t_step + window_s[0], t_step + window_s[1])
-    turning = t >= t_step
-    track = np.unwrap(flight["track_rad"])
-    steady_bank = float(np.mean(flight["roll_rad"][w]))
-    reached = turning & (flight["roll_rad"] * math.copysign(1.0, steady_bank) >= 0.9 * abs(
-        steady_bank
-    ))
-    return TurnFigures(
-        model=model,
-        rate_cmd_rad_s=rate,
-        rate_achieved_rad_s=float(np.polyfit(t[w], track[w], 1)[0]),
-        max_abs_sideslip_rad=float(np.max(np.abs(flight["sideslip_rad"][w]))),
-        max_abs_sideslip_roll_in_rad=float(np.max(np.abs(flight["sideslip_rad"][turning]))),
-        max_altitude_error_m=float(np.max(np.abs(flight["altitude_m"][w] - altitude_hold))),
-        max_airspeed_error_mps=float(np.max(np.abs(flight["airspeed_mps"][w] - airspeed_hold))),
-        steady_bank_rad=steady_bank,
-        roll_in_s=float(t[np.argmax(reached)] - t_step) if reached.any() else math.inf,
-    )
-
-
-@dataclass(frozen=True)
-class LevelFigures:
-    """Straight and level flight under the autopilot."""
-
-    model: str
-    duration_s: float
-    max_altitude_error_m: float
-    max_airspeed_error_mps: float
-    max_abs_bank_rad: float
-    track_change_rad: float
-
-
-def measure_straight_and_level(model: str, duration_s: float = 30.0) -> LevelFigures:
-    speed, _ = CHECK_CONDITIONS[model]
-    with Aircraft(model, origin=CHECK_ORIGIN, airspeed_mps=speed) as ac:
-        altitude_hold, airspeed_hold = ac.altitude_hold_m, ac.airspeed_hold_mps
-        track0 = ac.state().track_rad
-        flight = fly(ac, duration_s, lambda s: 0.0)
-    return LevelFigures(
-        model=model,
-        duration_s=duration_s,
-        max_altitude_error_m=float(np.max(np.abs(flight["altitude_m"] - altitude_hold))),
-        max_airspeed_error_mps=float(np.max(np.abs(flight["airspeed_mps"] - airspeed_hold))),
-        max_abs_bank_rad=float(np.max(np.abs(flight["roll_rad"]))),
-        track_change_rad=_wrap_pi(float(flight["track_rad"][-1]) - track0),
-    )
-
-
-@dataclass(frozen=True)
-class STurnFigures:
-    """An S-turn flown to heading targets, beside the same S-turn flown on a timer."""
-
-    model: str
-    rate_rad_s: float
-    duration_s: float
-    peak_offset_rad: float  # largest track change, signed (the kinematic one: rate * D / 2)
-    final_heading_error_rad: float  # track change ``settle_s`` after the kinematic end
-    timed_final_heading_error_rad: float  # the same, flying the timed rate schedule
-
-
-def measure_s_turn(
-    model: str,
-    rate_rad_s: float | None = None,
-    duration_s: float = 4.0,
-    *,
-    start_s: float = 2.0,
-    settle_s: float = 6.0,
-) -> STurnFigures:
-    """Fly an S-turn (first turn to the side of ``rate_rad_s``'s sign) to heading targets and
-    on a timer; measure each one's heading ``settle_s`` after the kinematic S-turn would end."""
-    speed, default_rate = CHECK_CONDITIONS[model]
-    rate = default_rate if rate_rad_s is None else rate_rad_s
-    total_s = start_s + duration_s + settle_s
-
-    def track_change(command):
-        with Aircraft(model, origin=CHECK_ORIGIN, airspeed_mps=speed) as ac:
-            t0 = ac.time_s
-            flight = fly(ac, total_s, lambda s: command(s.t_s - t0, s))
-        change = np.unwrap(flight["track_rad"]) - flight["track_rad"][0]
-        return change
-
-    legs = HeadingLegs.s_turn(start_s, duration_s, rate)
-    targeted = track_change(lambda t, s: legs.turn_rate(t, s.track_rad))
-
-    def timed(t, _state):
-        if start_s <= t < start_s + duration_s / 2:
-            return rate
-        if start_s + duration_s / 2 <= t < start_s + duration_s:
-            return -rate
-        return 0.0
-
-    on_timer = track_change(timed)
-    peak = targeted[np.argmax(np.abs(targeted))]
-    return STurnFigures(
-        model=model,
-        rate_rad_s=rate,
-        duration_s=duration_s,
-        peak_offset_rad=float(peak),
-        final_heading_error_rad=float(targeted[-1]),
-        timed_final_heading_error_rad=float(on_timer[-1]),
-    )

@@ -1,6 +1,6 @@
 import numpy as np
 
-from cosim.sensor import camera_bearings
+from cosim.sensing.camera import camera_bearings
 
 
 def test_field_of_view_applies_in_the_camera_frame():

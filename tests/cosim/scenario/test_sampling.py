@@ -2,8 +2,8 @@ import numpy as np
 import pyarrow.parquet as pq
 import pytest
 
-from cosim import batch, engine
 from cosim.cli import main
+from cosim.run import batch, engine
 from cosim.scenario import ScenarioError, resolve
 
 RATE_SAMPLE = 'sample={"target.maneuvers[0].rate_dps" = {dist = "normal", mean = 10, sigma = 5}}'

@@ -3,10 +3,10 @@
 import numpy as np
 import pytest
 
-from cosim import engine
-from cosim.kinematics import fly
-from cosim.maneuvers import schedule
+from cosim.run import engine
 from cosim.scenario import resolve
+from cosim.truth.kinematic import fly
+from cosim.truth.maneuvers import schedule
 
 
 def facts(name, *overrides):

@@ -17,13 +17,14 @@ import rerun as rr
 from rerun.chunk import RrdReader
 from scipy.spatial.transform import Rotation
 
-from cosim import batch, engine, recording
-from cosim.recording import RecordingError, write_run_recording
+from cosim.io import recording
+from cosim.io.recording import RecordingError, write_run_recording
+from cosim.run import batch, engine
 from cosim.scenario import resolve
 from tracker import metrics
 from tracker.msc import jacobian_msc_to_cartesian, los_basis, msc_to_cartesian
 
-ROOT = Path(__file__).resolve().parents[2]
+ROOT = Path(__file__).resolve().parents[3]
 F32 = dict(rtol=1e-6, atol=2e-3)  # positions are stored as float32 (m, at a few km)
 
 
@@ -457,8 +458,8 @@ def test_unwritable_folder(tmp_path, small_run):
 
 CHILD = textwrap.dedent("""
     import resource, signal, sys
-    from cosim import batch, engine
-    from cosim.recording import RecordingError, write_run_recording
+    from cosim.run import batch, engine
+    from cosim.io.recording import RecordingError, write_run_recording
     from cosim.scenario import resolve
     sc = resolve("thesis-A")
     enc = engine.simulate(sc, batch.run_seed(1, 0))

@@ -15,24 +15,20 @@ import jsbsim
 import numpy as np
 import pytest
 
-import cosim.aircraft as aircraft_module
-from cosim.aircraft import (
+import cosim.truth.aircraft as aircraft_module
+from cosim.truth.aircraft import FT, Aircraft, Geodetic, PropertyNameError, TrimError
+from cosim.truth.aircraft_folder import write_aircraft_folder
+from cosim.truth.autopilot_check import (
     CHECK_CONDITIONS,
     CHECK_ORIGIN,
-    FT,
-    Aircraft,
-    Geodetic,
-    HeadingLegs,
-    PropertyNameError,
-    TrimError,
-    heading_capture_turn_rate,
+    fly,
     measure_s_turn,
     measure_straight_and_level,
     measure_turn,
-    write_aircraft_folder,
 )
+from cosim.truth.guidance import HeadingLegs, heading_capture_turn_rate, wrap_pi
 
-REPO = Path(__file__).resolve().parents[2]
+REPO = Path(__file__).resolve().parents[3]
 MODELS = sorted(CHECK_CONDITIONS)
 TURNS = [(model, side) for model in MODELS for side in ("right", "left")]
 SIGN = {"right": 1.0, "left": -1.0}
@@ -217,7 +213,7 @@ def test_placement_heading_and_velocity_are_in_the_origin_frame():
     assert math.atan2(s.v_east_mps, s.v_north_mps) == pytest.approx(0.0, abs=2e-5)
     assert s.v_down_mps == pytest.approx(100.0 * 3000.0 / 6.37e6, rel=0.02)
     convergence = 2000.0 / 6.37e6 * math.tan(CHECK_ORIGIN.lat_rad)
-    assert aircraft_module._wrap_pi(s.yaw_rad) == pytest.approx(convergence, rel=0.02)
+    assert wrap_pi(s.yaw_rad) == pytest.approx(convergence, rel=0.02)
     # The body x axis, in the origin's frame, is the velocity pitched up by alpha
     velocity = np.array([s.v_north_mps, s.v_east_mps, s.v_down_mps]) / s.airspeed_mps
     assert math.acos(ac.body_to_ned()[:, 0] @ velocity) == pytest.approx(s.alpha_rad, abs=1e-5)
@@ -289,7 +285,7 @@ def test_a_heading_target_turn_flies_past_180_degrees():
         s = ac.state()
         ac.set_turn_rate(legs.turn_rate(s.t_s, s.track_rad))
         ac.step()
-        total += aircraft_module._wrap_pi(ac.state().track_rad - previous)
+        total += wrap_pi(ac.state().track_rad - previous)
         previous = ac.state().track_rad
     assert math.degrees(total) == pytest.approx(270.0, abs=1.0)
     assert legs.on_last_leg
@@ -299,7 +295,7 @@ def test_a_turn_beyond_the_bank_limit_saturates_without_winding_up():
     """20 deg/s at 100 m/s needs 72 deg of bank (3.2 g), beyond the T-6's 70 deg limit and its
     power: it banks to the limit and slows down; back at 10 deg/s it flies 10 deg/s again."""
     ac = Aircraft("t6texan2", origin=CHECK_ORIGIN, airspeed_mps=100.0)
-    flight = aircraft_module.fly(ac, 20.0, lambda s: math.radians(20.0 if s.t_s < 8 else 10.0))
+    flight = fly(ac, 20.0, lambda s: math.radians(20.0 if s.t_s < 8 else 10.0))
     limit = aircraft_module.AIRCRAFT_TYPES["t6texan2"].gains.bank_limit_rad
     assert np.max(flight["roll_rad"]) < limit + math.radians(1.5)
     assert np.max(flight["throttle_cmd_norm"]) == pytest.approx(1.0)

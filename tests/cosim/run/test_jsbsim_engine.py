@@ -6,9 +6,10 @@ import numpy as np
 import pyarrow.parquet as pq
 import pytest
 
-from cosim import batch, engine, jsbsim_truth
 from cosim.cli import main
+from cosim.run import batch, engine
 from cosim.scenario import resolve
+from cosim.truth import jsbsim as jsbsim_truth
 from tracker.msc import bearing_of
 
 

@@ -37,7 +37,8 @@ import pyarrow.parquet as pq
 
 from tracker import metrics
 
-from . import engine, outputs
+from ..io import outputs
+from . import engine
 
 CHUNK_RUNS = 50
 BACKENDS = ("processes", "dask", "ray")
@@ -149,7 +150,7 @@ def run_chunk(scenario, seed, runs, index=0, keep_arrays=False, record=None) -> 
 
 def _record(spec, scenario, seed, run, enc, view, i):
     """Write one run's recording; a failure is reported in its facts, not raised."""
-    from .recording import RecordingError, write_run_recording
+    from ..io.recording import RecordingError, write_run_recording
 
     path = spec.path(run)
     try:

@@ -23,8 +23,9 @@ from functools import lru_cache
 import numpy as np
 from scipy.spatial.transform import Rotation
 
-from .aircraft import RATE_HZ, Aircraft, Geodetic, HeadingLegs
-from .kinematics import target_start
+from .aircraft import RATE_HZ, Aircraft, Geodetic
+from .guidance import HeadingLegs
+from .kinematic import target_start
 
 # Per-sample columns kept for each aircraft (names of cosim.aircraft.AircraftState)
 SAMPLE_FIELDS = ("roll_rad", "pitch_rad", "yaw_rad", "sideslip_rad", "turn_rate_rad_s",

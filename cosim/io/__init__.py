@@ -1,0 +1,1 @@
+"""What runs write: tables and metrics (``outputs``), Rerun recordings (``recording``)."""

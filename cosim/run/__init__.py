@@ -1,0 +1,1 @@
+"""Running encounters: one end to end (``engine``), many seeded (``batch``)."""

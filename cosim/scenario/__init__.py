@@ -1,0 +1,15 @@
+"""Scenarios: the schema and its defaults (``schema``), per-run sampled keys (``sampling``),
+and the built-in TOML files (``builtin/``)."""
+
+from .schema import (
+    DEFAULTS,
+    SCHEMA,
+    ScenarioError,
+    builtin_names,
+    parse_override,
+    resolve,
+    to_toml,
+)
+
+__all__ = ["DEFAULTS", "SCHEMA", "ScenarioError", "builtin_names", "parse_override", "resolve",
+           "to_toml"]

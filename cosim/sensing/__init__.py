@@ -1,0 +1,1 @@
+"""Sensing: the camera and the own-ship navigation the tracker is given."""

@@ -1,0 +1,1 @@
+"""Truth: kinematic flight, JSBSim aircraft under our autopilot, their maneuvers."""
