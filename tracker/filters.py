@@ -97,6 +97,11 @@ class MscEkf:
     def model_probabilities(self):
         return np.ones((self.z.shape[0], 1))
 
+    @property
+    def model_states(self):
+        """Per-model estimates (N, 1, 6): the filter's own."""
+        return self.z[:, None, :]
+
 
 def mode_probability_update(predicted, log_likelihood):
     """mu_j proportional to c_j exp(l_j), computed in the log domain (..., M): no underflow
@@ -126,8 +131,63 @@ def mix_msc(weights, z, P):
     return zm, ekf.symmetrise(Pm)
 
 
+def transition_from_sojourn(sojourn_s, dt):
+    """Model transition matrix p(j|i) (rows = from) for a step of ``dt`` s from the mean
+    sojourn time of each model: p_ii = exp(-dt / tau_i), the rest shared equally by the other
+    models (a Markov chain in continuous time, sampled at the step)."""
+    tau = np.asarray(sojourn_s, float)
+    m = tau.shape[0]
+    if m == 1:
+        return np.ones((1, 1))
+    stay = np.exp(-float(dt) / tau)
+    Pi = np.repeat(((1.0 - stay) / (m - 1))[:, None], m, axis=1)
+    Pi[np.arange(m), np.arange(m)] = stay
+    return Pi
+
+
+class SojournTransition:
+    """A transition matrix that follows the step: ``transition_from_sojourn`` for each dt."""
+
+    def __init__(self, sojourn_s):
+        self.sojourn_s = np.asarray(sojourn_s, float).reshape(-1)
+        if np.any(~(self.sojourn_s > 0)):
+            raise ValueError("sojourn times must be positive")
+        self._cached = None
+
+    def __call__(self, dt):
+        if self._cached is None or abs(self._cached[0] - dt) > 1e-9 * dt:
+            self._cached = (dt, transition_from_sojourn(self.sojourn_s, dt))
+        return self._cached[1]
+
+
+def model_label(omega_rad):
+    """A model's name: "cv", or "ct" with its turn rate in deg/s ("ct+5", "ct-20")."""
+    deg = round(float(np.rad2deg(omega_rad)), 6)
+    return "cv" if deg == 0 else f"ct{deg:+g}"
+
+
+def default_initial_probabilities(omegas):
+    """0.9 on the CV model (omega = 0) and the rest shared, as the thesis's (0.9, 0.05, 0.05);
+    uniform when there is no CV model."""
+    omegas = np.asarray(omegas, float)
+    m = omegas.shape[0]
+    cv = np.flatnonzero(omegas == 0.0)
+    if m == 1 or not cv.size:
+        return np.full(m, 1.0 / m)
+    mu0 = np.full(m, 0.1 / (m - 1))
+    mu0[cv[0]] = 0.9
+    return mu0
+
+
 class Imm:
-    """IMM (thesis algorithm 4) of MSC-EKFs: CV, CT(+omega_max), CT(-omega_max).
+    """IMM (thesis algorithm 4) of MSC-EKFs, one per target model: CV (omega = 0) or a
+    coordinated turn at a known rate (rad/s, positive right).
+
+    ``omegas`` is the model set; ``transition`` either a fixed matrix p(j|i) (rows = from, as
+    the thesis's for its 10 Hz steps) or a callable of the step dt giving one (e.g.
+    ``SojournTransition(mean sojourn time per model)``). The defaults are the thesis's
+    three-model IMM (CV, CT(+omega_max), CT(-omega_max), omega_max = 20 deg/s, its matrix and
+    initial probabilities); ``TrackerConfig`` builds the product's default set.
 
     likelihood = "gaussian" (log N(innovation; 0, S)) or "innovation" (the thesis's section
     7.4 alternative, log 1/(|innovation| + 1e-7)).
@@ -136,38 +196,55 @@ class Imm:
     def __init__(
         self,
         sigma_q=1e-4,
-        omega_max=OMEGA_MAX_DEFAULT,
-        transition_matrix=THESIS_TRANSITION,
-        initial_probabilities=THESIS_INITIAL_PROBABILITIES,
+        omegas=(0.0, OMEGA_MAX_DEFAULT, -OMEGA_MAX_DEFAULT),
+        transition=THESIS_TRANSITION,
+        initial_probabilities=None,
         likelihood="gaussian",
         joseph=False,
         range_rule="clip",
     ):
         if likelihood not in ("gaussian", "innovation"):
             raise ValueError(f"likelihood must be 'gaussian' or 'innovation', not {likelihood!r}")
-        self.sigma_q = float(sigma_q)
-        self.omegas = np.array([0.0, omega_max, -omega_max])
-        self.Pi = np.asarray(transition_matrix, float)
+        self.omegas = np.asarray(omegas, float).reshape(-1)
+        m = self.n_models = self.omegas.shape[0]
+        # One process noise for all models, or one per model (M,)
+        self.sigma_q = np.broadcast_to(np.asarray(sigma_q, float), (m,)).copy()
+        if m < 1:
+            raise ValueError("an IMM needs at least one model")
+        if callable(transition):
+            self._transition = transition
+            Pi = transition(0.1)
+        else:
+            Pi = np.asarray(transition, float)
+            self._transition = None
+        if Pi.shape != (m, m) or not np.allclose(Pi.sum(axis=1), 1.0):
+            raise ValueError(f"the transition matrix must be {m}x{m} with rows (from) summing "
+                             "to 1")
+        self.Pi = Pi
+        if initial_probabilities is None:
+            initial_probabilities = default_initial_probabilities(self.omegas)
         self.mu0 = np.asarray(initial_probabilities, float)
-        if self.Pi.shape != (3, 3) or not np.allclose(self.Pi.sum(axis=1), 1.0):
-            raise ValueError("transition_matrix must be 3x3 with rows (from) summing to 1")
-        if self.mu0.shape != (3,) or not np.isclose(self.mu0.sum(), 1.0):
-            raise ValueError("initial_probabilities must be 3 numbers summing to 1")
+        if self.mu0.shape != (m,) or not np.isclose(self.mu0.sum(), 1.0):
+            raise ValueError(f"initial_probabilities must be {m} numbers summing to 1")
         self.likelihood = likelihood
         self.joseph = bool(joseph)
         self.range_rule = _check_range_rule(range_rule)
         self.zm = self.Pm = self.mu = None
         self.z = self.P = None
 
-    n_models = 3
+    def transition(self, dt):
+        """p(j|i) for a step of dt s."""
+        if self._transition is not None:
+            self.Pi = self._transition(dt)
+        return self.Pi
 
     def initialise(self, z0, P0, where=None):
         z0 = np.atleast_2d(np.asarray(z0, float))
-        n = z0.shape[0]
+        n, m = z0.shape[0], self.n_models
         P0 = np.broadcast_to(np.asarray(P0, float), z0.shape + (6,))
-        zm = np.repeat(z0[:, None, :], 3, axis=1)
-        Pm = np.repeat(P0[:, None, :, :], 3, axis=1)
-        mu = np.broadcast_to(self.mu0, (n, 3)).copy()
+        zm = np.repeat(z0[:, None, :], m, axis=1)
+        Pm = np.repeat(P0[:, None, :, :], m, axis=1)
+        mu = np.broadcast_to(self.mu0, (n, m)).copy()
         if self.zm is None or where is None:
             self.zm, self.Pm, self.mu = zm, Pm, mu
         else:
@@ -176,11 +253,14 @@ class Imm:
 
     def predict(self, step: StepInput, active=None):
         # Mixing with mu_{k-1}: c_j = sum_i p(j|i) mu_i, mu_{i|j} = p(j|i) mu_i / c_j.
-        c = self.mu @ self.Pi
-        w = self.Pi[None, :, :] * self.mu[:, :, None] / c[:, None, :]
+        Pi = self.transition(step.dt)
+        # Row by row, not one (N, M) @ (M, M) BLAS call: its result depends on N in the last
+        # bits, and a run's numbers must not depend on its batch-mates.
+        c = np.einsum("ni,ij->nj", self.mu, Pi)
+        w = Pi[None, :, :] * self.mu[:, :, None] / c[:, None, :]
         z0, P0 = mix_msc(w, self.zm, self.Pm)
         model = self._model = _step_model(getattr(self, "_model", None), self.omegas, step.dt,
-                                          self.sigma_q)  # A: (3, 6, 6), one per model
+                                          self.sigma_q)  # A: (M, 6, 6), one per model
         u = model.input(step.own_velocity[:, None, :], step.own_displacement[:, None, :],
                         step.own_velocity_change[:, None, :])
         z, P = ekf.predict(z0, P0, model.A, u, model.Q)
@@ -214,3 +294,8 @@ class Imm:
     @property
     def model_probabilities(self):
         return self.mu
+
+    @property
+    def model_states(self):
+        """Per-model estimates (N, M, 6)."""
+        return self.zm

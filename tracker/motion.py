@@ -74,14 +74,13 @@ def own_ship_input(omega, dt, own_velocity, own_displacement, own_velocity_chang
 
 def process_noise(dt, sigma_q):
     """Cartesian white-acceleration CV covariance Q (..., 6, 6) for state [p(3), v(3)]:
-    sigma_q^2 [[T^3/3 I, T^2/2 I], [T^2/2 I, T I]].
+    sigma_q^2 [[T^3/3 I, T^2/2 I], [T^2/2 I, T I]]; dt and sigma_q broadcast.
 
     The closed form is filterpy's Q_continuous_white_noise(dim=2, block_size=3,
     order_by_dim=False) (its default ordering [x, vx, y, vy, ...] is not ours); a test holds the
     two equal. Written out here, vectorised over dt, to spare every worker process the import.
     """
-    dt = np.asarray(dt, float)
-    q = sigma_q**2
+    dt, q = np.broadcast_arrays(np.asarray(dt, float), np.asarray(sigma_q, float) ** 2)
     Q = np.zeros(dt.shape + (6, 6))
     i3 = np.eye(3)
     Q[..., :3, :3] = (q * dt**3 / 3.0)[..., None, None] * i3

@@ -1,12 +1,24 @@
-"""Running a tracker over bearings: initialisation, the track rules, and the per-step record.
+"""Running a tracker over bearings: track starts, the track rules, track health, and the
+per-step record.
 
-Track rules (DESIGN.md):
-- the track starts at the first usable bearing: the initial state (``initialisation``) is the
-  prior z_0|-1 and that bearing is its first update, as in the thesis;
+Track rules:
+- a track starts at the first usable bearing, from a *start* (``HeadOnStart``,
+  ``ThesisStart``, or a simulator's own): the initial state and its covariance P0 at that
+  bearing. The thesis's start also uses that bearing as its first update (it counts the bearing
+  twice: once in z0's angles, once in the update); the others take it as the initial angles
+  only;
 - a step without a usable bearing (out of view, invalid, NaN) only predicts;
-- the track ends when no bearing has come for more than ``coast_limit_s`` (2 s), when the
-  estimated |el| exceeds ``max_abs_el_rad`` (80 deg), or when the estimate stops being finite;
-  from that step on it is not live.
+- a track ends when no bearing has come for more than ``coast_limit_s`` (checked by time at
+  every row, before the row's bearing is used: a hole in the record ends it as rows without
+  bearings do), when the estimated |el| exceeds ``max_abs_el_rad``, or, with ``health`` on,
+  when it has diverged: its estimate stops being finite, its innovations are persistently
+  inconsistent (the sum of the last ``health_nis_window`` NIS values beyond the chi-square
+  quantile of false-alarm probability ``health_nis_probability``), its 1/r keeps hitting the
+  range rule (``health_range_clips`` updates in a row), or its relative speed exceeds
+  ``max_relative_speed_mps``;
+- after any end a new track starts on the next usable bearing, numbered from 0 per run
+  (``TrackResult.track_id``). A track that ended without diverging is still predicted in the
+  background, so the next one can start from its prediction (``HeadOnStart``, ``ThesisStart``).
 
 Many runs sharing one time grid are tracked at once (``track_batch``); a single recorded
 encounter is a batch of one (``track_record``).
@@ -19,11 +31,28 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from .ekf import normalised_innovation_squared
-from .filters import Imm, MscEkf, StepInput
-from .initialisation import P2_THESIS, initial_state, p1_covariance
+from .filters import Imm, MscEkf, SojournTransition, StepInput
+from .initialisation import (
+    P2_THESIS,
+    head_on_guess,
+    initial_state,
+    p1_covariance,
+    prior_at_guess,
+)
+from .msc import cartesian_to_msc
 from .records import BearingRecord
 
 END_NONE, END_COAST, END_ELEVATION, END_DIVERGED = "", "no-measurement", "elevation", "diverged"
+
+# Filter process noise for real aircraft (m/s^2), measured on JSBSim-flown aircraft: altitude
+# hold over a round earth (v^2/R in the tangent-plane frame), a heading hold that follows the
+# meridians, and autopilot wander; see docs/design.md.
+DEFAULT_SIGMA_Q_MPS2 = 3e-3
+# The IMM's default model set (turn rates, deg/s; 0 = CV) and mean sojourn times (s), chosen
+# by measurement on the thesis's chapter-7 encounters (see docs/design.md).
+DEFAULT_IMM_RATES_DPS = (0.0, 5.0, -5.0, 10.0, -10.0, 15.0, -15.0)
+DEFAULT_IMM_SOJOURN_S = 2.0
+DEFAULT_IMM_TURN_SIGMA_Q_MPS2 = None
 
 
 @dataclass
@@ -31,39 +60,144 @@ class TrackerConfig:
     filter: str = "msc-ekf"  # "msc-ekf" | "imm"
     sigma_az_rad: float = 1e-4  # camera-frame bearing noise
     sigma_el_rad: float = 1e-4
-    sigma_q: float = 1e-4  # white-acceleration sigma, m/s^2
-    p_init: str = "P1"  # "P1" | "P2"
-    # P1's propagation inputs (DESIGN.md): sigmas of the initial guess.
+    sigma_q: float = DEFAULT_SIGMA_Q_MPS2  # white-acceleration sigma, m/s^2
+    p_init: str = "P1"  # "P1" (propagated from the start's sigmas) | "P2" (the thesis's)
+    # P1's inputs: sigmas of the initial guess.
     sigma_range_m: float = 300.0
     sigma_speed_mps: float = 10.0
     sigma_direction_rad: float = 0.04
-    omega_max_rad_s: float = float(np.deg2rad(20.0))
+    # IMM: "thesis" (CV, CT(+-omega_max), the thesis's matrix) or turn rates (rad/s, 0 = CV)
+    # with mean sojourn times (s, one or one per model).
+    imm_models: tuple | str = tuple(float(np.deg2rad(w)) for w in DEFAULT_IMM_RATES_DPS)
+    imm_sojourn_s: float | tuple = DEFAULT_IMM_SOJOURN_S
+    imm_turn_sigma_q: float | None = DEFAULT_IMM_TURN_SIGMA_Q_MPS2  # the turn models' process
+    # noise (m/s^2); None: sigma_q
+    omega_max_rad_s: float = float(np.deg2rad(20.0))  # the thesis's IMM
     likelihood: str = "gaussian"  # "gaussian" | "innovation"
     joseph: bool = False
     range_rule: str = "clip"  # "clip" | "reflect": how 1/r is kept positive (see ekf)
     coast_limit_s: float = 2.0
     max_abs_el_rad: float = float(np.deg2rad(80.0))
+    health: bool = True  # end diverged tracks (see the module docstring)
+    health_nis_window: int = 30  # updates
+    health_nis_probability: float = 1e-9  # false-alarm probability of one window's test
+    health_range_clips: int = 10  # range-rule hits in a row
+    max_relative_speed_mps: float = 1500.0
 
     def __post_init__(self):
         if self.filter not in ("msc-ekf", "imm"):
             raise ValueError(f"filter must be 'msc-ekf' or 'imm', not {self.filter!r}")
         if self.p_init not in ("P1", "P2"):
             raise ValueError(f"p_init must be 'P1' or 'P2', not {self.p_init!r}")
+        if isinstance(self.imm_models, str):
+            if self.imm_models != "thesis":
+                raise ValueError("imm_models must be 'thesis' or turn rates, not "
+                                 f"{self.imm_models!r}")
+        else:
+            self.imm_models = tuple(float(w) for w in self.imm_models)
+            if not self.imm_models:
+                raise ValueError("imm_models: at least one model")
+        if self.health_nis_window < 1 or self.health_range_clips < 1:
+            raise ValueError("health_nis_window and health_range_clips must be >= 1")
 
     def make_filter(self):
-        if self.filter == "imm":
-            return Imm(self.sigma_q, self.omega_max_rad_s, likelihood=self.likelihood,
-                       joseph=self.joseph, range_rule=self.range_rule)
-        return MscEkf(self.sigma_q, joseph=self.joseph, range_rule=self.range_rule)
+        if self.filter == "msc-ekf":
+            return MscEkf(self.sigma_q, joseph=self.joseph, range_rule=self.range_rule)
+        kw = dict(likelihood=self.likelihood, joseph=self.joseph, range_rule=self.range_rule)
+        if self.imm_models == "thesis":
+            w = self.omega_max_rad_s
+            return Imm(self.sigma_q, (0.0, w, -w), **kw)
+        omegas = np.asarray(self.imm_models, float)
+        sojourn = np.broadcast_to(np.asarray(self.imm_sojourn_s, float), omegas.shape)
+        turn_q = self.sigma_q if self.imm_turn_sigma_q is None else self.imm_turn_sigma_q
+        sigma_q = np.where(omegas == 0.0, self.sigma_q, turn_q)
+        return Imm(sigma_q, omegas, SojournTransition(sojourn), **kw)
 
-    def initial_covariance(self, range_m, closing_speed_mps, target_speed_mps):
-        """P1 at the given nominal geometry, or the thesis's P2."""
+    def initial_covariance(self, range_m, closing_speed_mps, target_speed_mps, full=False):
+        """The thesis's P1 (closed form at a head-on geometry, see ``p1_covariance``) or P2."""
         if self.p_init == "P2":
             return P2_THESIS.copy()
         return p1_covariance(
             range_m, closing_speed_mps, target_speed_mps, self.sigma_range_m,
             self.sigma_speed_mps, self.sigma_direction_rad, self.sigma_az_rad, self.sigma_el_rad,
+            full=full,
         )
+
+    def prior(self, x_guess, own_velocity, R):
+        """P0 (n, 6, 6) of a start at the relative-state guess: P1 at the guess with its full
+        covariance (``prior_at_guess``), or the thesis's P2."""
+        n = np.asarray(x_guess).shape[0]
+        if self.p_init == "P2":
+            return np.broadcast_to(P2_THESIS, (n, 6, 6)).copy()
+        return prior_at_guess(x_guess, own_velocity, R, self.sigma_range_m,
+                              self.sigma_speed_mps, self.sigma_direction_rad)
+
+
+# ---------------------------------------------------------------------------- track starts
+
+
+def _per_run(values, sel):
+    """values (N,) or (1,) for every run, taken at the runs ``sel``."""
+    return np.broadcast_to(values, (len(sel),)) if values.shape[0] == 1 else values[sel]
+
+
+def _previous_guess(previous, range_m, closing):
+    """Range and closing speed of a new track: the previous track's prediction where there is
+    one (finite), else the given guesses."""
+    ok = np.all(np.isfinite(previous), axis=-1) & (previous[:, 0] > 0)
+    with np.errstate(all="ignore"):
+        r_prev = 1.0 / previous[:, 0]
+        vc_prev = -previous[:, 3] / previous[:, 0]
+    return np.where(ok, r_prev, range_m), np.where(ok, vc_prev, closing)
+
+
+class ThesisStart:
+    """The thesis's start (section 5.1.1): z0 = [1/r, az, el, -v_c/r, 0, 0] with the guessed
+    range and closing speed and zero line-of-sight rates, a given P0, and the first bearing
+    used once more as the first update."""
+
+    update_first_bearing = True
+
+    def __init__(self, range_m, closing_speed_mps, P0):
+        self.range_m = np.atleast_1d(np.asarray(range_m, float))
+        self.closing = np.atleast_1d(np.asarray(closing_speed_mps, float))
+        self.P0 = np.asarray(P0, float)
+
+    def __call__(self, sel, k, y, R, own_velocity, previous):
+        r, vc = _previous_guess(previous, _per_run(self.range_m, sel),
+                                _per_run(self.closing, sel))
+        P0 = self.P0 if self.P0.ndim == 2 else self.P0[sel]
+        return initial_state(y[:, 0], y[:, 1], r, vc), np.broadcast_to(P0, (len(sel), 6, 6))
+
+
+class HeadOnStart:
+    """A start for recorded bearings: the target at the bearing and the guessed range, flying
+    straight at the UAV so that the range closes at the guessed speed (its line-of-sight rates
+    from the own-ship's motion, ``head_on_guess``), with P1 at that guess (``prior_at_guess``).
+    A later track starts from the previous track's predicted range and closing speed."""
+
+    update_first_bearing = False
+
+    def __init__(self, range_m, closing_speed_mps, config: TrackerConfig):
+        self.range_m = np.atleast_1d(np.asarray(range_m, float))
+        self.closing = np.atleast_1d(np.asarray(closing_speed_mps, float))
+        self.config = config
+
+    def __call__(self, sel, k, y, R, own_velocity, previous):
+        r, vc = _previous_guess(previous, _per_run(self.range_m, sel),
+                                _per_run(self.closing, sel))
+        x = head_on_guess(y[:, 0], y[:, 1], r, vc, own_velocity)
+        return start_state(x, y), self.config.prior(x, own_velocity, R)
+
+
+def start_state(x_guess, y):
+    """The MSC state of a relative-state guess, its angles exactly the bearing's."""
+    z0 = cartesian_to_msc(x_guess)
+    z0[:, 1:3] = y
+    return z0
+
+
+# ---------------------------------------------------------------------------- results
 
 
 @dataclass
@@ -78,19 +212,40 @@ class TrackResult:
     innovation: np.ndarray  # (N, K, 2), NaN where not updated
     nis: np.ndarray  # (N, K), NaN where not updated
     model_probabilities: np.ndarray  # (N, K, M)
-    end_reason: list = field(default_factory=list)  # per run: "" if it lived to the end
-    end_time: np.ndarray = None  # (N,) NaN if it lived to the end
+    end_reason: list = field(default_factory=list)  # per run, its first track's: "" if it
+    # lived to the end
+    end_time: np.ndarray = None  # (N,) its first track's end, NaN if it lived to the end
     range_clips: np.ndarray = None  # (N,) how often the range rule fired
+    track_id: np.ndarray = None  # (N, K) int: the live track's number in its run, -1 if none
+    tracks: list = None  # per run: [{"track_id", "start_s", "end_s", "end_reason"}, ...]
+    model_z: np.ndarray = None  # (N, K, M, 6) the models' own estimates (the IMM's)
+
+    def track_counts(self):
+        """Per run: (tracks started, tracks that diverged)."""
+        started = np.array([len(tr) for tr in self.tracks], int)
+        diverged = np.array([sum(x["end_reason"] == END_DIVERGED for x in tr)
+                             for tr in self.tracks], int)
+        return started, diverged
 
 
-def track_batch(t, y, R, own_position, own_velocity, config: TrackerConfig, init_range_m,
-                init_closing_speed_mps, P0, filt=None):
+def nis_window_threshold(window, probability):
+    """Chi-square(2 window) quantile exceeded with ``probability`` by a consistent track's sum
+    of ``window`` NIS values."""
+    from scipy.special import chdtri  # cheaper to import than scipy.stats
+
+    return float(chdtri(2.0 * window, probability))
+
+
+def track_batch(t, y, R, own_position, own_velocity, config: TrackerConfig, init_range_m=None,
+                init_closing_speed_mps=None, P0=None, filt=None, start=None):
     """Track N runs on a shared grid.
 
     t (K,); y (N, K, 2) level-frame bearings, NaN where none; R (N, K, 2, 2) or (K, 2, 2);
-    own_position, own_velocity (N, K, 3) NED; init_range_m, init_closing_speed_mps (N,) the
-    initial guesses; P0 (6, 6) or (N, 6, 6). ``filt`` replaces the filter the config makes
-    (e.g. an ``MscEkf`` with a CT model).
+    own_position, own_velocity (N, K, 3) NED. ``start`` makes each track's initial state and
+    covariance (``HeadOnStart``, ``ThesisStart`` or the caller's own, called as
+    ``start(runs, k, y_k, R_k, own_velocity_k, previous)``); without it the thesis's start with
+    ``init_range_m``, ``init_closing_speed_mps`` (N,) and ``P0`` (6, 6) or (N, 6, 6).
+    ``filt`` replaces the filter the config makes (e.g. an ``MscEkf`` with a CT model).
     """
     t = np.asarray(t, float)
     y = np.asarray(y, float)
@@ -98,87 +253,150 @@ def track_batch(t, y, R, own_position, own_velocity, config: TrackerConfig, init
     R = np.broadcast_to(R, (n, k_steps, 2, 2))
     pos = np.asarray(own_position, float)
     vel = np.asarray(own_velocity, float)
-    init_range = np.broadcast_to(np.asarray(init_range_m, float), (n,))
-    init_vc = np.broadcast_to(np.asarray(init_closing_speed_mps, float), (n,))
-    P0 = np.broadcast_to(np.asarray(P0, float), (n, 6, 6))
+    if start is None:
+        start = ThesisStart(np.broadcast_to(np.asarray(init_range_m, float), (n,)),
+                            np.broadcast_to(np.asarray(init_closing_speed_mps, float), (n,)),
+                            P0)
     usable = np.all(np.isfinite(y), axis=-1)
+    # A track starts only where its estimate may live (MSC is singular at the zenith).
+    startable = usable & (np.abs(y[..., 1]) < config.max_abs_el_rad)
 
     filt = config.make_filter() if filt is None else filt
     m = filt.n_models
     # Placeholder state for runs not yet started, replaced at their first bearing.
-    filt.initialise(initial_state(np.zeros(n), np.zeros(n), init_range, init_vc), P0)
+    filt.initialise(initial_state(np.zeros(n), np.zeros(n), np.full(n, 3000.0),
+                                  np.zeros(n)), np.eye(6))
 
     out_z = np.full((n, k_steps, 6), np.nan)
     out_P = np.full((n, k_steps, 6, 6), np.nan)
     out_mu = np.full((n, k_steps, m), np.nan)
+    out_zm = np.full((n, k_steps, m, 6), np.nan)
     live = np.zeros((n, k_steps), bool)
     updated = np.zeros((n, k_steps), bool)
     innov = np.full((n, k_steps, 2), np.nan)
     nis = np.full((n, k_steps), np.nan)
-    started = np.zeros(n, bool)
-    ended = np.zeros(n, bool)
-    reason = np.array([END_NONE] * n, dtype=object)
-    end_time = np.full(n, np.nan)
+    track_id = np.full((n, k_steps), -1, np.int64)
+
+    alive = np.zeros(n, bool)  # a track is live
+    predicting = np.zeros(n, bool)  # the filter holds a usable state (live or coasting)
+    number = np.full(n, -1, np.int64)  # the current (or last) track's number
     last_meas = np.full(n, -np.inf)
     clips = np.zeros(n, int)
+    clip_streak = np.zeros(n, int)
+    window = config.health_nis_window
+    nis_buf = np.zeros((n, window))
+    nis_count = np.zeros(n, int)
+    nis_limit = nis_window_threshold(window, config.health_nis_probability)
+    tracks = [[] for _ in range(n)]
     y_safe = np.where(np.isfinite(y), y, 0.0)
+
+    def end(hit, why, when):
+        nonlocal alive, predicting
+        for i in np.flatnonzero(hit):
+            tracks[i][-1]["end_s"] = float(when)
+            tracks[i][-1]["end_reason"] = why
+        alive = alive & ~hit
+        if why == END_DIVERGED:
+            predicting = predicting & ~hit
 
     with np.errstate(all="ignore"):
         for k in range(k_steps):
-            alive = started & ~ended
-            if k > 0 and alive.any():
+            if k > 0 and predicting.any():
                 step = StepInput(
                     dt=t[k] - t[k - 1],
                     own_velocity=vel[:, k - 1],
                     own_displacement=pos[:, k] - pos[:, k - 1],
                     own_velocity_change=vel[:, k] - vel[:, k - 1],
                 )
-                filt.predict(step, active=alive)
-            start_now = ~started & usable[:, k]
+                filt.predict(step, active=predicting)
+            # The coast rule, by time, before this row's bearing is used.
+            coast = alive & (t[k] - last_meas > config.coast_limit_s)
+            if coast.any():
+                end(coast, END_COAST, t[k])
+            start_now = ~alive & startable[:, k]
             if start_now.any():
-                z0 = initial_state(y_safe[:, k, 0], y_safe[:, k, 1], init_range, init_vc)
-                filt.initialise(z0, P0, where=start_now)
-                started |= start_now
-            alive = started & ~ended
+                sel = np.flatnonzero(start_now)
+                previous = np.where(predicting[sel, None], filt.z[sel], np.nan)
+                z0, P0_new = start(sel, k, y_safe[sel, k], np.ascontiguousarray(R[sel, k]),
+                                   vel[sel, k], previous)
+                z_all = np.zeros((n, 6))
+                P_all = np.broadcast_to(np.eye(6), (n, 6, 6)).copy()
+                z_all[sel], P_all[sel] = z0, P0_new
+                filt.initialise(z_all, P_all, where=start_now)
+                number[sel] += 1
+                for i in sel:
+                    tracks[i].append({"track_id": int(number[i]), "start_s": float(t[k]),
+                                      "end_s": None, "end_reason": END_NONE})
+                alive |= start_now
+                predicting |= start_now
+                last_meas[start_now] = t[k]
+                clip_streak[start_now] = 0
+                nis_count[start_now] = 0
+                nis_buf[start_now] = 0.0
+                if not start.update_first_bearing:
+                    updated[start_now, k] = True
             upd = alive & usable[:, k]
+            if not start.update_first_bearing:
+                upd &= ~start_now
             if upd.any():
                 # NIS of the (combined, for the IMM) prediction against this bearing.
                 eps, nis_k = normalised_innovation_squared(filt.z, filt.P, y_safe[:, k], R[:, k])
                 res = filt.update(y_safe[:, k], np.ascontiguousarray(R[:, k]), upd)
                 innov[upd, k] = eps[upd]
                 nis[upd, k] = nis_k[upd]
-                clips += res.range_clipped.reshape(n, -1).any(axis=1)
+                clipped = res.range_clipped.reshape(n, -1).any(axis=1) & upd
+                clips += clipped
+                clip_streak = np.where(upd, np.where(clipped, clip_streak + 1, 0), clip_streak)
+                nis_buf[upd, nis_count[upd] % window] = nis_k[upd]
+                nis_count[upd] += 1
                 last_meas[upd] = t[k]
                 updated[upd, k] = True
             # Track rules, applied to the estimate at this step.
             finite = np.all(np.isfinite(filt.z), axis=1) & np.all(np.isfinite(filt.P), axis=(1, 2))
-            coast = t[k] - last_meas > config.coast_limit_s
-            steep = np.abs(filt.z[:, 2]) > config.max_abs_el_rad
-            for cond, why in ((~finite, END_DIVERGED), (coast, END_COAST), (steep, END_ELEVATION)):
-                hit = alive & cond & ~ended
-                if hit.any():
-                    ended |= hit
-                    reason[hit] = why
-                    end_time[hit] = t[k]
-            alive = started & ~ended
+            diverged = ~finite
+            if config.health:
+                speed = np.linalg.norm(filt.z[:, 3:], axis=1) / filt.z[:, 0]
+                diverged |= ((nis_count >= window) & (nis_buf.sum(axis=1) > nis_limit)) \
+                    | (clip_streak >= config.health_range_clips) \
+                    | ~(speed <= config.max_relative_speed_mps)
+            hit = alive & diverged
+            if hit.any():
+                end(hit, END_DIVERGED, t[k])
+            steep = alive & (np.abs(filt.z[:, 2]) > config.max_abs_el_rad)
+            if steep.any():
+                end(steep, END_ELEVATION, t[k])
             live[:, k] = alive
+            track_id[alive, k] = number[alive]
             out_z[alive, k] = filt.z[alive]
             out_P[alive, k] = filt.P[alive]
             out_mu[alive, k] = filt.model_probabilities[alive]
+            out_zm[alive, k] = filt.model_states[alive]
+    updated &= live  # a track that ended at a step reports nothing there
+    nis[~updated] = np.nan
+    innov[~updated] = np.nan
 
-    return TrackResult(t, out_z, out_P, live, updated, innov, nis, out_mu, list(reason),
-                       end_time, clips)
+    first_reason = [tr[0]["end_reason"] if tr else END_NONE for tr in tracks]
+    first_end = np.array([tr[0]["end_s"] if tr and tr[0]["end_s"] is not None else np.nan
+                          for tr in tracks])
+    return TrackResult(t, out_z, out_P, live, updated, innov, nis, out_mu, first_reason,
+                       first_end, clips, track_id, tracks, out_zm)
 
 
 def track_record(record: BearingRecord, config: TrackerConfig, init_range_m,
-                 init_closing_speed_mps, target_speed_mps=None):
-    """Track one recorded encounter. P1 is evaluated at the initial guesses (the closing speed
-    for the range-rate term, ``target_speed_mps`` (default: the closing speed) for the
-    line-of-sight-rate terms)."""
+                 init_closing_speed_mps, start="head-on"):
+    """Track one recorded encounter from a guessed range and closing speed.
+
+    ``start = "head-on"`` (default): the target flies straight at the UAV (``HeadOnStart``),
+    with P1 at that guess; ``"thesis"``: the thesis's start (zero line-of-sight rates, the
+    closed-form P1 at the guess, the first bearing used twice)."""
     y, R = record.level_bearings(config.sigma_az_rad, config.sigma_el_rad)
-    vt = init_closing_speed_mps if target_speed_mps is None else target_speed_mps
-    P0 = config.initial_covariance(init_range_m, init_closing_speed_mps, vt)
-    return track_batch(
-        record.t, y[None], R[None], record.position[None], record.velocity[None], config,
-        [init_range_m], [init_closing_speed_mps], P0,
-    )
+    if start == "head-on":
+        begin = HeadOnStart([init_range_m], [init_closing_speed_mps], config)
+    elif start == "thesis":
+        begin = ThesisStart([init_range_m], [init_closing_speed_mps],
+                            config.initial_covariance(init_range_m, init_closing_speed_mps,
+                                                      init_closing_speed_mps))
+    else:
+        raise ValueError(f"start must be 'head-on' or 'thesis', not {start!r}")
+    return track_batch(record.t, y[None], R[None], record.position[None],
+                       record.velocity[None], config, start=begin)

@@ -20,8 +20,10 @@ import pyarrow as pa
 import pyarrow.parquet as pq
 
 from tracker import metrics
+from tracker.filters import model_label
 
 from ..scenario import to_toml
+from ..scenario.schema import imm_model_rates_dps
 
 STATES = [f"z{j + 1}" for j in range(6)]
 UNITS = {
@@ -31,7 +33,6 @@ UNITS = {
     "z1": "1/m", "z2": "rad", "z3": "rad", "z4": "1/s", "z5": "rad/s", "z6": "rad/s",
     "anees": "1 (6 dof)", "anis": "1 (2 dof)",
 }
-MODEL_NAMES = ["cv", "ct_pos", "ct_neg"]
 REPORT_TIMES_S = (2.0, 5.0, 8.0, 10.0, 12.0, 15.0, 20.0)
 # lz4: about as small as zstd on these float tables here, and faster to write and read
 COMPRESSION = "lz4"
@@ -147,8 +148,9 @@ def metrics_document(sums, t, failed, scenario, seed, runs_requested, runs_ok):
         "units": UNITS,
     }
     mu = s["model_probabilities"]
-    if mu.shape[1] == len(MODEL_NAMES):
-        doc["model_probabilities"] = {n: mu[:, j] for j, n in enumerate(MODEL_NAMES)}
+    names = [model_label(np.deg2rad(w)) for w in imm_model_rates_dps(scenario)]
+    if len(names) > 1 and mu.shape[1] == len(names):
+        doc["model_probabilities"] = {n: mu[:, j] for j, n in enumerate(names)}
     return doc
 
 

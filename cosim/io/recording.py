@@ -53,7 +53,10 @@ import rerun as rr
 import rerun.blueprint as rrb
 
 from tracker import metrics
+from tracker.filters import model_label
 from tracker.msc import jacobian_msc_to_cartesian, los_basis, msc_to_cartesian
+
+from ..scenario.schema import imm_model_rates_dps
 
 APPLICATION_ID = "uav-cosim"
 TIMELINE = "time"
@@ -75,7 +78,6 @@ LOS_COLOR = (140, 140, 140, 160)
 FOV_COLOR = (230, 230, 230, 170)
 TRUE_COLOR = (200, 200, 200)
 BAND_COLOR = (150, 150, 150)
-MODEL_NAMES = ("CV", "CT+ (right)", "CT- (left)")
 MODEL_COLORS = ((66, 133, 244), (234, 67, 53), (251, 188, 5))
 # Autopilot series (enc.columns "<side>_<key>", radians), plotted in deg/s and deg.
 AUTOPILOT_SERIES = (
@@ -522,6 +524,14 @@ def _chi2_band(dof):
     return tuple(metrics.chi2_band(1, dof)[0])
 
 
+def model_display_names(scenario, m):
+    """"CV", "CT +5 deg/s", ... for the scenario's IMM models."""
+    rates = imm_model_rates_dps(scenario) if scenario else []
+    if len(rates) != m:
+        return [f"model {j + 1}" for j in range(m)]
+    return ["CV" if model_label(np.deg2rad(w)) == "cv" else f"CT {w:+g} deg/s" for w in rates]
+
+
 def log_time_series(rec, enc, res, i=0):
     """The time series of run ``i`` (entities under ``plots/``); returns their paths."""
     t = np.asarray(enc.t, float)
@@ -549,8 +559,7 @@ def log_time_series(rec, enc, res, i=0):
     if mu.shape[1] > 1:
         m = mu.shape[1]
         out += _series(rec, f"{PLOTS}/model_probability", t, np.where(live[:, None], mu, np.nan),
-                       [MODEL_NAMES[j] if j < len(MODEL_NAMES) else f"model {j + 1}"
-                        for j in range(m)],
+                       model_display_names(enc.scenario, m),
                        [MODEL_COLORS[j % len(MODEL_COLORS)] for j in range(m)], [2.0] * m)
     cols = enc.columns or {}
     for side, label in (("uav", "UAV"), ("target", "intruder")):

@@ -99,7 +99,8 @@ def run_chunk(scenario, seed, runs, index=0, keep_arrays=False, record=None) -> 
     for r in runs:
         try:
             enc = engine.simulate(scenario, run_seed(seed, r))
-            engine.initial_guess(enc)
+            if enc.scenario["tracker"]["initial_guess"] == "thesis":
+                engine.initial_guess(enc)  # refuses a guess that is not a range
             encs.append(enc)
             ok.append(r)
         except Exception as exc:  # noqa: BLE001 - a run's failure is data, not a crash
@@ -119,9 +120,10 @@ def run_chunk(scenario, seed, runs, index=0, keep_arrays=False, record=None) -> 
     keep_runs = [r for rs, _, _ in pairs for r in rs]
     keep_encs = [e for _, es, _ in pairs for e in es]
     cat = {k: np.concatenate([getattr(res, k) for _, _, res in pairs]) for k in
-           ("z", "P", "live", "updated", "nis", "model_probabilities")}
+           ("z", "P", "live", "updated", "nis", "model_probabilities", "track_id", "model_z")}
     end_reason = [r for _, _, res in pairs for r in res.end_reason]
     end_time = np.concatenate([res.end_time for _, _, res in pairs])
+    tracks = [tr for _, _, res in pairs for tr in res.tracks]
     z_true = np.stack([e.z_true for e in keep_encs])
     view = _ResultView(t, cat)
     sums = metrics.MetricSums.from_result(view, z_true)
@@ -134,12 +136,14 @@ def run_chunk(scenario, seed, runs, index=0, keep_arrays=False, record=None) -> 
         live_nees = nees[i][cat["live"][i] & np.isfinite(nees[i])]
         f.update(track_end=end_reason[i] or None,
                  track_end_s=None if np.isnan(end_time[i]) else float(end_time[i]),
+                 tracks=len(tracks[i]),
+                 diverged_tracks=sum(x["end_reason"] == "diverged" for x in tracks[i]),
                  range_error_m=enc.range_error_m, speed_error_mps=enc.speed_error_mps,
                  mean_nees=float(live_nees.mean()) if live_nees.size else None,
                  nees_steps=int(live_nees.size),
                  **{f"drawn:{k}": v for k, v in enc.drawn.items()})
         if record is not None and (keep_runs[i] in record.runs or (
-                record.failed and (end_reason[i] == "diverged"
+                record.failed and (f["diverged_tracks"] > 0
                                    or _nees_outside_band(f["mean_nees"], f["nees_steps"])))):
             f["recording"] = _record(record, scenario, seed, keep_runs[i], enc, view, i)
         facts.append(f)
@@ -170,6 +174,8 @@ class _ResultView:
         self.z, self.P, self.live = cat["z"], cat["P"], cat["live"]
         self.updated, self.nis = cat["updated"], cat["nis"]
         self.model_probabilities = cat["model_probabilities"]
+        self.track_id = cat.get("track_id")
+        self.model_z = cat.get("model_z")
 
 
 def chunks(runs, size=CHUNK_RUNS):
@@ -296,12 +302,14 @@ class BatchResult:
     columns: list
     facts: list
     failed: dict
+    track_id: np.ndarray | None = None  # (N, K)
 
     def track_view(self):
         """The batch as the TrackResult-like view that ``tracker.metrics`` reads."""
         return _ResultView(self.t, {"z": self.z, "P": self.P, "live": self.live,
                                     "updated": self.updated, "nis": self.nis,
-                                    "model_probabilities": self.mu})
+                                    "model_probabilities": self.mu,
+                                    "track_id": self.track_id})
 
 
 def run_batch(scenario, runs, seed, workers=None, backend="processes", scheduler=None,
@@ -325,7 +333,7 @@ def run_batch(scenario, runs, seed, workers=None, backend="processes", scheduler
         cat("updated", np.empty((0, k), bool)), cat("nis", np.empty((0, k))),
         cat("mu", np.empty((0, k, 1))), cat("z_true", np.empty((0, k, 6))),
         [c for r in ok for c in r.columns], [f for r in ok for f in r.facts],
-        dict(sorted(failed.items())),
+        dict(sorted(failed.items())), cat("track_id", np.empty((0, k), np.int64)),
     )
 
 

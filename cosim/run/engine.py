@@ -13,9 +13,17 @@ from dataclasses import dataclass
 import numpy as np
 
 from tracker import metrics
+from tracker.initialisation import head_on_guess
 from tracker.msc import cartesian_to_msc
 from tracker.records import BearingRecord
-from tracker.track import TrackerConfig, TrackResult, track_batch
+from tracker.track import (
+    DEFAULT_SIGMA_Q_MPS2,
+    ThesisStart,
+    TrackerConfig,
+    TrackResult,
+    start_state,
+    track_batch,
+)
 
 from ..scenario.sampling import draw
 from ..sensing import navigation
@@ -47,12 +55,14 @@ class Encounter:
     el: np.ndarray
     valid: np.ndarray  # in view
     z_true: np.ndarray  # (K, 6) true MSC state, level frame
-    range_error_m: float  # initial errors of this run's guess
+    range_error_m: float  # the first track's initial errors (range, target speed)
     speed_error_mps: float
     scenario: dict  # this run's scenario (with its sampled values)
     drawn: dict  # the sampled values, by key
     mounting: np.ndarray  # (3,) camera-to-body roll, pitch, yaw
     nav_attitude: np.ndarray  # (K, 3) the attitude the tracker is given (with nav errors)
+    initial_errors: np.ndarray | None = None  # (MAX_TRACKS, 4) per track: range, speed and
+    # two velocity-direction errors (m, m/s, rad), drawn or fixed
     target_attitude: np.ndarray | None = None  # (K, 3), JSBSim truth only
     columns: dict | None = None  # extra per-sample columns (JSBSim: both aircraft's states)
     full_rate: dict | None = None  # JSBSim: both aircraft at 120 Hz
@@ -83,15 +93,32 @@ def simulate(scenario, seed_sequence) -> Encounter:
     az, el, valid = camera_bearings(
         pt - pu, att, mounting, sen["sigma_az_mrad"] * 1e-3, sen["sigma_el_mrad"] * 1e-3,
         np.deg2rad(sen["fov_az_deg"]), np.deg2rad(sen["fov_el_deg"]), rngs["sensor"])
-    if trk["random_initial_errors"]:
-        dr = float(rngs["initial_errors"].normal(0.0, trk["range_error_m"]))
-        dv = float(rngs["initial_errors"].normal(0.0, trk["speed_error_mps"]))
-    else:
-        dr, dv = trk["range_error_m"], trk["speed_error_mps"]
+    errors = initial_errors(trk, rngs["initial_errors"])
     nav_attitude = navigation.navigation_attitude(scenario["uav"], att, rngs["navigation"])
     z_true = cartesian_to_msc(np.concatenate([pt - pu, vt - vu], axis=1))
-    return Encounter(t, pu, vu, att, pt, vt, az, el, valid, z_true, dr, dv, scenario, drawn,
-                     mounting, nav_attitude, **extra)
+    return Encounter(t, pu, vu, att, pt, vt, az, el, valid, z_true, float(errors[0, 0]),
+                     float(errors[0, 1]), scenario, drawn, mounting, nav_attitude,
+                     initial_errors=errors, **extra)
+
+
+# A run draws the errors of this many tracks' starts; a run with more tracks reuses them.
+MAX_TRACKS = 32
+
+
+def initial_errors(trk, rng):
+    """Per track start: the errors (range m, target speed m/s, two velocity-direction angles
+    rad) of its initial guess. Drawn (``random_initial_errors``) from N(0, sigma) with the
+    sigmas ``range_error_m``, ``speed_error_mps`` and P1's ``p1_sigma_direction_deg``, or fixed
+    (range and speed; no direction error). The first two draws are the range and speed errors
+    of the first track, as the thesis's Monte Carlo draws them."""
+    if not trk["random_initial_errors"]:
+        out = np.zeros((MAX_TRACKS, 4))
+        out[:, 0], out[:, 1] = trk["range_error_m"], trk["speed_error_mps"]
+        return out
+    sigma = np.array([trk["range_error_m"], trk["speed_error_mps"],
+                      np.deg2rad(trk["p1_sigma_direction_deg"]),
+                      np.deg2rad(trk["p1_sigma_direction_deg"])])
+    return rng.standard_normal((MAX_TRACKS, 4)) * sigma
 
 
 def kinematic_truth(scenario, t, rngs):
@@ -110,21 +137,48 @@ def kinematic_truth(scenario, t, rngs):
     return pu, vu, pt, vt
 
 
+def process_noise(scenario):
+    """The filter's white-acceleration sigma (m/s^2): ``tracker.sigma_q_mps2``, or with
+    "auto" the world's own: kinematic truth, the target's process noise (the own-ship's motion
+    is the filter's known input, its noise included); JSBSim truth, the value measured for
+    aircraft flown over a round earth (``tracker.track.DEFAULT_SIGMA_Q_MPS2``)."""
+    q = scenario["tracker"]["sigma_q_mps2"]
+    if q != "auto":
+        return q
+    if scenario["truth"] == "jsbsim":
+        return DEFAULT_SIGMA_Q_MPS2
+    return max(scenario["target"]["process_noise_mps2"], MIN_SIGMA_Q_MPS2)
+
+
+# Q must stay positive definite: a noise-free kinematic target still gets this much.
+MIN_SIGMA_Q_MPS2 = 1e-6
+
+
 def tracker_config(scenario) -> TrackerConfig:
     trk, sen = scenario["tracker"], scenario["sensor"]
+    models = trk["imm_models"]
     return TrackerConfig(
         filter=trk["filter"], sigma_az_rad=sen["sigma_az_mrad"] * 1e-3,
-        sigma_el_rad=sen["sigma_el_mrad"] * 1e-3, sigma_q=trk["sigma_q_mps2"],
+        sigma_el_rad=sen["sigma_el_mrad"] * 1e-3, sigma_q=process_noise(scenario),
         p_init=trk["p_init"], sigma_range_m=trk["p1_sigma_range_m"],
         sigma_speed_mps=trk["p1_sigma_speed_mps"],
         sigma_direction_rad=float(np.deg2rad(trk["p1_sigma_direction_deg"])),
+        imm_models=models if models == "thesis" else tuple(np.deg2rad(models)),
+        imm_sojourn_s=(trk["imm_sojourn_s"] if np.isscalar(trk["imm_sojourn_s"])
+                       else tuple(trk["imm_sojourn_s"])),
+        imm_turn_sigma_q=(None if trk["imm_turn_noise_mps2"] == "auto"
+                          else trk["imm_turn_noise_mps2"]),
         omega_max_rad_s=float(np.deg2rad(trk["omega_max_dps"])), likelihood=trk["likelihood"],
-        joseph=trk["joseph"], range_rule=trk["range_rule"],
+        joseph=trk["joseph"], range_rule=trk["range_rule"], health=trk["health"],
+        health_nis_window=trk["health_nis_window"],
+        health_nis_probability=trk["health_nis_probability"],
+        health_range_clips=trk["health_range_clips"],
     )
 
 
 def initial_guess(enc: Encounter):
-    """Guessed range and closing speed: the true ones plus this run's errors (thesis 5.1.1)."""
+    """The thesis's guessed range and closing speed (section 5.1.1): the initial range plus
+    this run's error, and the head-on closing speed (UAV + target speeds) plus its error."""
     g = enc.scenario["geometry"]
     r = g["range_m"] + enc.range_error_m
     if r <= 0:
@@ -133,31 +187,92 @@ def initial_guess(enc: Encounter):
     return r, g["uav_speed_mps"] + g["target_speed_mps"] + enc.speed_error_mps
 
 
+class TruthStart:
+    """The simulator's track starts: at each start the true relative state plus that track's
+    errors (``Encounter.initial_errors``): range along the line of sight, target speed along
+    its velocity, two velocity-direction angles across it; the angles are the bearing's. With
+    ``head_on`` the target is guessed flying straight at the UAV instead (its true speed plus
+    the speed error), as a real start would. P0 is P1 at the guess (or P2).
+
+    The guessed range is kept above a tenth of the true one (a range error drawn for a 3 km
+    detection can exceed the range of a target re-acquired close in)."""
+
+    update_first_bearing = False
+
+    def __init__(self, encounters, cfg: TrackerConfig, head_on=False):
+        self.cfg, self.head_on = cfg, head_on
+        self.x_true = np.stack([np.concatenate([e.target_position - e.uav_position,
+                                                e.target_velocity - e.uav_velocity], axis=1)
+                                for e in encounters])
+        self.v_target = np.stack([e.target_velocity for e in encounters])
+        self.errors = np.stack([e.initial_errors for e in encounters])
+        self.count = np.zeros(len(encounters), int)
+
+    def __call__(self, sel, k, y, R, own_velocity, previous):
+        from tracker.msc import los_basis
+
+        err = self.errors[sel, self.count[sel] % MAX_TRACKS]
+        self.count[sel] += 1
+        x = self.x_true[sel, k]
+        r_true = np.linalg.norm(x[:, :3], axis=1)
+        u = x[:, :3] / r_true[:, None]
+        r = np.maximum(r_true + err[:, 0], 0.1 * r_true)
+        vt = self.v_target[sel, k]
+        speed = np.linalg.norm(vt, axis=1)
+        if self.head_on:
+            u_meas, _, _ = los_basis(y[:, 0], y[:, 1])
+            closing = speed + err[:, 1] + np.sum(u_meas * own_velocity, axis=1)
+            guess = head_on_guess(y[:, 0], y[:, 1], r, closing, own_velocity)
+        else:
+            w = np.where(speed[:, None] > 0, vt / np.where(speed > 0, speed, 1.0)[:, None], -u)
+            helper = np.where(np.abs(w[:, 2:3]) < 0.9, [0.0, 0.0, 1.0], [1.0, 0.0, 0.0])
+            e1 = np.cross(w, helper)
+            e1 /= np.linalg.norm(e1, axis=1, keepdims=True)
+            e2 = np.cross(w, e1)
+            vt_guess = vt + err[:, 1:2] * w + speed[:, None] * (err[:, 2:3] * e1
+                                                               + err[:, 3:4] * e2)
+            guess = np.concatenate([r[:, None] * u, vt_guess - own_velocity], axis=1)
+        return start_state(guess, y), self.cfg.prior(guess, own_velocity, R)
+
+
+def track_start(scenario, encounters, cfg: TrackerConfig):
+    """The start of ``tracker.initial_guess``: "truth" (the true state plus the run's errors),
+    "head-on" (a target guessed flying straight at the UAV) or "thesis" (section 5.1.1: the
+    initial range and the head-on closing speed, zero line-of-sight rates, P1 in closed form at
+    the truth or the guess, the first bearing used twice)."""
+    trk = scenario["tracker"]
+    if trk["initial_guess"] in ("truth", "head-on"):
+        return TruthStart(encounters, cfg, head_on=trk["initial_guess"] == "head-on")
+    n = len(encounters)
+    ranges, closing, P0 = np.empty(n), np.empty(n), np.empty((n, 6, 6))
+    for i, enc in enumerate(encounters):
+        g = enc.scenario["geometry"]
+        truth_speed = g["uav_speed_mps"] + g["target_speed_mps"]
+        ranges[i], closing[i] = initial_guess(enc)
+        # P1 at the nominal (true) geometry as the thesis does, or at this run's guess; its
+        # range-rate term with the closing speed (right) or the target speed (the thesis's).
+        at_truth = trk["p1_geometry"] == "truth"
+        vc = truth_speed if at_truth else closing[i]
+        if trk["p1_speed_term"] == "target":
+            vc = g["target_speed_mps"]
+        P0[i] = cfg.initial_covariance(g["range_m"] if at_truth else ranges[i], vc,
+                                       g["target_speed_mps"])
+    return ThesisStart(ranges, closing, P0)
+
+
 def track(scenario, encounters) -> TrackResult:
-    """Track a list of encounters on the scenario's grid together (one tracker set-up; the
-    geometry, and so the initial guess and P1, are each run's own)."""
+    """Track a list of encounters on the scenario's grid together (one tracker set-up; each
+    run's starts are its own)."""
     cfg = tracker_config(scenario)
     n = len(encounters)
     t = encounters[0].t
     y = np.empty((n, len(t), 2))
     R = np.empty((n, len(t), 2, 2))
-    ranges, closing, P0 = np.empty(n), np.empty(n), np.empty((n, 6, 6))
     for i, enc in enumerate(encounters):
-        g = enc.scenario["geometry"]
-        truth_speed = g["uav_speed_mps"] + g["target_speed_mps"]
         y[i], R[i] = enc.record().level_bearings(cfg.sigma_az_rad, cfg.sigma_el_rad)
-        ranges[i], closing[i] = initial_guess(enc)
-        # P1 at the nominal (true) geometry as the thesis does, or at this run's guess; its
-        # range-rate term with the closing speed (right) or the target speed (the thesis's).
-        at_truth = scenario["tracker"]["p1_geometry"] == "truth"
-        vc = truth_speed if at_truth else closing[i]
-        if scenario["tracker"]["p1_speed_term"] == "target":
-            vc = g["target_speed_mps"]
-        P0[i] = cfg.initial_covariance(g["range_m"] if at_truth else ranges[i], vc,
-                                       g["target_speed_mps"])
     pos = np.stack([e.uav_position for e in encounters])
     vel = np.stack([e.uav_velocity for e in encounters])
-    return track_batch(t, y, R, pos, vel, cfg, ranges, closing, P0)
+    return track_batch(t, y, R, pos, vel, cfg, start=track_start(scenario, encounters, cfg))
 
 
 def geometry_facts(enc: Encounter):
@@ -192,6 +307,7 @@ def run_table_columns(enc: Encounter, res: TrackResult, i: int, nees_row):
         cols["uav_yaw_rad"] = enc.uav_attitude[:, 2]
     cols["az_cam_rad"], cols["el_cam_rad"], cols["in_view"] = enc.az, enc.el, enc.valid
     cols["live"], cols["updated"] = res.live[i], res.updated[i]
+    cols["track_id"] = res.track_id[i]
     for j in range(6):
         cols[f"est_z{j + 1}"] = res.z[i, :, j]
     for j in range(6):

@@ -18,6 +18,10 @@ import tomllib
 from dataclasses import dataclass
 from pathlib import Path
 
+import numpy as np
+
+from tracker.track import TrackerConfig
+
 BUILTIN_DIR = Path(__file__).parent / "builtin"
 # JSBSim models our autopilot has gains for (cosim.aircraft.AIRCRAFT_TYPES; kept literal here
 # so that reading a scenario does not import JSBSim)
@@ -28,7 +32,43 @@ class ScenarioError(ValueError):
     """A scenario that cannot run; the message names the key and what is allowed."""
 
 
-# The thesis's chapter-6 set-up (DESIGN.md), in scenario units.
+def _tracker_defaults():
+    """The ``tracker.*`` defaults, in scenario units, from ``tracker.TrackerConfig``'s: one
+    source for the API and the scenarios. ``initial_guess = "truth"`` and ``sigma_q_mps2 =
+    "auto"`` are the simulator's (see ``cosim.run.engine``)."""
+    cfg = TrackerConfig()
+    return {
+        "filter": cfg.filter,
+        "initial_guess": "truth",
+        "p_init": cfg.p_init,
+        "likelihood": cfg.likelihood,
+        "imm_models": [round(math.degrees(w), 12) for w in cfg.imm_models],
+        "imm_sojourn_s": (float(cfg.imm_sojourn_s) if np.isscalar(cfg.imm_sojourn_s)
+                          else list(cfg.imm_sojourn_s)),
+        "imm_turn_noise_mps2": ("auto" if cfg.imm_turn_sigma_q is None
+                                else cfg.imm_turn_sigma_q),
+        "omega_max_dps": round(math.degrees(cfg.omega_max_rad_s), 12),
+        # The run's initial errors: their sigmas (random_initial_errors) or their values; the
+        # same as P1's sigmas, so that the prior states the errors' own distribution.
+        "range_error_m": cfg.sigma_range_m,
+        "speed_error_mps": cfg.sigma_speed_mps,
+        "random_initial_errors": True,
+        "sigma_q_mps2": "auto",
+        "joseph": cfg.joseph,
+        "range_rule": cfg.range_rule,
+        "p1_geometry": "guess",
+        "p1_speed_term": "closing",
+        "p1_sigma_range_m": cfg.sigma_range_m,
+        "p1_sigma_speed_mps": cfg.sigma_speed_mps,
+        "p1_sigma_direction_deg": round(math.degrees(cfg.sigma_direction_rad), 12),
+        "health": cfg.health,
+        "health_nis_window": cfg.health_nis_window,
+        "health_nis_probability": cfg.health_nis_probability,
+        "health_range_clips": cfg.health_range_clips,
+    }
+
+
+# The thesis's chapter-6 set-up in scenario units; the tracker's are the product's own.
 DEFAULTS = {
     "name": "custom",
     "description": "",
@@ -71,23 +111,7 @@ DEFAULTS = {
         "mount_pitch_deg": 0.0,
         "mount_yaw_deg": 0.0,
     },
-    "tracker": {
-        "filter": "msc-ekf",
-        "p_init": "P2",
-        "likelihood": "gaussian",
-        "omega_max_dps": 20.0,
-        "range_error_m": 300.0,
-        "speed_error_mps": 10.0,
-        "random_initial_errors": False,
-        "sigma_q_mps2": 1e-4,
-        "joseph": False,
-        "range_rule": "clip",
-        "p1_geometry": "truth",
-        "p1_speed_term": "closing",
-        "p1_sigma_range_m": 300.0,
-        "p1_sigma_speed_mps": 10.0,
-        "p1_sigma_direction_deg": 2.2918,  # 0.04 rad
-    },
+    "tracker": _tracker_defaults(),
     "sample": {},  # per-run distributions of keys: see cosim/sampling.py
 }
 
@@ -152,6 +176,58 @@ class Text:
         return v
 
 
+@dataclass(frozen=True)
+class NumOr:
+    """A number under ``num``'s rule, or the word ``word``."""
+
+    num: Num
+    word: str
+
+    def allowed(self):
+        return f"{self.num.allowed()} or {self.word!r}"
+
+    def check(self, key, v):
+        if v == self.word:
+            return v
+        try:
+            return self.num.check(key, v)
+        except ScenarioError:
+            raise ScenarioError(f"{key}: got {v!r}; allowed: {self.allowed()}") from None
+
+
+@dataclass(frozen=True)
+class NumOrList:
+    """A number, or a list of numbers, under ``num``'s rule."""
+
+    num: Num
+
+    def allowed(self):
+        return f"{self.num.allowed()}, or a list of them"
+
+    def check(self, key, v):
+        if isinstance(v, list):
+            if not v:
+                raise ScenarioError(f"{key}: got []; allowed: {self.allowed()}")
+            return [self.num.check(f"{key}[{i}]", x) for i, x in enumerate(v)]
+        return self.num.check(key, v)
+
+
+@dataclass(frozen=True)
+class ImmModels:
+    """The IMM's model set: turn rates in deg/s (0 = CV, positive right), or "thesis"."""
+
+    def allowed(self):
+        return ('a list of turn rates in deg/s within [-180, 180] (0 = CV), or "thesis" (CV and '
+                "CT at +-omega_max_dps with the thesis's transition matrix)")
+
+    def check(self, key, v):
+        if v == "thesis":
+            return v
+        if not isinstance(v, list) or not v:
+            raise ScenarioError(f"{key}: got {v!r}; allowed: {self.allowed()}")
+        return [Num(-180.0, 180.0).check(f"{key}[{i}]", x) for i, x in enumerate(v)]
+
+
 def _fmt(x):
     return "inf" if x == math.inf else "-inf" if x == -math.inf else f"{x:g}"
 
@@ -208,13 +284,17 @@ SCHEMA = {
     },
     "tracker": {
         "filter": Choice(("msc-ekf", "imm")),
+        "initial_guess": Choice(("truth", "head-on", "thesis")),
         "p_init": Choice(("P1", "P2")),
         "likelihood": Choice(("gaussian", "innovation")),
+        "imm_models": ImmModels(),
+        "imm_sojourn_s": NumOrList(Num(0.0, 1e6, lo_open=True)),
+        "imm_turn_noise_mps2": NumOr(Num(0.0, 100.0, lo_open=True), "auto"),
         "omega_max_dps": Num(0.0, 180.0),
         "range_error_m": Num(-1e6, 1e6),
         "speed_error_mps": Num(-1000.0, 1000.0),
         "random_initial_errors": Bool(),
-        "sigma_q_mps2": Num(0.0, 100.0, lo_open=True),
+        "sigma_q_mps2": NumOr(Num(0.0, 100.0, lo_open=True), "auto"),
         "joseph": Bool(),
         "range_rule": Choice(("clip", "reflect")),
         "p1_geometry": Choice(("truth", "guess")),
@@ -222,9 +302,24 @@ SCHEMA = {
         "p1_sigma_range_m": Num(0.0, 1e6, lo_open=True),
         "p1_sigma_speed_mps": Num(0.0, 1000.0, lo_open=True),
         "p1_sigma_direction_deg": Num(0.0, 180.0, lo_open=True),
+        "health": Bool(),
+        "health_nis_window": Num(1, 10000, integer=True),
+        "health_nis_probability": Num(0.0, 0.5, lo_open=True),
+        "health_range_clips": Num(1, 10000, integer=True),
     },
     "sample": "samples",
 }
+
+
+def imm_model_rates_dps(scenario):
+    """The turn rates (deg/s, 0 = CV) of the models the scenario's tracker runs: the IMM's set
+    (the thesis's CV, +-omega_max for "thesis"), or the MSC-EKF's one CV model."""
+    trk = scenario["tracker"]
+    if trk["filter"] != "imm":
+        return [0.0]
+    if trk["imm_models"] == "thesis":
+        return [0.0, trk["omega_max_dps"], -trk["omega_max_dps"]]
+    return list(trk["imm_models"])
 
 
 def deep_merge(base, over, prefix=""):

@@ -615,7 +615,34 @@ def bound_rows(R):
                 f"{f(value_at(p2, 'anees', 10), 0)})", "agrees" if r10 < 1.15 else "differs",
                 "Closing the gap: P1 from the propagated prior (closing speed in its range-rate "
                 "term, evaluated at the guess) keeps the MSC-EKF consistent, and a consistent "
-                "MSC-EKF sits on the bound after the turn. The thesis's P2 is what fell short.")]
+                "MSC-EKF sits on the bound after the turn. The thesis's P2 is what fell short.")
+            ] + default_bound_rows(R, bound, ts)
+
+
+def default_bound_rows(R, bound, ts):
+    """The product's defaults (a start from the truth plus errors drawn from the prior, P1
+    with its full covariance at the guess) against the same bound."""
+    if ("bound", "product defaults") not in R.by:
+        return []
+    d = R("bound", "product defaults")
+    cells, ratios = [], {}
+    for t in (2.0, 5.0, 8.0, 10.0, 12.0):
+        k = int(np.argmin(np.abs(ts - t)))
+        ratios[t] = value_at(d, "rmse_rrel", t) / bound[k]
+        cells.append(f"{t:g} s: {f(value_at(d, 'rmse_rrel', t), 4)} / {f(bound[k], 4)} = "
+                     f"{f(ratios[t], 2)}")
+    anees = time_mean(d, "anees")
+    ok = ratios[5.0] <= 1.10 and ratios[10.0] <= 1.15 and 5.0 <= anees <= 7.5
+    return [Row("B2", "(new)", "The product's default tracker (no setting changed) against the "
+                "same bound, 500 runs", "(the target: within 1.10x of the bound at 5 s, 1.15x "
+                "at 10 s, time-mean ANEES in [5, 7.5])", "; ".join(cells)
+                + f"; time-mean ANEES {f(anees, 2)}", "agrees" if ok else "differs",
+                "The defaults start each track from the true state plus errors drawn from the "
+                "very distribution P1 states (range along the line of sight, target speed, "
+                "two velocity-direction angles) and evaluate P1 with its full covariance at "
+                "that guess, so the prior is right from the first step: before the maneuver "
+                "too, where the thesis's head-on closing speed and diagonal P1 left the "
+                "filter 1.3-1.6x off the bound.")]
 
 
 FINDINGS = [p1_stays, p2_fast, p1_p2_sigma, s_vs_ss, start_time, left_right, collision, alpha,

@@ -24,20 +24,21 @@ from ..io.outputs import write_json
 from ..run import batch, engine
 from ..scenario import resolve
 from . import findings as findings_mod
-from .studies import SEED, all_studies, quick
+from .studies import SEED, THESIS_SETTINGS, all_studies, quick
 
 STATE_LABELS = ["1/r [1/m]", "az [rad]", "el [rad]", "rdot/r [1/s]", "az rate cos el [rad/s]",
                 "el rate [rad/s]"]
 
 
 def case_id(case):
-    text = json.dumps([case.scenario, list(case.overrides), case.runs])
+    text = json.dumps([case.scenario, list(case.overrides), case.runs]
+                      + ([] if case.thesis else ["product defaults"]))
     return hashlib.sha1(text.encode()).hexdigest()[:12]
 
 
 def run_case(case):
     """Metrics of one case (a worker's task): plain arrays, JSON-ready."""
-    sc = resolve(case.scenario, list(case.overrides))
+    sc = resolve(case.scenario, case.settings)
     t0 = time.perf_counter()
     res = batch.run_batch(sc, case.runs, SEED, workers=1)
     out = {"label": case.label, "runs": case.runs, "runs_ok": len(res.runs),
@@ -61,7 +62,7 @@ def run_case(case):
 
 def bound_for(case):
     """The moving-observer bound on rrel for a case's nominal encounter (no process noise)."""
-    sc = resolve(case.scenario, [*case.overrides, "uav.process_noise_mps2=0",
+    sc = resolve(case.scenario, [*case.settings, "uav.process_noise_mps2=0",
                                  "target.process_noise_mps2=0", "sensor.sigma_az_mrad=0",
                                  "sensor.sigma_el_mrad=0"])
     enc = engine.simulate(sc, batch.run_seed(SEED, 0))
@@ -70,7 +71,7 @@ def bound_for(case):
     P0 = prior_covariance(x[0], enc.target_velocity[0], trk["p1_sigma_range_m"],
                           trk["p1_sigma_speed_mps"], np.deg2rad(trk["p1_sigma_direction_deg"]),
                           300.0)
-    sig = resolve(case.scenario, list(case.overrides))["sensor"]
+    sig = resolve(case.scenario, case.settings)["sensor"]
     return pcrlb_range(enc.t, x, P0, sig["sigma_az_mrad"] * 1e-3, sig["sigma_el_mrad"] * 1e-3)
 
 
@@ -217,7 +218,7 @@ def extras(studies, results):
     by = {(st.key, c.label): c for st in studies for c in st.cases}
     p2 = by.get(("p1-vs-p2", "P2"))
     if p2 is not None:
-        sc = resolve(p2.scenario, list(p2.overrides))
+        sc = resolve(p2.scenario, p2.settings)
         encs = [engine.simulate(sc, batch.run_seed(SEED, r)) for r in range(p2.runs)]
         res = engine.track(sc, encs)
         out["p2_clips"] = int((res.range_clips > 0).sum())
@@ -225,7 +226,7 @@ def extras(studies, results):
         variants = {}
         for name, P0 in (("P1", p1_covariance(3000.0, 100.0, 100.0)), ("P2", P2_THESIS)):
             for printed in (True, False):
-                rr = body_frame_rrel("thesis-A", (), runs, SEED, P0, printed)
+                rr = body_frame_rrel("thesis-A", THESIS_SETTINGS, runs, SEED, P0, printed)
                 variants[f"{name} {'printed' if printed else 'transposed'}"] = float(rr[100])
         out["variants"] = variants
     b = by.get(("bound", "MSC-EKF, P1 at the guess"))

@@ -16,6 +16,17 @@ SEED = 1
 RUNS = 30
 MONTE_CARLO_RUNS = 200
 
+# The thesis's tracker set-up, set explicitly under every case (the product's defaults are
+# not the thesis's): its start (initial range and head-on closing speed, zero line-of-sight
+# rates, the first bearing used twice), P2, fixed errors dr = 300 m, dv = 10 m/s, its filter
+# process noise 0.1 mm/s^2, P1 (where used) at the true geometry, its three-model IMM, and no
+# track-health rule (the thesis has none). A case's own overrides come after these.
+THESIS_SETTINGS = (
+    "tracker.initial_guess=thesis", "tracker.p_init=P2", "tracker.random_initial_errors=false",
+    "tracker.range_error_m=300", "tracker.speed_error_mps=10", "tracker.sigma_q_mps2=1e-4",
+    "tracker.p1_geometry=truth", "tracker.imm_models=thesis", "tracker.health=false",
+)
+
 
 def _seg(kind, start, duration, direction="right", rate=4.0):
     return (f'{{kind="{kind}", start_s={start}, duration_s={duration}, '
@@ -59,10 +70,17 @@ class Case:
     scenario: str
     overrides: tuple = ()
     runs: int = RUNS
+    thesis: bool = True  # under the thesis's tracker set-up; False: the product's defaults
 
     @property
     def key(self):
-        return (self.scenario, self.overrides, self.runs)
+        return (self.scenario, self.overrides, self.runs, self.thesis)
+
+    @property
+    def settings(self):
+        """The --set list the case runs with: the thesis's tracker set-up (unless it runs
+        the product's defaults), then its own."""
+        return [*(THESIS_SETTINGS if self.thesis else ()), *self.overrides]
 
 
 @dataclass
@@ -232,6 +250,7 @@ def beyond():
                   Case("MSC-EKF, P1 at the guess", "thesis-A", consistent, 500),
                   Case("MSC-EKF, P2 (thesis ch. 6)", "thesis-A", (RANDOM_ERRORS,), 500),
                   Case("no maneuver, P1", "thesis-A", (*consistent, NO_UAV_TURN), 500),
+                  Case("product defaults", "thesis-A", (), 500, thesis=False),
               ], plot="bound"),
     ]
 
@@ -246,7 +265,7 @@ def quick(studies, runs=4, monte_carlo_runs=8):
     for s in studies:
         def shrink(c):
             return Case(c.label, c.scenario, c.overrides,
-                        runs if c.runs <= RUNS else monte_carlo_runs)
+                        runs if c.runs <= RUNS else monte_carlo_runs, c.thesis)
         cases = [shrink(c) for c in s.cases]
         panels = [(lab, [shrink(c) for c in cs[::8]]) for lab, cs in s.panels]
         if s.plot == "grid":

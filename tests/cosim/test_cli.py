@@ -78,16 +78,17 @@ def test_metrics_contract(tmp_path):
     assert m["runs"] == 12 and m["failed"] == [] and m["seed"] == 1 and "rrel" in m["units"]
     # Past the end of every track (leaves the view at 18.5 s, ends 2 s later): null.
     assert m["n_tracks"][-1] == 0 and m["rmse"]["rrel"][-1] is None
-    assert set(m["model_probabilities"]) == {"cv", "ct_pos", "ct_neg"}
+    assert list(m["model_probabilities"]) == ["cv", "ct+5", "ct-5", "ct+10", "ct-10", "ct+15",
+                                              "ct-15"]
     for name in ("scenario.toml", "versions.json", "runs.parquet", "run_facts.parquet"):
         assert (tmp_path / name).exists()
 
 
 def test_a_failing_run_is_reported_and_the_rest_survive(tmp_path):
-    """With a range-error sigma of 3 km some runs draw a negative initial range: those fail
-    with their reason, the others complete."""
+    """With the thesis's start and a range-error sigma of 3 km some runs draw a negative
+    initial range: those fail with their reason, the others complete."""
     assert main(["batch", "thesis-A", "--runs", "12", "--seed", "2", "--out", str(tmp_path),
-                 "--workers", "1", "--set", "tracker.random_initial_errors=true",
+                 "--workers", "1", "--set", "tracker.initial_guess=thesis",
                  "--set", "tracker.range_error_m=3000"]) == 0
     m = json.loads((tmp_path / "metrics.json").read_text())
     failed = {f["run"] for f in m["failed"]}

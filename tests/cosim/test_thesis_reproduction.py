@@ -37,18 +37,20 @@ def test_body_frame_formulation_with_the_transpose_equals_ours():
 
     from cosim.run import batch, engine
     from cosim.scenario import resolve
+    from cosim.thesis.studies import THESIS_SETTINGS
     from cosim.thesis.variants import body_frame_rrel
     from tracker import metrics
     from tracker.initialisation import p1_covariance
 
     P0 = p1_covariance(3000.0, 100.0, 100.0)
-    ours_sc = resolve("thesis-A", ["tracker.p_init=P1", "tracker.p1_speed_term=target"])
+    ours_sc = resolve("thesis-A", [*THESIS_SETTINGS, "tracker.p_init=P1",
+                                   "tracker.p1_speed_term=target"])
     encs = [engine.simulate(ours_sc, batch.run_seed(1, r)) for r in range(5)]
     res = engine.track(ours_sc, encs)
     zt = np.stack([e.z_true for e in encs])
     ours = metrics.rmse(metrics.relative_range_error(res.z, zt), res.live)
-    body = body_frame_rrel("thesis-A", (), 5, 1, P0, printed_rotation=False)
+    body = body_frame_rrel("thesis-A", THESIS_SETTINGS, 5, 1, P0, printed_rotation=False)
     k = np.searchsorted(encs[0].t, [5.0, 8.0, 12.0])
     np.testing.assert_allclose(body[k], ours[k], rtol=0.05)
-    printed = body_frame_rrel("thesis-A", (), 5, 1, P0, printed_rotation=True)
+    printed = body_frame_rrel("thesis-A", THESIS_SETTINGS, 5, 1, P0, printed_rotation=True)
     assert printed[k[2]] > 0.5

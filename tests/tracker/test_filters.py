@@ -91,7 +91,7 @@ def test_imm_of_identical_models_equals_the_ekf(rng):
     t, pu, vu, att, zt = encounter(duration=12.0)
     y, R = level_bearings(zt, rng, n_runs=3)
     ekf_res = run(TrackerConfig(filter="msc-ekf"), t, pu, vu, y, R)
-    imm_res = run(TrackerConfig(filter="imm", omega_max_rad_s=0.0), t, pu, vu, y, R)
+    imm_res = run(TrackerConfig(filter="imm", imm_models=(0.0, 0.0, 0.0)), t, pu, vu, y, R)
     np.testing.assert_allclose(imm_res.z, ekf_res.z, rtol=1e-9, atol=1e-14)
     np.testing.assert_allclose(imm_res.P, ekf_res.P, rtol=1e-7, atol=1e-18)
 
@@ -100,7 +100,7 @@ def test_imm_tells_which_way_the_target_turns(rng):
     """Target right turn 8-11 s, left 11-14 s at 20 deg/s (thesis chapter 7)."""
     t, pu, vu, att, zt = encounter(target_turn=target_s_turn(20.0))
     y, R = level_bearings(zt, rng, n_runs=10)
-    res = run(TrackerConfig(filter="imm"), t, pu, vu, y, R)
+    res = run(TrackerConfig(filter="imm", imm_models="thesis"), t, pu, vu, y, R)
     mu = metrics.average_over_runs(res.model_probabilities, res.live)[0]
     k = np.searchsorted(t, [7.0, 10.0, 13.0, 15.0])
     assert mu[k[0]].argmax() == 0 and mu[k[1]].argmax() == 1

@@ -35,7 +35,8 @@ def test_msc_ekf_and_imm_match_their_filterpy_assemblies(rng):
     for name, ref_cls, turn in (("msc-ekf", FilterpyMscEkf, []), ("imm", FilterpyImm, ct)):
         t, pu, vu, att, zt = encounter(duration=14.0, target_turn=turn)
         y, R = level_bearings(zt, rng)
-        cfg = TrackerConfig(filter=name, joseph=True)  # filterpy updates in Joseph form
+        cfg = TrackerConfig(filter=name, joseph=True, sigma_q=1e-4,  # filterpy: Joseph form
+                            imm_models="thesis")
         P0 = cfg.initial_covariance(3000.0, 150.0, 100.0)
         ours = track_batch(t, y, R, pu[None], vu[None], cfg, 3300.0, 160.0, P0).z[0]
         ref = reference_run(ref_cls, t, pu, vu, y[0], R, P0)

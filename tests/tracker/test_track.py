@@ -59,7 +59,7 @@ def test_track_ends_when_estimated_elevation_passes_80_deg():
     pu = np.column_stack([50 * t, np.zeros_like(t), np.zeros_like(t)])
     vu = np.tile([50.0, 0, 0], (len(t), 1))
     y, R = level_bearings(zt)
-    cfg = TrackerConfig()
+    cfg = TrackerConfig(health=False)  # the zero-LOS-rate start is far off: NIS would flag it
     res = track_batch(t, y, R, pu[None], vu[None], cfg, 320.0, 100.0,
                       cfg.initial_covariance(320.0, 100.0, 100.0))
     assert res.end_reason == [END_ELEVATION]
@@ -87,8 +87,8 @@ def test_a_recorded_csv_tracks_as_the_arrays_do(tmp_path, rng):
     save_record(rec, tmp_path / "flight.csv")
     cfg = TrackerConfig(filter="imm")
     res_file = track_record(load_record(tmp_path / "flight.csv"), cfg, 3300.0, 160.0,
-                            target_speed_mps=100.0)
-    P0 = cfg.initial_covariance(3300.0, 160.0, 100.0)
+                            start="thesis")
+    P0 = cfg.initial_covariance(3300.0, 160.0, 160.0)
     res = track_batch(t, y, R, pu[None], vu[None], cfg, 3300.0, 160.0, P0)
     np.testing.assert_allclose(res_file.z, res.z, rtol=1e-9, atol=1e-12)
 

@@ -98,14 +98,18 @@ def write_and_read(tmp_path, name, overrides=(), seed=1, run=0):
     return enc, res, Rec(path), rid
 
 
+# P2 (the thesis's wide prior) so that the early ellipsoids are clipped for display.
+WIDE_PRIOR = ['tracker.p_init="P2"', 'tracker.initial_guess="thesis"']
+
+
 @pytest.fixture(scope="module")
 def kinematic(tmp_path_factory):
-    return write_and_read(tmp_path_factory.mktemp("kin"), "thesis-A")
+    return write_and_read(tmp_path_factory.mktemp("kin"), "thesis-A", WIDE_PRIOR)
 
 
 @pytest.fixture(scope="module")
 def jsbsim(tmp_path_factory):
-    return write_and_read(tmp_path_factory.mktemp("jsb"), "jsbsim-A")
+    return write_and_read(tmp_path_factory.mktemp("jsb"), "jsbsim-A", WIDE_PRIOR)
 
 
 @pytest.fixture(scope="module")
@@ -301,8 +305,10 @@ def test_imm_model_probabilities(imm):
     np.testing.assert_array_equal(rec.times("/plots/model_probability"), ns(enc.t[live]))
     np.testing.assert_allclose(mu, res.model_probabilities[0][live])
     np.testing.assert_allclose(mu.sum(axis=1), 1.0)
-    assert rec.static["/plots/model_probability"]["SeriesLines:names"] == list(
-        recording.MODEL_NAMES)
+    rates = enc.scenario["tracker"]["imm_models"]
+    assert rec.static["/plots/model_probability"]["SeriesLines:names"] == [
+        "CV" if w == 0 else f"CT {w:+g} deg/s" for w in rates]
+    assert len(rates) == mu.shape[1] > 3
 
 
 def test_properties_name_and_ids(run):

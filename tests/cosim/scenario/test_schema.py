@@ -3,7 +3,7 @@ import pytest
 from cosim.scenario import DEFAULTS, ScenarioError, builtin_names, parse_override, resolve
 
 
-def test_builtins_resolve_with_the_thesis_defaults():
+def test_builtins_resolve_with_the_thesis_geometry_and_the_product_tracker():
     assert builtin_names() == ["jsbsim-A", "jsbsim-B", "jsbsim-C", "jsbsim-D", "thesis-A",
                                "thesis-B", "thesis-C", "thesis-D"]
     for name in builtin_names():
@@ -15,8 +15,9 @@ def test_builtins_resolve_with_the_thesis_defaults():
                                            "direction": "right", "rate_dps": 4.0}]
         assert sc["target"]["maneuvers"] == []
         t = sc["tracker"]
-        assert (t["filter"], t["p_init"], t["range_error_m"], t["speed_error_mps"],
-                t["random_initial_errors"]) == ("msc-ekf", "P2", 300.0, 10.0, False)
+        assert (t["filter"], t["p_init"], t["initial_guess"], t["range_error_m"],
+                t["speed_error_mps"], t["random_initial_errors"], t["sigma_q_mps2"]) == (
+            "msc-ekf", "P1", "truth", 300.0, 10.0, True, "auto")
     for name in ("thesis-B", "jsbsim-B"):
         g = resolve(name)["geometry"]
         assert (g["az0_deg"], g["el0_deg"], g["alpha_deg"], g["beta_deg"]) == (-30, 0, 5, 0)
@@ -93,3 +94,19 @@ def test_parse_override_forms():
         parse_override("novalue")
     with pytest.raises(ScenarioError, match="not a TOML value"):
         parse_override("a=[1, ")
+
+
+def test_the_scenario_tracker_defaults_are_the_apis():
+    """One source: a scenario that sets no tracker key runs TrackerConfig's defaults (JSBSim
+    truth: the process noise measured for real aircraft; kinematic truth: the target's own)."""
+    import dataclasses
+
+    from cosim.run import engine
+    from tracker.track import TrackerConfig
+
+    api = TrackerConfig()
+    for name, q in (("jsbsim-A", api.sigma_q), ("thesis-A", 1e-4)):
+        cfg = engine.tracker_config(resolve(name))
+        for f in dataclasses.fields(TrackerConfig):
+            want = q if f.name == "sigma_q" else getattr(api, f.name)
+            assert getattr(cfg, f.name) == pytest.approx(want, rel=1e-12), f.name
