@@ -1,8 +1,11 @@
-"""The ``cosim`` command: show a scenario, run one encounter, run a seeded batch.
+"""The ``cosim`` command: list and show scenarios, run one encounter, run a seeded batch, track
+a recorded file, run the regression suite.
 
-Orchestration only: everything it does is a call into ``scenario``, ``engine``, ``batch`` and
-``outputs``. Bad input (a scenario key, a flag) ends with one line naming it, exit status 2,
-and nothing written.
+Orchestration only: everything it does is a call into ``scenario``, ``engine``, ``batch``,
+``tracking`` and ``outputs``. Bad input (a scenario key, a flag, a record file) ends with one
+line naming it, exit status 2, and nothing written; exit status 1 means the work itself failed.
+Output to a closed pipe (``cosim ... | head -1``) stops quietly; the command still finishes its
+work and returns its own status.
 """
 
 from __future__ import annotations
@@ -15,20 +18,50 @@ from pathlib import Path
 
 from .io import outputs
 from .run import batch as batch_mod
-from .scenario import ScenarioError, builtin_names, resolve, to_toml
+from .scenario import ScenarioError, builtin_descriptions, builtin_names, resolve, to_toml
 
 EPILOG_MAIN = """examples:
+  cosim list
   cosim show thesis-A
   cosim run thesis-A --seed 1 --out out/run1
   cosim run jsbsim-A --seed 1 --rrd encounter.rrd      # then: rerun encounter.rrd
   cosim batch thesis-A --runs 30 --seed 1 --out out/A --set tracker.filter="imm"
+  cosim track flight.csv --out out/track --init-range-m 3000 --init-closing-speed-mps 150
 
-built-in scenarios: {names}
+built-in scenarios: {names} (cosim list describes them)
 """
 
 
 class UsageError(Exception):
     pass
+
+
+def say(text=""):
+    """Print a line to stdout; once stdout is a closed pipe, print nothing more (no traceback)
+    and let the command finish its work."""
+    global _stdout_closed
+    if _stdout_closed:
+        return
+    try:
+        print(text, flush=True)
+    except BrokenPipeError:
+        _stdout_closed = True
+        # Later writes, and the interpreter's own flush at exit, go nowhere.
+        devnull = os.open(os.devnull, os.O_WRONLY)
+        os.dup2(devnull, sys.stdout.fileno())
+        os.close(devnull)
+
+
+_stdout_closed = False
+
+
+def package_version():
+    from importlib import metadata
+
+    try:
+        return metadata.version("uav-cosim")
+    except metadata.PackageNotFoundError:  # run from a source tree that is not installed
+        return "unknown (not installed)"
 
 
 def _scenario(args):
@@ -43,7 +76,18 @@ def _out_dir(path):
 
 
 def cmd_show(args):
-    sys.stdout.write(to_toml(_scenario(args)))
+    say(to_toml(_scenario(args)).rstrip("\n"))
+    return 0
+
+
+def cmd_list(args):
+    rows = builtin_descriptions()
+    width = max(len(n) for n, _, _ in rows)
+    for name, truth, description in rows:
+        say(f"{name:{width}s}  {truth:9s}  {description}")
+    say()
+    say("cosim show NAME prints one as TOML; a file of your own can start from one with "
+        "base = \"NAME\"")
     return 0
 
 
@@ -70,16 +114,16 @@ def cmd_run(args):
             print(f"cosim run: {written[len('error: '):]}", file=sys.stderr)
             return 1
         os.replace(written, args.rrd)
-        print(f"wrote {args.rrd} (open it with: rerun {args.rrd})")
+        say(f"wrote {args.rrd} (open it with: rerun {args.rrd})")
     out.mkdir(parents=True, exist_ok=True)
     outputs.write_table(out / "run.parquet", result.columns[0])
     summary = outputs.run_summary(result, sc, args.seed)
     outputs.write_json(out / "summary.json", summary)
     rr = summary["rrel_at_s"]
-    print(f"{sc['name']} seed {args.seed}: {summary['bearings']} bearings, closest approach "
-          f"{summary['miss_distance_m']:.0f} m at {summary['closest_approach_s']:.1f} s; "
-          f"rrel at 10 s {_fmt(rr.get('10'))}, at 20 s {_fmt(rr.get('20'))}")
-    print(f"wrote {out / 'run.parquet'} and {out / 'summary.json'}")
+    say(f"{sc['name']} seed {args.seed}: {summary['bearings']} bearings, closest approach "
+        f"{summary['miss_distance_m']:.0f} m at {summary['closest_approach_s']:.1f} s; "
+        f"rrel at 10 s {_fmt(rr.get('10'))}, at 20 s {_fmt(rr.get('20'))}")
+    say(f"wrote {out / 'run.parquet'} and {out / 'summary.json'}")
     return 0
 
 
@@ -119,13 +163,13 @@ def cmd_batch(args):
                                      progress=batch_mod.Progress(), record=record)
     wall = time.perf_counter() - t0
     for line in outputs.summary_table(doc):
-        print(line)
+        say(line)
     for f in doc["failed"]:
         print(f"  run {f['run']} failed: {f['reason']}", file=sys.stderr)
     if record is not None:
         _report_recordings(out)
-    print(f"{wall:.1f} s on {workers} workers ({args.backend}); wrote {out}/metrics.json, "
-          "runs.parquet, run_facts.parquet, scenario.toml, versions.json")
+    say(f"{wall:.1f} s on {workers} workers ({args.backend}); wrote {out}/metrics.json, "
+        "runs.parquet, run_facts.parquet, scenario.toml, versions.json")
     return 0 if doc["runs_ok"] else 1
 
 
@@ -134,25 +178,38 @@ def _record_spec(args, runs):
         if args.rrd_runs or args.rrd_failed:
             raise UsageError("--rrd-runs/--rrd-failed: allowed only with --rrd-dir DIR")
         return None
-    chosen = set()
-    for part in (args.rrd_runs or "").split(","):
-        if not part.strip():
-            continue
-        try:
-            r = int(part)
-        except ValueError:
-            raise UsageError(f"--rrd-runs: got {part!r}; allowed: run indices like 0,5,7"
-                             ) from None
-        if not 0 <= r < runs:
-            raise UsageError(f"--rrd-runs: run {r} is not in the batch; allowed: 0 .. "
-                             f"{runs - 1}")
-        chosen.add(r)
+    chosen = parse_run_list(args.rrd_runs or "", runs)
     if not chosen and not args.rrd_failed:
-        raise UsageError("--rrd-dir: allowed with --rrd-runs 0,5,7 and/or --rrd-failed")
+        raise UsageError("--rrd-dir: allowed with --rrd-runs 0-9,15 and/or --rrd-failed")
     folder = Path(args.rrd_dir)
     if folder.exists() and not folder.is_dir():
         raise UsageError(f"--rrd-dir {args.rrd_dir}: exists and is not a directory")
     return batch_mod.RecordSpec(str(folder), frozenset(chosen), bool(args.rrd_failed))
+
+
+def parse_run_list(text, runs):
+    """'0-9,15' -> {0, .., 9, 15}: run indices and inclusive ranges, each in 0 .. runs - 1."""
+    chosen = set()
+    for part in text.split(","):
+        part = part.strip()
+        if not part:
+            continue
+        lo, sep, hi = part.partition("-")
+        try:
+            a = int(lo)
+            b = int(hi) if sep else a
+        except ValueError:
+            raise UsageError(f"--rrd-runs: got {part!r}; allowed: run indices and ranges like "
+                             "0-9,15") from None
+        if b < a:
+            raise UsageError(f"--rrd-runs: got {part!r}; allowed: a range low-high with low <= "
+                             "high")
+        for r in (a, b):
+            if not 0 <= r < runs:
+                raise UsageError(f"--rrd-runs: run {r} is not in the batch; allowed: 0 .. "
+                                 f"{runs - 1}")
+        chosen.update(range(a, b + 1))
+    return chosen
 
 
 def _report_recordings(out):
@@ -162,13 +219,15 @@ def _report_recordings(out):
     if not path.exists():
         return
     facts = pq.read_table(path).to_pydict()
-    for run, rec in zip(facts["run"], facts.get("recording", []), strict=False):
+    n = len(facts["run"])
+    for run, rec, why in zip(facts["run"], facts.get("recording", [None] * n),
+                             facts.get("recorded_because", [None] * n), strict=True):
         if rec is None:
             continue
         if rec.startswith("error: "):
             print(f"  run {run}: recording failed: {rec[len('error: '):]}", file=sys.stderr)
         else:
-            print(f"  run {run}: {rec}")
+            say(f"  run {run}: {rec} ({why})")
 
 
 def cmd_regress(args):
@@ -179,12 +238,12 @@ def cmd_regress(args):
     failures = [c for c in checks if not c.ok]
     cases = sorted({c.case for c in checks})
     if args.update:
-        print(f"wrote goldens of {len(cases)} cases in {args.suite}/golden")
+        say(f"wrote goldens of {len(cases)} cases in {args.suite}/golden")
         return 0
     for line in regress.table(checks, failures_only=not args.verbose):
-        print(line)
+        say(line)
     better = [c for c in checks if c.note == "better"]
-    print(f"{len(cases)} cases, {len(checks)} metrics: {len(failures)} worse than their golden"
+    say(f"{len(cases)} cases, {len(checks)} metrics: {len(failures)} worse than their golden"
           + (f", {len(better)} better (pin them with --update)" if better else ""))
     return 1 if failures else 0
 
@@ -202,7 +261,15 @@ def build_parser():
         epilog=EPILOG_MAIN.format(names=names),
         formatter_class=argparse.RawDescriptionHelpFormatter,
     )
+    p.add_argument("--version", action="version",
+                   version=f"cosim {package_version()} (uav-cosim)")
     sub = p.add_subparsers(dest="command", required=True, metavar="COMMAND")
+
+    sp = sub.add_parser("list", help="the built-in scenarios with their descriptions",
+                        description="List the built-in scenarios: name, truth, description.",
+                        epilog="example:\n  cosim list",
+                        formatter_class=argparse.RawDescriptionHelpFormatter)
+    sp.set_defaults(func=cmd_list)
 
     def common(sp, optional=False):
         sp.add_argument("scenario", metavar="NAME|FILE", nargs="?" if optional else None,
@@ -246,11 +313,14 @@ def build_parser():
                                "--workers 2\n  cosim batch --resume out/A\n"
                                "  cosim batch thesis-A --runs 5000 --seed 1 --out out/big "
                                "--backend dask --scheduler tcp://host:8786",
+                        usage="cosim batch NAME|FILE --runs N --seed S --out DIR [options]\n"
+                              "       cosim batch --resume DIR [--workers N] [--backend ...]",
                         formatter_class=argparse.RawDescriptionHelpFormatter)
     common(sp, optional=True)
-    sp.add_argument("--runs", type=int, help="number of runs")
-    sp.add_argument("--seed", type=int, help="root seed")
-    sp.add_argument("--out", metavar="DIR", help="output folder")
+    need = sp.add_argument_group("required (except with --resume DIR)")
+    need.add_argument("--runs", type=int, metavar="N", help="number of runs")
+    need.add_argument("--seed", type=int, metavar="S", help="root seed")
+    need.add_argument("--out", metavar="DIR", help="output folder")
     sp.add_argument("--workers", type=int, default=None,
                     help="worker processes (default: all cores)")
     sp.add_argument("--backend", choices=batch_mod.BACKENDS, default="processes",
@@ -262,9 +332,11 @@ def build_parser():
                     help="finish the batch in DIR without redoing its finished runs")
     sp.add_argument("--rrd-dir", metavar="DIR", help="write Rerun recordings of chosen runs "
                     "here (run-NNNNNN.rrd)")
-    sp.add_argument("--rrd-runs", metavar="LIST", help="runs to record, e.g. 0,5,7")
-    sp.add_argument("--rrd-failed", action="store_true", help="also record runs whose track "
-                    "diverged or whose run-averaged NEES lies outside its 95 %% band")
+    sp.add_argument("--rrd-runs", metavar="LIST", help="runs to record: indices and ranges, "
+                    "e.g. 0-9,15")
+    sp.add_argument("--rrd-failed", action="store_true", help="also record the runs whose "
+                    "track diverged or ended while bearings still came, or whose NEES left its "
+                    "95 %% chi-square band; run_facts.parquet says why (recorded_because)")
     sp.set_defaults(func=cmd_batch)
     from .regress import SUITE_DIR
 

@@ -26,7 +26,8 @@ from .io.outputs import at_times, write_json
 from .run import batch
 from .scenario.schema import BUILTIN_DIR, resolve
 
-SUITE_DIR = Path(__file__).resolve().parents[1] / "tests" / "regression"
+# Package data (cosim/regression/), so that `cosim regress` runs from a plain install too.
+SUITE_DIR = Path(__file__).resolve().parent / "regression"
 RMSE_TIMES_S = (5.0, 8.0, 10.0, 12.0, 15.0)
 DEFAULT_TOLERANCE = {"rmse_rel": 0.02, "anees_abs": 0.25, "anis_abs": 0.08}
 

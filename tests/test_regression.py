@@ -1,4 +1,4 @@
-"""The regression suite (tests/regression/suite.toml) against its committed goldens."""
+"""The regression suite (cosim/regression/suite.toml) against its committed goldens."""
 
 from cosim import regress
 

@@ -111,6 +111,36 @@ def chi2_band(n_runs, dof, confidence=0.95):
     return band
 
 
+def run_nees_test(nees, confidence=0.95, dof=6):
+    """A per-run consistency test of one run's NEES sequence (n finite values, NaN where the
+    track is not live), valid although the steps of a run are strongly correlated.
+
+    Each step's NEES of a consistent filter is chi-square(dof) distributed; the steps are not
+    independent (the error at 10 s is mostly the error at 9.9 s), so the run's summed NEES is
+    *not* chi-square(dof * n): that test flags 164 of 200 runs of a consistent filter
+    (thesis-A, P1 with the initial errors drawn from the prior). Here every step is held to
+    the two-sided chi-square(dof) band at the Bonferroni level (1 - confidence) / n, which
+    bounds the chance that a consistent run fails by 1 - confidence whatever the correlation
+    (10 of 200 on the case above, 5 %).
+
+    Returns None if the run passes (or has no NEES), else (k, value, lo, hi): the first step
+    outside its band and the band.
+    """
+    from scipy.stats import chi2
+
+    v = np.asarray(nees, float)
+    steps = np.flatnonzero(np.isfinite(v))
+    if steps.size == 0:
+        return None
+    a = (1.0 - confidence) / (2.0 * steps.size)
+    lo, hi = float(chi2.ppf(a, dof)), float(chi2.ppf(1.0 - a, dof))
+    bad = steps[(v[steps] < lo) | (v[steps] > hi)]
+    if bad.size == 0:
+        return None
+    k = int(bad[0])
+    return k, float(v[k]), lo, hi
+
+
 class MetricSums:
     """Per-step sums over runs from which every statistic of ``summarise`` follows.
 

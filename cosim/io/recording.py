@@ -40,17 +40,22 @@ covariance.
 
 from __future__ import annotations
 
+import copy
 import functools
+import hashlib
+import json
 import math
 import os
 import uuid
 import warnings
+from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
 import pyarrow as pa
 import rerun as rr
 import rerun.blueprint as rrb
+from scipy.spatial.transform import Rotation
 
 from tracker import metrics
 from tracker.msc import jacobian_msc_to_cartesian, los_basis, msc_to_cartesian
@@ -68,8 +73,9 @@ TRAIL_MAX_ROWS = 1000  # trail strips per run (every sample up to this many samp
 UAV_COLOR = (66, 133, 244)
 TARGET_COLOR = (234, 67, 53)
 ESTIMATE_COLOR = (52, 190, 90)
-ELLIPSOID_COLOR = (230, 90, 230, 230)
-CLIPPED_COLOR = (255, 150, 0, 200)
+# Thin and translucent, so that the bearing ray along its long axis stays visible.
+ELLIPSOID_COLOR = (230, 90, 230, 150)
+CLIPPED_COLOR = (255, 150, 0, 110)
 BEARING_COLOR = (251, 200, 5)
 LOS_COLOR = (140, 140, 140, 160)
 FOV_COLOR = (230, 230, 230, 170)
@@ -97,7 +103,18 @@ ELLIPSOID = "world/estimate/covariance"
 TRAIL_UAV = "world/trails/uav"
 TRAIL_TARGET = "world/trails/intruder"
 TRAIL_ESTIMATE = "world/trails/estimate"
+MODEL_ESTIMATES = "world/estimate/models"
 PLOTS = "plots"
+EVENTS = "events"
+MAP = "map"  # top-down map: x east, y north up (2D: (east, -north) m)
+MAP_UAV, MAP_TARGET, MAP_ESTIMATE = "map/uav", "map/intruder", "map/estimate"
+MAP_TRAIL_UAV, MAP_TRAIL_TARGET = "map/trails/uav", "map/trails/intruder"
+MAP_TRAIL_ESTIMATE, MAP_BEARING = "map/trails/estimate", "map/bearing"
+SENSOR = "sensor"  # what the camera sees: (az, -el) in degrees, camera frame
+SENSOR_FOV, SENSOR_BEARING = "sensor/field_of_view", "sensor/bearing"
+SENSOR_RECENT, SENSOR_TRUE, SENSOR_ESTIMATE = ("sensor/recent_bearings", "sensor/true_direction",
+                                               "sensor/estimated_direction")
+SENSOR_RECENT_S = 2.0  # the recent bearings drawn behind the current one
 
 
 class RecordingError(Exception):
@@ -137,7 +154,7 @@ def write_run_recording(path, enc, res, i=0, *, recording_id, properties=None, n
         rec.send_recording_name(str(name))
         rec.send_property("run", rr.AnyValues(**props))
         entities = log_run(rec, enc, res, i)
-        rec.send_blueprint(default_blueprint(enc, res), make_active=True, make_default=True)
+        rec.send_blueprint(default_blueprint(enc, res, i), make_active=True, make_default=True)
         data = memory.drain_as_bytes()
     finally:
         rec.disconnect()
@@ -338,22 +355,29 @@ def trail_strips(points, max_points=TRAIL_MAX_POINTS, max_rows=TRAIL_MAX_ROWS):
 
 
 _STRIP_TYPE = rr.components.LineStrip3DBatch._ARROW_DATATYPE
+_STRIP_TYPE_2D = rr.components.LineStrip2DBatch._ARROW_DATATYPE
 
 
 def strip_array(points, lengths):
-    """A LineStrip3D Arrow array of consecutive strips of ``lengths`` points from ``points``
-    (built directly: rerun's own conversion goes strip by strip in Python)."""
+    """A LineStrip3D (or, for (n, 2) points, LineStrip2D) Arrow array of consecutive strips of
+    ``lengths`` points from ``points`` (built directly: rerun's own conversion goes strip by
+    strip in Python)."""
+    points = np.asarray(points)
+    kind = _STRIP_TYPE_2D if points.ndim == 2 and points.shape[1] == 2 else _STRIP_TYPE
     flat = pa.array(np.ascontiguousarray(points, np.float32).reshape(-1), pa.float32())
-    inner = pa.FixedSizeListArray.from_arrays(flat, type=_STRIP_TYPE.value_type)
+    inner = pa.FixedSizeListArray.from_arrays(flat, type=kind.value_type)
     offsets = np.concatenate([[0], np.cumsum(lengths)]).astype(np.int32)
-    return pa.ListArray.from_arrays(pa.array(offsets), inner, type=_STRIP_TYPE)
+    return pa.ListArray.from_arrays(pa.array(offsets), inner, type=kind)
 
 
 def _send_strips(rec, entity, t, points, point_counts, strips_per_row, color, width=1.5):
     """Line strips, one row per time: row k holds ``strips_per_row[k]`` strips (0: the row
-    clears the entity), whose point counts are the next entries of ``point_counts``."""
+    clears the entity), whose point counts are the next entries of ``point_counts``. Points
+    (n, 2) make 2D strips."""
     n = len(point_counts)
-    columns = rr.LineStrips3D.columns(
+    archetype = (rr.LineStrips2D if np.asarray(points).ndim == 2 and np.asarray(points).shape[1]
+                 == 2 else rr.LineStrips3D)
+    columns = archetype.columns(
         strips=strip_array(points, point_counts), colors=np.full(n, _rgba(color)),
         radii=np.full(n, rr.Radius.ui_points(width), np.float32))
     _send(rec, entity, t, columns.partition(np.asarray(strips_per_row, int)))
@@ -434,67 +458,337 @@ def _camera(mounting, fov_az, fov_el, radius):
                             radii=rr.Radius.ui_points(1.0)))
 
 
+def has_truth(enc):
+    """Whether ``enc`` carries the truth (a simulated ``Encounter``) or only what a tracker is
+    given (a ``RecordScene`` of a user's record)."""
+    return getattr(enc, "z_true", None) is not None
+
+
+@dataclass
+class RecordScene:
+    """A recorded file's own-ship and bearings in the shape ``log_run`` reads, without truth:
+    the intruder, the true state and everything that needs them are left out."""
+
+    t: np.ndarray
+    uav_position: np.ndarray
+    uav_velocity: np.ndarray
+    uav_attitude: np.ndarray
+    mounting: np.ndarray  # (K, 3) per row
+    az: np.ndarray
+    el: np.ndarray
+    valid: np.ndarray
+    scenario: dict  # the tracker and sensor settings; geometry.range_m = the initial guess
+    target_position: None = None
+    target_velocity: None = None
+    target_attitude: None = None
+    z_true: None = None
+    full_rate: None = None
+    columns: None = None
+
+    @classmethod
+    def of(cls, record, scenario, init_range_m):
+        sc = copy.deepcopy(scenario)
+        sc.setdefault("geometry", {})["range_m"] = float(init_range_m)
+        sc["truth"] = "none (recorded bearings)"
+        return cls(record.t, record.position, record.velocity, record.attitude,
+                   record.mounting, record.az, record.el, record.valid, sc)
+
+
+def recording_id(scenario, seed, run):
+    """The id of run ``run`` of a batch: scenario name, a digest of the resolved scenario (so
+    that runs of one scenario and seed with other settings, e.g. EKF and IMM, never merge in
+    the viewer), seed and run."""
+    digest = hashlib.sha256(json.dumps(scenario, sort_keys=True, default=str).encode())
+    return f"{scenario['name']}-{digest.hexdigest()[:12]}-seed{seed}-run{run:06d}"
+
+
+def camera_rotations(attitude, mounting):
+    """Camera-to-NED rotations (scipy) of body attitudes (K, 3) and mountings ((3,) or (K, 3))."""
+    body = Rotation.from_euler("ZYX", np.asarray(attitude, float)[:, ::-1])
+    mount = np.broadcast_to(np.asarray(mounting, float), np.shape(attitude))
+    return body * Rotation.from_euler("ZYX", mount[:, ::-1])
+
+
+def camera_direction(rotations, vectors):
+    """Azimuth and elevation (rad) of NED vectors (K, 3) in the camera frame."""
+    u = rotations.inv().apply(np.asarray(vectors, float))
+    return np.arctan2(u[:, 1], u[:, 0]), np.arctan2(-u[:, 2], np.hypot(u[:, 0], u[:, 1]))
+
+
 def log_run(rec, enc, res, i=0, *, fov_radius=None, marker_size=None):
-    """Log run ``i`` of ``res`` and its encounter ``enc`` to ``rec``: the 3D scene and the time
-    series. Returns the entity paths logged. ``fov_radius`` (m): the sphere the field-of-view
-    outline is drawn on (default a fifth of the initial range); ``marker_size`` (m): the
-    aircraft markers' length (default 3 % of the initial range: true size would be a pixel)."""
+    """Log run ``i`` of ``res`` and its encounter ``enc`` (an ``Encounter``, or a
+    ``RecordScene`` without truth) to ``rec``: the 3D scene, the top-down map, the camera's
+    view, the events and the time series. Returns the entity paths logged. ``fov_radius`` (m):
+    the sphere the field-of-view outline is drawn on (default a fifth of the initial range);
+    ``marker_size`` (m): the aircraft markers' length (default 3 % of the initial range: true
+    size would be a pixel)."""
     t = np.asarray(enc.t, float)
+    truth = has_truth(enc)
     scale = float(enc.scenario.get("geometry", {}).get("range_m", 3000.0))
     fov_radius = 0.2 * scale if fov_radius is None else float(fov_radius)
     marker_size = 0.03 * scale if marker_size is None else float(marker_size)
-    entities = [WORLD, UAV, TARGET, CAMERA, BEARING, LOS, TRAIL_UAV, TRAIL_TARGET]
+    entities = [WORLD, UAV, CAMERA, BEARING, TRAIL_UAV]
 
     _static(rec, WORLD, rr.ViewCoordinates.FRD)  # NED: x north, y east, z down
     # Aircraft: pose (the entity's Transform3D) and a body-frame marker.
-    for side, entity, color, label in (("uav", UAV, UAV_COLOR, "UAV"),
-                                       ("target", TARGET, TARGET_COLOR, "intruder")):
+    sides = [("uav", UAV, UAV_COLOR, "UAV")]
+    if truth:
+        sides.append(("target", TARGET, TARGET_COLOR, "intruder"))
+        entities += [TARGET, LOS, TRAIL_TARGET]
+    for side, entity, color, label in sides:
         tp, p, a = aircraft_pose(enc, side)
         _send(rec, entity, tp,
               rr.Transform3D.columns(translation=p, quaternion=euler_quaternions(a)))
         _static(rec, entity, _aircraft_marker(marker_size, color, label))
     # The camera, mounted in the body, with its field-of-view outline; the measured bearings in
-    # the camera frame, drawn out to the true range.
+    # the camera frame, drawn out to the true range (without truth: the estimated range, or the
+    # initial guess before the track starts).
     sen = enc.scenario["sensor"]
-    _static(rec, CAMERA, *_camera(tuple(float(x) for x in enc.mounting),
-                                  math.radians(sen["fov_az_deg"]),
-                                  math.radians(sen["fov_el_deg"]), fov_radius))
-    r_true = np.linalg.norm(enc.target_position - enc.uav_position, axis=1)
+    fov_az, fov_el = math.radians(sen["fov_az_deg"]), math.radians(sen["fov_el_deg"])
+    mounting = np.asarray(enc.mounting, float)
+    if mounting.ndim == 1 or np.all(mounting == mounting[0]):
+        m0 = mounting if mounting.ndim == 1 else mounting[0]
+        _static(rec, CAMERA, *_camera(tuple(float(x) for x in m0), fov_az, fov_el, fov_radius))
+    else:  # a gimbal: the mounting per row
+        _send(rec, CAMERA, t, rr.Transform3D.columns(quaternion=euler_quaternions(mounting)))
+        _static(rec, CAMERA, _camera((0.0, 0.0, 0.0), fov_az, fov_el, fov_radius)[1])
+    ok = estimate_mask(res, i)
+    if truth:
+        r_ray = np.linalg.norm(enc.target_position - enc.uav_position, axis=1)
+    else:
+        with np.errstate(divide="ignore"):
+            r_ray = np.where(ok, 1.0 / np.where(ok, res.z[i][:, 0], 1.0), scale)
     bearing = np.asarray(enc.valid, bool) & np.isfinite(enc.az) & np.isfinite(enc.el)
     rays = np.zeros((int(bearing.sum()), 2, 3))
-    rays[:, 1] = los_basis(enc.az[bearing], enc.el[bearing])[0] * r_true[bearing, None]
+    rays[:, 1] = los_basis(enc.az[bearing], enc.el[bearing])[0] * r_ray[bearing, None]
     _send_strips(rec, BEARING, t, rays.reshape(-1, 3), np.full(len(rays), 2), bearing,
-                 BEARING_COLOR, 1.0)
-    # The true line of sight where there is no bearing (out of view), in grey.
-    none = ~bearing
-    los = np.stack([enc.uav_position[none], enc.target_position[none]], axis=1)
-    _send_strips(rec, LOS, t, los.reshape(-1, 3), np.full(len(los), 2), none, LOS_COLOR)
+                 BEARING_COLOR, 2.0)
+    if truth:  # the true line of sight where there is no bearing (out of view), in grey
+        none = ~bearing
+        los = np.stack([enc.uav_position[none], enc.target_position[none]], axis=1)
+        _send_strips(rec, LOS, t, los.reshape(-1, 3), np.full(len(los), 2), none, LOS_COLOR)
     # Trails up to the time cursor: each row is the path so far.
-    for entity, points, color in ((TRAIL_UAV, enc.uav_position, UAV_COLOR),
-                                  (TRAIL_TARGET, enc.target_position, TARGET_COLOR)):
+    paths = [(TRAIL_UAV, enc.uav_position, UAV_COLOR)]
+    if truth:
+        paths.append((TRAIL_TARGET, enc.target_position, TARGET_COLOR))
+    for entity, points, color in paths:
         rows, pts, lengths = trail_strips(np.asarray(points, float))
         _send_strips(rec, entity, t[rows], pts, lengths, np.ones(len(rows), int), color, 2.5)
-    # The estimate, its bounded 3-sigma ellipsoid and its trajectory (where the track is live).
-    ok = estimate_mask(res, i)
+    # The estimate, its bounded 3-sigma ellipsoid and its trajectory (where the track is live;
+    # the trail only where the range is known, its 3-sigma within the range: the early
+    # estimate can run out many kilometres along the line of sight).
+    p_est = np.full((len(t), 3), np.nan)
     if ok.any():
         z, P = res.z[i][ok], res.P[i][ok]
         n = len(z)
-        p_est = enc.uav_position[ok] + msc_to_cartesian(z)[:, :3]
+        p_est[ok] = enc.uav_position[ok] + msc_to_cartesian(z)[:, :3]
         half, quats, clipped, _ = covariance_ellipsoids(z, P)
         per_row = ok.astype(int)
         _send(rec, ESTIMATE, t, rr.Points3D.columns(
-            positions=p_est, colors=np.full(n, _rgba(ESTIMATE_COLOR)),
+            positions=p_est[ok], colors=np.full(n, _rgba(ESTIMATE_COLOR)),
             radii=np.full(n, rr.Radius.ui_points(6.0), np.float32)).partition(per_row))
         _send(rec, ELLIPSOID, t, rr.Ellipsoids3D.columns(
-            centers=p_est, half_sizes=half, quaternions=quats,
+            centers=p_est[ok], half_sizes=half, quaternions=quats,
             colors=np.where(clipped, _rgba(CLIPPED_COLOR), _rgba(ELLIPSOID_COLOR)),
-            line_radii=np.full(n, rr.Radius.ui_points(2.5), np.float32),
+            line_radii=np.full(n, rr.Radius.ui_points(1.0), np.float32),
             fill_mode=[rr.components.FillMode.MajorWireframe] * n).partition(per_row))
-        rows, pts, lengths = trail_strips(p_est)
-        _send_strips(rec, TRAIL_ESTIMATE, t[ok][rows], pts, lengths, np.ones(len(rows), int),
-                     ESTIMATE_COLOR, 1.0)
-        entities += [ESTIMATE, ELLIPSOID, TRAIL_ESTIMATE]
+        entities += [ESTIMATE, ELLIPSOID]
+        known = np.zeros(len(t), bool)
+        known[np.flatnonzero(ok)[~clipped]] = True
+        if known.any():
+            rows, pts, lengths = trail_strips(p_est[known])
+            _send_strips(rec, TRAIL_ESTIMATE, t[known][rows], pts, lengths,
+                         np.ones(len(rows), int), ESTIMATE_COLOR, 1.0)
+            entities.append(TRAIL_ESTIMATE)
+        entities += log_model_estimates(rec, enc, res, i, ok)
+    entities += log_map(rec, enc, p_est, ok, bearing, r_ray)
+    entities += log_sensor_view(rec, enc, res, i, ok, bearing)
+    entities += log_events(rec, enc, res, i)
     return entities + log_time_series(rec, enc, res, i)
+
+
+def log_model_estimates(rec, enc, res, i, ok):
+    """The IMM's per-model estimates (``res.model_z`` (N, K, M, 6), where the tracker gives
+    them): one point per model, coloured as its probability plot."""
+    model_z = getattr(res, "model_z", None)
+    if model_z is None or np.shape(model_z)[2] < 2:
+        return []
+    mz = np.asarray(model_z[i], float)  # (K, M, 6)
+    m = mz.shape[1]
+    good = ok & np.all(np.isfinite(mz), axis=(1, 2)) & np.all(mz[:, :, 0] > 0, axis=1)
+    if not good.any():
+        return []
+    pos = (enc.uav_position[good][:, None, :]
+           + msc_to_cartesian(mz[good].reshape(-1, 6))[:, :3].reshape(-1, m, 3))
+    colors = np.tile([_rgba(MODEL_COLORS[j % len(MODEL_COLORS)]) for j in range(m)],
+                     int(good.sum()))
+    labels = np.tile([_model_name(j) for j in range(m)], int(good.sum()))
+    _send(rec, MODEL_ESTIMATES, enc.t, rr.Points3D.columns(
+        positions=pos.reshape(-1, 3), colors=colors, labels=labels,
+        radii=np.full(len(colors), rr.Radius.ui_points(4.0), np.float32)).partition(
+        good.astype(int) * m))
+    return [MODEL_ESTIMATES]
+
+
+def _model_name(j):
+    return MODEL_NAMES[j] if j < len(MODEL_NAMES) else f"model {j + 1}"
+
+
+def map_xy(ned):
+    """NED positions (n, 3) as map points (east, -north): north up in a 2D view."""
+    ned = np.asarray(ned, float)
+    return np.column_stack([ned[:, 1], -ned[:, 0]])
+
+
+def log_map(rec, enc, p_est, ok, bearing, r_ray):
+    """The top-down map: both aircraft (or the own-ship alone), their trails, the estimate
+    and the bearing line."""
+    t = np.asarray(enc.t, float)
+    out = []
+    items = [(MAP_UAV, MAP_TRAIL_UAV, enc.uav_position, UAV_COLOR, "UAV")]
+    if has_truth(enc):
+        items.append((MAP_TARGET, MAP_TRAIL_TARGET, enc.target_position, TARGET_COLOR,
+                      "intruder"))
+    for entity, trail, points, color, label in items:
+        xy = map_xy(points)
+        _send(rec, entity, t, rr.Points2D.columns(
+            positions=xy, colors=np.full(len(t), _rgba(color)),
+            radii=np.full(len(t), rr.Radius.ui_points(5.0), np.float32),
+            labels=[label] * len(t)))
+        rows, pts, lengths = trail_strips(xy)
+        _send_strips(rec, trail, t[rows], pts, lengths, np.ones(len(rows), int), color, 1.5)
+        out += [entity, trail]
+    if ok.any():
+        xy = map_xy(p_est[ok])
+        _send(rec, MAP_ESTIMATE, t, rr.Points2D.columns(
+            positions=xy, colors=np.full(len(xy), _rgba(ESTIMATE_COLOR)),
+            radii=np.full(len(xy), rr.Radius.ui_points(4.0), np.float32)).partition(
+            ok.astype(int)))
+        out.append(MAP_ESTIMATE)
+    if bearing.any():
+        rot = camera_rotations(enc.uav_attitude, enc.mounting)
+        u_cam = los_basis(np.where(bearing, enc.az, 0.0), np.where(bearing, enc.el, 0.0))[0]
+        end = enc.uav_position + rot.apply(u_cam) * r_ray[:, None]
+        seg = np.stack([map_xy(enc.uav_position[bearing]), map_xy(end[bearing])], axis=1)
+        _send_strips(rec, MAP_BEARING, t, seg.reshape(-1, 2), np.full(len(seg), 2), bearing,
+                     BEARING_COLOR, 1.0)
+        out.append(MAP_BEARING)
+    return out
+
+
+def log_sensor_view(rec, enc, res, i, ok, bearing):
+    """What the camera sees, in its own frame: the field of view as a box in (az, -el)
+    degrees, the current bearing and the last ``SENSOR_RECENT_S`` of them, the true direction
+    of the intruder (with truth) and the estimate's direction."""
+    t = np.asarray(enc.t, float)
+    sen = enc.scenario["sensor"]
+    a, e = float(sen["fov_az_deg"]), float(sen["fov_el_deg"])
+    box = np.array([[-a, -e], [a, -e], [a, e], [-a, e], [-a, -e]])
+    _static(rec, SENSOR_FOV, rr.LineStrips2D([box], colors=FOV_COLOR,
+                                             radii=rr.Radius.ui_points(1.0)))
+    out = [SENSOR_FOV]
+    xy = np.column_stack([np.rad2deg(enc.az), -np.rad2deg(enc.el)])
+    if bearing.any():
+        _send(rec, SENSOR_BEARING, t, rr.Points2D.columns(
+            positions=xy[bearing], colors=np.full(int(bearing.sum()), _rgba(BEARING_COLOR)),
+            radii=np.full(int(bearing.sum()), rr.Radius.ui_points(5.0), np.float32)).partition(
+            bearing.astype(int)))
+        # Row k: the bearings of the last SENSOR_RECENT_S up to k, as one strip (the gaps out
+        # of view are skipped).
+        k_back = max(1, int(round(SENSOR_RECENT_S / max(np.median(np.diff(t)), 1e-9))))
+        idx = np.flatnonzero(bearing)
+        strips, counts, rows = [], [], []
+        for k in idx:
+            recent = idx[(idx <= k) & (idx > k - k_back)]
+            if len(recent) >= 2:
+                strips.append(xy[recent])
+                counts.append(len(recent))
+                rows.append(k)
+        if rows:
+            _send_strips(rec, SENSOR_RECENT, t[rows], np.concatenate(strips), counts,
+                         np.ones(len(rows), int), BEARING_COLOR, 1.0)
+            out.append(SENSOR_RECENT)
+        out.append(SENSOR_BEARING)
+    rot = camera_rotations(enc.uav_attitude, enc.mounting)
+    if has_truth(enc):
+        az_t, el_t = camera_direction(rot, enc.target_position - enc.uav_position)
+        n = len(t)
+        _send(rec, SENSOR_TRUE, t, rr.Points2D.columns(
+            positions=np.column_stack([np.rad2deg(az_t), -np.rad2deg(el_t)]),
+            colors=np.full(n, _rgba(TARGET_COLOR)),
+            radii=np.full(n, rr.Radius.ui_points(3.0), np.float32)))
+        out.append(SENSOR_TRUE)
+    if ok.any():
+        u = los_basis(res.z[i][ok, 1], res.z[i][ok, 2])[0]  # level-frame (NED) direction
+        az_e, el_e = camera_direction(rot[np.flatnonzero(ok)], u)
+        n = int(ok.sum())
+        _send(rec, SENSOR_ESTIMATE, t, rr.Points2D.columns(
+            positions=np.column_stack([np.rad2deg(az_e), -np.rad2deg(el_e)]),
+            colors=np.full(n, _rgba(ESTIMATE_COLOR)),
+            radii=np.full(n, rr.Radius.ui_points(3.0), np.float32)).partition(ok.astype(int)))
+        out.append(SENSOR_ESTIMATE)
+    return out
+
+
+def run_events(enc, res, i=0):
+    """[(t, level, text)] of run i, in time order: maneuvers, the target leaving and coming
+    back into the view (bearings stopping and resuming, without truth), the track's start and
+    end, the closest approach (with truth)."""
+    t = np.asarray(enc.t, float)
+    ev = []
+    sc = enc.scenario
+    for side, who in (("uav", "UAV"), ("target", "intruder")):
+        for seg in sc.get(side, {}).get("maneuvers", []) or []:
+            if seg["kind"] == "rate-table":
+                t0, t1 = seg["times_s"][0], seg["times_s"][-1]
+                what = "rate table " + ", ".join(f"{r:g}" for r in seg["rates_dps"]) + " deg/s"
+            else:
+                t0, t1 = seg["start_s"], seg["start_s"] + seg["duration_s"]
+                what = seg["kind"] + ("" if seg["kind"] == "cv" else
+                                      f" {seg['direction']} {seg['rate_dps']:g} deg/s")
+            if t0 <= t[-1]:
+                ev.append((t0, "INFO", f"{who} maneuver: {what} ({t0:g}-{t1:g} s)"))
+            if t1 <= t[-1]:
+                ev.append((t1, "INFO", f"{who} maneuver ends: {what}"))
+    seen = np.asarray(enc.valid, bool)
+    word = ("target left the view", "target back in view") if has_truth(enc) else (
+        "bearings stop", "bearings resume")
+    for k in np.flatnonzero(seen[:-1] != seen[1:]) + 1:
+        ev.append((t[k], "WARN" if not seen[k] else "INFO", word[int(seen[k])]))
+    live = np.asarray(res.live[i], bool)
+    ids = track_ids(res)[i]
+    for k in np.flatnonzero(live & ~np.concatenate([[False], live[:-1]])):
+        ev.append((t[k], "INFO", f"track {ids[k]} started"))
+    reasons = getattr(res, "end_reason", None)
+    reason = reasons[i] if reasons else ""
+    if reason:
+        t_end = float(res.end_time[i])
+        ev.append((t_end, "ERROR" if reason == "diverged" else "WARN",
+                   f"track ended: {reason}"))
+    if has_truth(enc):
+        rel = enc.target_position - enc.uav_position
+        d = np.linalg.norm(rel, axis=1)
+        k = int(np.argmin(d))
+        ev.append((t[k], "INFO", f"closest approach: {d[k]:.0f} m"))
+    return sorted(ev, key=lambda e: e[0])
+
+
+def track_ids(res):
+    """Per step the id of the live track, -1 where none (``TrackResult.track_id`` where the
+    tracker gives it; else the one track a run has)."""
+    ids = getattr(res, "track_id", None)
+    if ids is not None:
+        return np.asarray(ids)
+    return np.where(np.asarray(res.live, bool), 0, -1)
+
+
+def log_events(rec, enc, res, i=0):
+    ev = run_events(enc, res, i)
+    if not ev:
+        return []
+    times, levels, texts = zip(*ev, strict=True)
+    _send(rec, EVENTS, np.array(times), rr.TextLog.columns(text=list(texts), level=list(levels)))
+    return [EVENTS]
 
 
 def _series(rec, entity, t, values, names, colors, widths):
@@ -523,23 +817,39 @@ def _chi2_band(dof):
 
 
 def log_time_series(rec, enc, res, i=0):
-    """The time series of run ``i`` (entities under ``plots/``); returns their paths."""
+    """The time series of run ``i`` (entities under ``plots/``); returns their paths. Without
+    truth: the estimates and the NIS only."""
     t = np.asarray(enc.t, float)
     z, P, live = res.z[i], res.P[i], np.asarray(res.live[i], bool)
     zl = np.where(live[:, None], z, np.nan)
     est, true, band = ESTIMATE_COLOR, TRUE_COLOR, BAND_COLOR
+    truth = has_truth(enc)
+    out = []
     with np.errstate(divide="ignore", invalid="ignore"):
-        nees = metrics.nees(metrics.state_error(zl, enc.z_true)[None], P[None])[0]
-        out = _series(rec, f"{PLOTS}/range", t,
-                      np.column_stack([1.0 / enc.z_true[:, 0], 1.0 / zl[:, 0]]),
-                      ["true", "estimate"], [true, est], [1.5, 2.0])
-        out += _series(rec, f"{PLOTS}/range_error", t,
-                       metrics.relative_range_error(zl, enc.z_true),
-                       ["(r_est - r) / r"], [est], [2.0])
-        out += _series(rec, f"{PLOTS}/time_to_go", t,
-                       np.column_stack([metrics.time_to_go(enc.z_true), metrics.time_to_go(zl)]),
+        r_true = 1.0 / enc.z_true[:, 0] if truth else np.full(len(t), np.nan)
+        out += _series(rec, f"{PLOTS}/range", t, np.column_stack([r_true, 1.0 / zl[:, 0]]),
                        ["true", "estimate"], [true, est], [1.5, 2.0])
-    for key, values, dof in (("nees", nees, 6), ("nis", res.nis[i], 2)):
+        if truth:
+            out += _series(rec, f"{PLOTS}/range_error", t,
+                           metrics.relative_range_error(zl, enc.z_true),
+                           ["(r_est - r) / r"], [est], [2.0])
+        ttg_true = metrics.time_to_go(enc.z_true) if truth else np.full(len(t), np.nan)
+        out += _series(rec, f"{PLOTS}/time_to_go", t,
+                       np.column_stack([ttg_true, metrics.time_to_go(zl)]),
+                       ["true", "estimate"], [true, est], [1.5, 2.0])
+        model_z = getattr(res, "model_z", None)
+        if model_z is not None and np.shape(model_z)[2] > 1:
+            mz = np.where(live[:, None, None], np.asarray(model_z[i], float), np.nan)
+            m = mz.shape[1]
+            out += _series(rec, f"{PLOTS}/range_models", t, 1.0 / mz[:, :, 0],
+                           [f"{_model_name(j)} range" for j in range(m)],
+                           [MODEL_COLORS[j % len(MODEL_COLORS)] for j in range(m)], [1.5] * m)
+    series = [("nis", res.nis[i], 2)]
+    if truth:
+        with np.errstate(divide="ignore", invalid="ignore"):
+            nees = metrics.nees(metrics.state_error(zl, enc.z_true)[None], P[None])[0]
+        series.insert(0, ("nees", nees, 6))
+    for key, values, dof in series:
         lo, hi = _chi2_band(dof)
         out += _series(rec, f"{PLOTS}/{key}", t,
                        np.column_stack([values, np.full(len(t), lo), np.full(len(t), hi)]),
@@ -549,8 +859,7 @@ def log_time_series(rec, enc, res, i=0):
     if mu.shape[1] > 1:
         m = mu.shape[1]
         out += _series(rec, f"{PLOTS}/model_probability", t, np.where(live[:, None], mu, np.nan),
-                       [MODEL_NAMES[j] if j < len(MODEL_NAMES) else f"model {j + 1}"
-                        for j in range(m)],
+                       [_model_name(j) for j in range(m)],
                        [MODEL_COLORS[j % len(MODEL_COLORS)] for j in range(m)], [2.0] * m)
     cols = enc.columns or {}
     for side, label in (("uav", "UAV"), ("target", "intruder")):
@@ -564,35 +873,78 @@ def log_time_series(rec, enc, res, i=0):
     return out
 
 
+def statistic_axis(values, dof, quantile=0.95, headroom=1.15):
+    """The y range of a NEES or NIS plot: from 0 to the larger of 1.5 times the band's top and
+    the run's ``quantile`` (a few spikes do not squash the band; the band always shows)."""
+    hi = _chi2_band(dof)[1]
+    v = np.asarray(values, float)
+    v = v[np.isfinite(v)]
+    top = float(np.quantile(v, quantile)) * headroom if v.size else 0.0
+    return (0.0, max(1.5 * hi, top))
+
+
 # ----------------------------------------------------------------------------------------------
 # Blueprint
 
 
-def default_blueprint(enc, res):
-    """A 3D view of the encounter beside the time series (the layout the file opens on)."""
+def encounter_bounds(enc):
+    """(centre, size) of the box holding both aircraft's paths (the own-ship's alone without
+    truth, with the initial guess's range around it)."""
+    pts = [np.asarray(enc.uav_position, float)]
+    if has_truth(enc):
+        pts.append(np.asarray(enc.target_position, float))
+    p = np.concatenate(pts)
+    lo, hi = p.min(axis=0), p.max(axis=0)
+    scale = float(enc.scenario.get("geometry", {}).get("range_m", 3000.0))
+    if not has_truth(enc):
+        lo, hi = lo - 0.5 * scale, hi + 0.5 * scale
+    size = max(float(np.max(hi - lo)), 0.2 * scale)
+    return 0.5 * (lo + hi), size
+
+
+def default_blueprint(enc, res, i=0):
+    """The layout the file opens on: a 3D view that frames the whole encounter and, below it, a
+    top-down map and the camera's view; beside them the time series, an intruder close-up and
+    the events."""
     g = enc.scenario.get("geometry", {})
     scale = float(g.get("range_m", 3000.0))
     duration = float(enc.t[-1])
-    heading = math.radians(float(g.get("uav_heading_deg", 0.0)))
+    truth = has_truth(enc)
+    heading = math.radians(float(g.get("uav_heading_deg", 0.0))) if truth else float(
+        np.arctan2(enc.uav_velocity[0, 1], enc.uav_velocity[0, 0]))
     fwd = np.array([math.cos(heading), math.sin(heading), 0.0])
     right = np.array([-math.sin(heading), math.cos(heading), 0.0])
     up = np.array([0.0, 0.0, -1.0])
-    # The eye follows the UAV, from behind, left of and above it, looking ahead along its
-    # initial track (the intruder comes down that line).
-    p0 = enc.uav_position[0]
-    eye = p0 + scale * (-0.3 * fwd - 0.25 * right + 0.2 * up)
+    # The 3D eye: behind, left of and above the box of both paths, looking at its centre, so
+    # both aircraft stay on screen whatever the geometry (it does not follow the UAV).
+    centre, size = encounter_bounds(enc)
     view3d = rrb.Spatial3DView(
         origin=WORLD, name="Encounter (NED, m)",
-        eye_controls=rrb.EyeControls3D(position=eye, look_target=p0 + 0.2 * scale * fwd,
-                                       eye_up=up, tracking_entity=UAV))
-    # A close-up following the intruder, from its right and above: the estimate and its
-    # ellipsoid (a needle along the line of sight once the angles are known) next to the truth.
-    q0 = enc.target_position[0]
-    close = rrb.Spatial3DView(
-        origin=WORLD, name="Intruder close-up (m)",
         eye_controls=rrb.EyeControls3D(
-            position=q0 + scale * (0.01 * fwd + 0.05 * right + 0.03 * up), look_target=q0,
-            eye_up=up, tracking_entity=TARGET))
+            position=centre + size * (-0.75 * fwd - 0.55 * right + 0.55 * up),
+            look_target=centre, eye_up=up))
+    c2 = map_xy(centre[None])[0]
+    half = 0.6 * size
+    map_view = rrb.Spatial2DView(
+        origin=MAP, name="Map (east, north up; m)",
+        visual_bounds=rrb.VisualBounds2D(x_range=[c2[0] - half, c2[0] + half],
+                                         y_range=[c2[1] - half, c2[1] + half]))
+    sen = enc.scenario["sensor"]
+    a, e = float(sen["fov_az_deg"]), float(sen["fov_el_deg"])
+    sensor_view = rrb.Spatial2DView(
+        origin=SENSOR, name="Camera view (az right, el up; deg)",
+        visual_bounds=rrb.VisualBounds2D(x_range=[-1.05 * a, 1.05 * a],
+                                         y_range=[-1.6 * e, 1.6 * e]))
+    views = []
+    if truth:
+        # A close-up following the intruder, from its right and above: the estimate and its
+        # ellipsoid (a needle along the line of sight once the angles are known) by the truth.
+        q0 = enc.target_position[0]
+        views.append(rrb.Spatial3DView(
+            origin=WORLD, name="Intruder close-up (m)",
+            eye_controls=rrb.EyeControls3D(
+                position=q0 + scale * (0.01 * fwd + 0.05 * right + 0.03 * up), look_target=q0,
+                eye_up=up, tracking_entity=TARGET)))
 
     def plot(key, name, y_range=None, legend=None):
         return rrb.TimeSeriesView(
@@ -601,22 +953,31 @@ def default_blueprint(enc, res):
             plot_legend=legend)
 
     left_top = rrb.components.Corner2D.LeftTop
-    plots = [
-        plot("range", "Range (m)", (0.0, 1.5 * scale)),
-        plot("range_error", "Relative range error", (-1.0, 1.0)),
-        plot("time_to_go", "Time to go (s)", (-5.0, 1.5 * duration)),
-        plot("nees", "NEES (6 dof), 95 % band", (0.0, 30.0), left_top),
-        plot("nis", "NIS (2 dof), 95 % band", (0.0, 15.0), left_top),
-    ]
+    live = np.asarray(res.live[i], bool)
+    plots = [plot("range", "Range (m)", (0.0, 1.5 * scale))]
+    if truth:
+        plots.append(plot("range_error", "Relative range error", (-1.0, 1.0)))
+    plots.append(plot("time_to_go", "Time to go (s)", (-5.0, 1.5 * duration)))
+    if truth:
+        with np.errstate(divide="ignore", invalid="ignore"):
+            err = metrics.state_error(np.where(live[:, None], res.z[i], np.nan), enc.z_true)
+            nees = metrics.nees(err[None], res.P[i:i + 1])[0]
+        plots.append(plot("nees", "NEES (6 dof), 95 % band", statistic_axis(nees, 6),
+                          left_top))
+    plots.append(plot("nis", "NIS (2 dof), 95 % band", statistic_axis(res.nis[i], 2), left_top))
     if res.model_probabilities.shape[2] > 1:
         plots.append(plot("model_probability", "IMM model probabilities", (0.0, 1.0)))
+    if getattr(res, "model_z", None) is not None and np.shape(res.model_z)[2] > 1:
+        plots.append(plot("range_models", "IMM per-model range (m)", (0.0, 1.5 * scale)))
     if enc.columns:
         plots += [plot("autopilot/uav", "UAV autopilot (deg/s, deg)"),
                   plot("autopilot/target", "Intruder autopilot (deg/s, deg)", None,
                        rrb.components.Corner2D.RightTop)]
-    plots.append(close)
+    events = rrb.TextLogView(origin=EVENTS, name="Events")
+    left = rrb.Vertical(view3d, rrb.Horizontal(map_view, sensor_view), row_shares=[3, 2])
+    right = rrb.Vertical(rrb.Grid(*plots, *views, grid_columns=2), events, row_shares=[4, 1])
     return rrb.Blueprint(
-        rrb.Horizontal(view3d, rrb.Grid(*plots, grid_columns=2), column_shares=[3, 2]),
+        rrb.Horizontal(left, right, column_shares=[3, 2]),
         rrb.TimePanel(timeline=TIMELINE, state="collapsed"),
         rrb.BlueprintPanel(state="collapsed"),
         rrb.SelectionPanel(state="collapsed"),

@@ -77,18 +77,30 @@ class RecordSpec:
 
     folder: str
     runs: frozenset = frozenset()
-    failed: bool = False  # also runs whose track diverged or whose run-averaged NEES lies
-    # outside its 95 % band
+    failed: bool = False  # also the runs that fail (see failure_reasons)
 
     def path(self, run):
         return Path(self.folder) / f"run-{run:06d}.rrd"
 
 
-def _nees_outside_band(mean_nees, steps):
-    if mean_nees is None or not steps:
-        return False
-    lo, hi = metrics.chi2_band(steps, 6)[0]
-    return not lo <= mean_nees <= hi
+def failure_reasons(t, end_reason, end_time, usable, nees_row):
+    """Why a run's track failed, as short phrases ([] if it did not): it diverged; it ended
+    while bearings still came (the track was lost, not the target); or its NEES left the
+    95 % band of the per-run test ``tracker.metrics.run_nees_test``."""
+    out = []
+    if end_reason == "diverged":
+        out.append(f"track diverged at {end_time:.1f} s")
+    elif end_reason and np.any(usable & (t > end_time)):
+        out.append(f"track ended early ({end_reason}) at {end_time:.1f} s while bearings "
+                   "still came")
+    bad = metrics.run_nees_test(nees_row)
+    if bad is not None:
+        k, v, lo, hi = bad
+        side = "above" if v > hi else "below"
+        n = int(np.isfinite(nees_row).sum())
+        out.append(f"NEES {v:.3g} at {t[k]:.1f} s {side} the run's 95 % band [{lo:.3g}, "
+                   f"{hi:.3g}] (chi2(6), Bonferroni over its {n} steps)")
+    return out
 
 
 def run_chunk(scenario, seed, runs, index=0, keep_arrays=False, record=None) -> ChunkResult:
@@ -120,10 +132,14 @@ def run_chunk(scenario, seed, runs, index=0, keep_arrays=False, record=None) -> 
     keep_encs = [e for _, es, _ in pairs for e in es]
     cat = {k: np.concatenate([getattr(res, k) for _, _, res in pairs]) for k in
            ("z", "P", "live", "updated", "nis", "model_probabilities")}
+    for k in OPTIONAL_RESULT_FIELDS:  # where the tracker gives them
+        if all(getattr(res, k, None) is not None for _, _, res in pairs):
+            cat[k] = np.concatenate([getattr(res, k) for _, _, res in pairs])
     end_reason = [r for _, _, res in pairs for r in res.end_reason]
     end_time = np.concatenate([res.end_time for _, _, res in pairs])
     z_true = np.stack([e.z_true for e in keep_encs])
     view = _ResultView(t, cat)
+    view.end_reason, view.end_time = end_reason, end_time
     sums = metrics.MetricSums.from_result(view, z_true)
     err = metrics.state_error(cat["z"], z_true)
     nees = metrics.nees(np.where(cat["live"][..., None], err, np.nan), cat["P"])
@@ -138,10 +154,14 @@ def run_chunk(scenario, seed, runs, index=0, keep_arrays=False, record=None) -> 
                  mean_nees=float(live_nees.mean()) if live_nees.size else None,
                  nees_steps=int(live_nees.size),
                  **{f"drawn:{k}": v for k, v in enc.drawn.items()})
-        if record is not None and (keep_runs[i] in record.runs or (
-                record.failed and (end_reason[i] == "diverged"
-                                   or _nees_outside_band(f["mean_nees"], f["nees_steps"])))):
-            f["recording"] = _record(record, scenario, seed, keep_runs[i], enc, view, i)
+        if record is not None:
+            why = ["chosen (--rrd-runs)"] if keep_runs[i] in record.runs else []
+            if record.failed:
+                why += failure_reasons(t, end_reason[i], end_time[i],
+                                       np.asarray(enc.valid, bool), nees[i])
+            if why:
+                f["recording"] = _record(record, scenario, seed, keep_runs[i], enc, view, i)
+                f["recorded_because"] = "; ".join(why)
         facts.append(f)
     arrays = dict(cat, z_true=z_true, mu=cat["model_probabilities"]) if keep_arrays else None
     return ChunkResult(index, keep_runs, t, columns, facts, dict(sorted(failed.items())), sums,
@@ -150,26 +170,33 @@ def run_chunk(scenario, seed, runs, index=0, keep_arrays=False, record=None) -> 
 
 def _record(spec, scenario, seed, run, enc, view, i):
     """Write one run's recording; a failure is reported in its facts, not raised."""
-    from ..io.recording import RecordingError, write_run_recording
+    from ..io.recording import RecordingError, recording_id, write_run_recording
 
     path = spec.path(run)
     try:
-        write_run_recording(path, enc, view, i,
-                            recording_id=f"{scenario['name']}-seed{seed}-run{run:06d}",
+        write_run_recording(path, enc, view, i, recording_id=recording_id(scenario, seed, run),
                             properties={"seed": seed, "run": run})
         return str(path)
     except RecordingError as exc:
         return f"error: {exc}"
 
 
+# TrackResult fields that not every tracker version has: per-step track ids (N, K), the IMM's
+# per-model estimates (N, K, M, 6). Carried to the recordings where present.
+OPTIONAL_RESULT_FIELDS = ("track_id", "model_z")
+
+
 class _ResultView:
-    """The fields of a TrackResult that the run table and the metric sums read."""
+    """The fields of a TrackResult that the run table, the metric sums and the recordings
+    read."""
 
     def __init__(self, t, cat):
         self.t = t
         self.z, self.P, self.live = cat["z"], cat["P"], cat["live"]
         self.updated, self.nis = cat["updated"], cat["nis"]
         self.model_probabilities = cat["model_probabilities"]
+        for k in OPTIONAL_RESULT_FIELDS:
+            setattr(self, k, cat.get(k))
 
 
 def chunks(runs, size=CHUNK_RUNS):

@@ -5,11 +5,14 @@ from .schema import (
     DEFAULTS,
     SCHEMA,
     ScenarioError,
+    builtin_descriptions,
     builtin_names,
     parse_override,
     resolve,
+    resolve_table,
     to_toml,
 )
 
-__all__ = ["DEFAULTS", "SCHEMA", "ScenarioError", "builtin_names", "parse_override", "resolve",
-           "to_toml"]
+__all__ = ["DEFAULTS", "SCHEMA", "ScenarioError", "builtin_descriptions",
+           "builtin_names", "parse_override", "resolve",
+           "resolve_table", "to_toml"]

@@ -4,8 +4,9 @@ A scenario is resolved in three layers, each replacing what it names (lists whol
 
     DEFAULTS  <-  the built-in or user TOML file  <-  --set KEY=VALUE ...
 
-and then validated against ``SCHEMA``: an unknown key, a wrong type or a value out of range
-raises ``ScenarioError`` with one line naming the key and what is allowed. Integers are
+where a file may start from another scenario with ``base = "NAME"`` (a built-in or a file;
+see ``read_layers``), and then validated against ``SCHEMA``: an unknown key, a wrong type or a
+value out of range raises ``ScenarioError`` with one line naming the key and what is allowed. Integers are
 accepted where a float is expected. Built-in scenarios live in ``cosim/scenario/builtin/*.toml``.
 """
 
@@ -28,7 +29,7 @@ class ScenarioError(ValueError):
     """A scenario that cannot run; the message names the key and what is allowed."""
 
 
-# The thesis's chapter-6 set-up (DESIGN.md), in scenario units.
+# The thesis's chapter-6 set-up (docs/design.md), in scenario units.
 DEFAULTS = {
     "name": "custom",
     "description": "",
@@ -359,28 +360,67 @@ def builtin_names():
 
 def read_source(name_or_file):
     """The raw table of a built-in scenario name or a TOML file."""
+    return _read(name_or_file)[1]
+
+
+def _read(name_or_file, relative_to=None):
+    """(path, raw table) of a built-in name or a file (a relative file name is taken relative
+    to ``relative_to``, the folder of the file that names it, when given)."""
     path = BUILTIN_DIR / f"{name_or_file}.toml"
     if not path.exists():
         path = Path(name_or_file)
+        if relative_to is not None and not path.is_absolute():
+            path = Path(relative_to) / path
         if not path.exists():
             raise ScenarioError(f"scenario {name_or_file!r}: neither a built-in ("
                                 + ", ".join(builtin_names()) + ") nor a file")
     try:
         with open(path, "rb") as fh:
-            return tomllib.load(fh)
+            table = tomllib.load(fh)
     except tomllib.TOMLDecodeError as exc:
         raise ScenarioError(f"{path}: not valid TOML ({exc})") from None
+    if not isinstance(table, dict):
+        raise ScenarioError(f"{name_or_file}: allowed: a TOML table")
+    return path, table
+
+
+def read_layers(name_or_file, _chain=(), _relative_to=None):
+    """The raw table of a scenario with its ``base`` resolved: ``base = "NAME"`` (a built-in or
+    another file, relative to this one) is read first (its own base before it), and this
+    file's keys go over it (tables key by key, lists whole). A loop of bases is refused."""
+    path, table = _read(name_or_file, _relative_to)
+    here = path.resolve()
+    if here in _chain:
+        loop = " -> ".join(str(p) for p in (*_chain, here))
+        raise ScenarioError(f"base: {path} is its own base ({loop}); allowed: a chain of "
+                            "bases that ends")
+    base = table.pop("base", None)
+    if base is None:
+        return table
+    if not isinstance(base, str) or not base:
+        raise ScenarioError(f"{path}: base: got {base!r}; allowed: a built-in scenario name ("
+                            + ", ".join(builtin_names()) + ") or a TOML file")
+    under = read_layers(base, (*_chain, here), path.parent)
+    merged = deep_merge(under, table)
+    if "name" not in table:
+        merged.pop("name", None)  # named after this file, not its base (resolve() does)
+    if "description" not in table and under.get("description"):
+        merged["description"] = f"based on {base}: {under['description']}"
+    return merged
 
 
 def resolve(name_or_file, overrides=()):
-    """The validated scenario: defaults <- source <- overrides."""
-    source = read_source(name_or_file)
-    if not isinstance(source, dict):
-        raise ScenarioError(f"{name_or_file}: allowed: a TOML table")
+    """The validated scenario: defaults <- source (after its bases) <- overrides."""
+    source = read_layers(name_or_file)
+    name = source.get("name", Path(str(name_or_file)).stem)
+    return resolve_table(source, overrides, name)
+
+
+def resolve_table(source, overrides=(), name="custom"):
+    """The validated scenario of a raw table: defaults <- source <- overrides."""
     # Unknown keys in the file are reported by validate() after the merge.
     scenario = deep_merge(DEFAULTS, source)
-    if "name" not in source:
-        scenario["name"] = Path(str(name_or_file)).stem
+    scenario["name"] = source.get("name", name)
     for text in overrides:
         path, value = parse_override(text)
         apply_override(scenario, path, value)
@@ -390,6 +430,15 @@ def resolve(name_or_file, overrides=()):
     if out["truth"] == "jsbsim" and abs(120.0 / rate - round(120.0 / rate)) > 1e-9:
         raise ScenarioError(f"sensor.rate_hz: got {rate:g}; allowed with truth = \"jsbsim\": a "
                             "divisor of the 120 Hz simulation rate (e.g. 10, 20, 30, 60, 120)")
+    return out
+
+
+def builtin_descriptions():
+    """[(name, truth, description)] of the built-in scenarios."""
+    out = []
+    for name in builtin_names():
+        table = read_layers(name)
+        out.append((name, table.get("truth", DEFAULTS["truth"]), table.get("description", "")))
     return out
 
 

@@ -19,7 +19,8 @@ from pathlib import Path
 
 import jsbsim
 
-AUTOPILOT_XML = Path(__file__).resolve().parents[2] / "aircraft" / "autopilot.xml"
+# Package data (cosim/aircraft/), so that a plain (non-editable) install carries it.
+AUTOPILOT_XML = Path(__file__).resolve().parents[1] / "aircraft" / "autopilot.xml"
 # The name our system takes inside the temporary aircraft folder: distinct from the stock
 # systems/Autopilot.xml, which "autopilot.xml" would shadow on a case-insensitive disk.
 SYSTEM_NAME = "cosim_autopilot"

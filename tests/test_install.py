@@ -1,0 +1,64 @@
+"""A plain install works: the built wheel, installed into a fresh virtual environment, runs a
+JSBSim encounter and the regression suite from a folder outside the source tree.
+
+The wheel is built from a copy of the source (so the tree gets no build/ or egg-info), and
+installed with --no-deps into a new venv; the dependencies come from this interpreter's
+site-packages through a .pth file (nothing is downloaded; .pth files there, such as an
+editable install's, are not run, so the only uav-cosim the venv can import is the wheel's).
+"""
+
+from __future__ import annotations
+
+import os
+import shutil
+import subprocess
+import sys
+import sysconfig
+import venv
+from pathlib import Path
+
+ROOT = Path(__file__).resolve().parents[1]
+SKIP = shutil.ignore_patterns(".git", "__pycache__", "*.egg-info", "build", "dist", "out",
+                              ".pytest_cache", ".ruff_cache", "*.rrd", "*.parquet")
+
+
+def run(cmd, cwd, env=None):
+    out = subprocess.run([str(c) for c in cmd], cwd=cwd, env=env, capture_output=True,
+                         text=True, timeout=900)
+    assert out.returncode == 0, f"{cmd}: exit {out.returncode}\n{out.stdout}\n{out.stderr}"
+    return out
+
+
+def dependency_dirs():
+    return [p for p in sys.path if p.rstrip("/").endswith(("site-packages", "dist-packages"))]
+
+
+def test_the_built_wheel_runs_jsbsim_and_the_regression_suite(tmp_path):
+    src = tmp_path / "src"
+    shutil.copytree(ROOT, src, ignore=SKIP)
+    dist = tmp_path / "dist"
+    run([sys.executable, "-m", "pip", "wheel", "--no-deps", "-q", "-w", dist, src], tmp_path)
+    (wheel,) = dist.glob("uav_cosim-*.whl")
+
+    env_dir = tmp_path / "env"
+    venv.create(env_dir, with_pip=False, symlinks=os.name != "nt")
+    scripts = Path(sysconfig.get_path("scripts", vars={"base": str(env_dir)}))
+    purelib = Path(sysconfig.get_path("purelib", vars={"base": str(env_dir)}))
+    python = scripts / "python"
+    run([sys.executable, "-m", "pip", "--python", python, "install", "--no-deps", "-q", wheel],
+        tmp_path)
+    (purelib / "_cosim_test_dependencies.pth").write_text("\n".join(dependency_dirs()) + "\n")
+
+    cwd = tmp_path / "elsewhere"
+    cwd.mkdir()
+    env = {k: v for k, v in os.environ.items() if k not in ("PYTHONPATH", "PYTHONHOME")}
+    where = run([python, "-c", "import cosim, tracker; print(cosim.__file__, tracker.__file__)"],
+                cwd, env).stdout.split()
+    assert all(Path(p).is_relative_to(purelib) for p in where), where  # the wheel, not the tree
+    cosim = scripts / "cosim"
+    assert "0.1.0" in run([cosim, "--version"], cwd, env).stdout
+    out = run([cosim, "run", "jsbsim-A", "--seed", "1", "--out", "X"], cwd, env)
+    assert (cwd / "X" / "run.parquet").exists() and "closest approach" in out.stdout
+    out = run([cosim, "regress"], cwd, env)
+    assert "0 worse than their golden" in out.stdout, out.stdout
+    assert sorted(p.name for p in cwd.iterdir()) == ["X"]  # JSBSim wrote nothing into the cwd
