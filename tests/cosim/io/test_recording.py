@@ -133,13 +133,18 @@ WORLD_ENTITIES = {"/world", "/world/uav", "/world/intruder", "/world/uav/camera"
 PLOT_ENTITIES = {"/plots/range", "/plots/range_error", "/plots/time_to_go", "/plots/nees",
                  "/plots/nis"}
 AUTOPILOT = {"/plots/autopilot/uav", "/plots/autopilot/target"}
+MAP_ENTITIES = {"/map/uav", "/map/intruder", "/map/estimate", "/map/bearing", "/map/trails/uav",
+                "/map/trails/intruder"}
+SENSOR_ENTITIES = {"/sensor/field_of_view", "/sensor/bearing", "/sensor/recent_bearings",
+                   "/sensor/true_direction", "/sensor/estimated_direction"}
+VIEWS = MAP_ENTITIES | SENSOR_ENTITIES | {"/events"}
 
 
 def test_entity_paths(kinematic, jsbsim, imm):
     props = {"/__properties", "/__properties/run"}
-    assert kinematic[2].entities == WORLD_ENTITIES | PLOT_ENTITIES | props
-    assert jsbsim[2].entities == WORLD_ENTITIES | PLOT_ENTITIES | AUTOPILOT | props
-    assert imm[2].entities == (WORLD_ENTITIES | PLOT_ENTITIES | props
+    assert kinematic[2].entities == WORLD_ENTITIES | PLOT_ENTITIES | VIEWS | props
+    assert jsbsim[2].entities == WORLD_ENTITIES | PLOT_ENTITIES | AUTOPILOT | VIEWS | props
+    assert imm[2].entities == (WORLD_ENTITIES | PLOT_ENTITIES | VIEWS | props
                                | {"/plots/model_probability"})
 
 
@@ -153,8 +158,12 @@ def test_one_row_per_sample_on_a_nanosecond_duration_timeline(run):
     for entity in per_sample:
         assert rec.rows[entity].column("time").type == pa.duration("ns")
         np.testing.assert_array_equal(rec.times(entity), ns(enc.t), err_msg=entity)
-    for entity in ("/world/trails/estimate", "/plots/range_error"):
-        np.testing.assert_array_equal(rec.times(entity), ns(enc.t[live]), err_msg=entity)
+    np.testing.assert_array_equal(rec.times("/plots/range_error"), ns(enc.t[live]))
+    # The estimate's trail only where its range is known (the ellipsoid not clipped).
+    _, _, clipped, _ = recording.covariance_ellipsoids(res.z[0][live], res.P[0][live])
+    np.testing.assert_array_equal(rec.times("/world/trails/estimate"),
+                                  ns(enc.t[live][~clipped]))
+    assert clipped[:10].all() and not clipped[-10:].any()
     # Aircraft poses: at 120 Hz where JSBSim flew the run, else at the samples.
     t_pose = enc.full_rate["t"] if enc.full_rate else enc.t
     for entity in ("/world/uav", "/world/intruder"):
@@ -326,11 +335,115 @@ def test_default_blueprint_is_embedded(run):
     plots = [("TimeSeries", p[1:]) for p in sorted(PLOT_ENTITIES)]
     if enc.full_rate:
         plots += [("TimeSeries", p[1:]) for p in sorted(AUTOPILOT)]
-    assert kinds == sorted([("3D", "world"), ("3D", "world")] + plots)
+    assert kinds == sorted([("3D", "world"), ("3D", "world"), ("2D", "map"), ("2D", "sensor"),
+                            ("TextLog", "events")] + plots)
+    # The main 3D view frames the encounter (it follows nothing); the close-up follows the
+    # intruder.
     eyes = [cols for path, cols in rec.blueprint_chunks
             if "EyeControls3D:tracking_entity" in cols]
-    assert sorted(e["EyeControls3D:tracking_entity"][0][0] for e in eyes) == [
-        "world/intruder", "world/uav"]
+    assert sorted(e["EyeControls3D:tracking_entity"][0][0] for e in eyes) == ["world/intruder"]
+
+
+def test_map_is_north_up_and_shows_both_aircraft(run):
+    enc, res, rec, _ = run
+    for entity, pos in (("/map/uav", enc.uav_position), ("/map/intruder", enc.target_position)):
+        xy = rec.one_per_row(entity, "Points2D:positions")
+        np.testing.assert_allclose(xy, np.column_stack([pos[:, 1], -pos[:, 0]]), **F32)
+    # Both aircraft inside the map's bounds and the 3D eye's view of the box of both paths.
+    bounds = [cols["VisualBounds2D:range"][0][0] for _, cols in rec.blueprint_chunks
+              if "VisualBounds2D:range" in cols]
+    (b,) = [b for b in bounds if b["x_range"][1] > 1000]  # the map's (the camera's is in deg)
+    (x0, x1), (y0, y1) = b["x_range"], b["y_range"]
+    for pos in (enc.uav_position, enc.target_position):
+        assert x0 < pos[:, 1].min() and pos[:, 1].max() < x1
+        assert y0 < -pos[:, 0].max() and -pos[:, 0].min() < y1
+
+
+def test_camera_view_bearings_truth_and_estimate(run):
+    enc, res, rec, _ = run
+    v = np.flatnonzero(enc.valid)
+    pts = rec.column("/sensor/bearing", "Points2D:positions")
+    np.testing.assert_array_equal([len(p) for p in pts], enc.valid.astype(int))
+    got = np.array([p[0] for p in pts if p])
+    np.testing.assert_allclose(got, np.column_stack([np.rad2deg(enc.az[v]),
+                                                     -np.rad2deg(enc.el[v])]), rtol=1e-6)
+    # The true direction in the camera frame, computed independently through the body and
+    # mounting rotations, is where the noisy bearings are (0.1 mrad noise).
+    true = rec.one_per_row("/sensor/true_direction", "Points2D:positions")
+    rot = (Rotation.from_euler("ZYX", enc.uav_attitude[:, ::-1])
+           * Rotation.from_euler("ZYX", enc.mounting[::-1]))
+    u = rot.inv().apply(enc.target_position - enc.uav_position)
+    np.testing.assert_allclose(true[:, 0], np.rad2deg(np.arctan2(u[:, 1], u[:, 0])), atol=1e-4)
+    assert np.abs(np.deg2rad(true[v] - got) * [1, 1]).max() < 6e-4  # < 6 sigma
+    # The estimate's direction is close to the truth once the track has settled.
+    est = rec.column("/sensor/estimated_direction", "Points2D:positions")
+    live = np.flatnonzero(res.live[0])
+    late = [k for k in live if enc.t[k] > 12 and enc.valid[k]]
+    err = np.array([np.asarray(est[k][0]) - true[k] for k in late])
+    assert np.abs(np.deg2rad(err)).max() < 1e-3
+    fov = rec.static["/sensor/field_of_view"]["LineStrips2D:strips"][0]
+    a, e = enc.scenario["sensor"]["fov_az_deg"], enc.scenario["sensor"]["fov_el_deg"]
+    np.testing.assert_allclose(np.abs(np.array(fov)), np.broadcast_to([a, e], (5, 2)))
+
+
+def test_events(run):
+    enc, res, rec, _ = run
+    texts = [v[0] for v in rec.column("/events", "TextLog:text")]
+    times = rec.times("/events")
+    ev = dict(zip(texts, times, strict=True))
+    assert ev["UAV maneuver: s-turn right 4 deg/s (5-9 s)"] == ns(5.0)
+    assert ev["UAV maneuver ends: s-turn right 4 deg/s"] == ns(9.0)
+    assert ev["target left the view"] == ns(enc.t[np.flatnonzero(~enc.valid)[0]])
+    assert ev["track ended: no-measurement"] == ns(res.end_time[0])
+    d = np.linalg.norm(enc.target_position - enc.uav_position, axis=1)
+    assert ev[f"closest approach: {d.min():.0f} m"] == ns(enc.t[np.argmin(d)])
+    assert ev["track 0 started"] == 0
+    assert list(times) == sorted(times)
+
+
+def test_nees_axis_shows_its_band(run):
+    enc, res, rec, _ = run
+    axes = [cols["ScalarAxis:range"][0] for _, cols in rec.blueprint_chunks
+            if "ScalarAxis:range" in cols]
+    lo6, hi6 = metrics.chi2_band(1, 6)[0]
+    err = metrics.state_error(np.where(res.live[0][:, None], res.z[0], np.nan), enc.z_true)
+    nees = metrics.nees(err[None], res.P[:1])[0]
+    want = (0.0, max(1.5 * hi6, 1.15 * float(np.nanquantile(nees, 0.95))))
+    assert any(np.allclose(r, want) for r in axes), axes
+    assert want[1] > hi6
+
+
+def test_recording_ids_carry_the_scenario():
+    ekf, imm = resolve("thesis-A"), resolve("thesis-A", ['tracker.filter="imm"'])
+    a, b = recording.recording_id(ekf, 1, 3), recording.recording_id(imm, 1, 3)
+    assert a != b and a.startswith("thesis-A-") and a.endswith("-seed1-run000003")
+    assert a == recording.recording_id(resolve("thesis-A"), 1, 3)
+
+
+def test_imm_per_model_estimates(tmp_path, imm):
+    """The tracker's per-model estimates (TrackResult.model_z), where it gives them, as one
+    point per model and a range series per model."""
+    enc, res, _, _ = imm
+    m = res.model_probabilities.shape[2]
+    shift = np.array([0.9, 1.0, 1.1])[:m, None] * np.array([1, 0, 0, 0, 0, 0])
+    res.model_z = res.z[:, :, None, :] * (1 - np.array([1, 0, 0, 0, 0, 0])) + (
+        res.z[:, :, None, :] * shift)
+    try:
+        path = tmp_path / "models.rrd"
+        write_run_recording(path, enc, res, 0, recording_id="models")
+        rec = Rec(path)
+    finally:
+        del res.model_z
+    live = res.live[0]
+    pts = rec.column("/world/estimate/models", "Points3D:positions")
+    np.testing.assert_array_equal([len(p) for p in pts], live.astype(int) * m)
+    k = int(np.flatnonzero(live)[-1])
+    for j in range(m):
+        zj = res.z[0, k] * np.where(np.arange(6) == 0, shift[j, 0], 1.0)
+        np.testing.assert_allclose(pts[k][j], enc.uav_position[k] + msc_to_cartesian(zj)[:3],
+                                   **F32)
+    rng = scalars(rec, "/plots/range_models")
+    np.testing.assert_allclose(rng[np.flatnonzero(live).size - 1], 1.0 / (res.z[0, k, 0] * shift[:, 0]), rtol=1e-9)
 
 
 # ----------------------------------------------------------------------------------------------
