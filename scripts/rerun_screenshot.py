@@ -1,6 +1,8 @@
 """Screenshot of one encounter's Rerun recording, for docs/rerun-screenshot.png.
 
     python scripts/rerun_screenshot.py                       # jsbsim-A, seed 1, at t = 7 s
+    python scripts/rerun_screenshot.py --scenario thesis-B --set 'tracker.filter="imm"' \
+        --time 12 --out docs/rerun-screenshot-thesis-B-imm.png
     python scripts/rerun_screenshot.py --time 12 --out /tmp/shot.png --keep-rrd /tmp/run.rrd
 
 Flies a real jsbsim-A run (seed 1, run 0), tracks it, writes its recording with
@@ -57,12 +59,13 @@ def graphics_environment():
         os.environ["XDG_RUNTIME_DIR"] = tempfile.mkdtemp(prefix="xdg-")
 
 
-def write_recording(path, name, seed, run):
-    sc = scenario.resolve(name)
+def write_recording(path, name, seed, run, overrides=()):
+    sc = scenario.resolve(name, list(overrides))
     enc = engine.simulate(sc, batch.run_seed(seed, run))
     res = engine.track(sc, [enc])
-    recording.write_run_recording(path, enc, res, 0, recording_id=f"{name}-seed{seed}-run{run}",
-                                  properties={"seed": seed})
+    recording.write_run_recording(path, enc, res, 0,
+                                  recording_id=recording.recording_id(sc, seed, run),
+                                  properties={"seed": seed, "run": run})
     return enc
 
 
@@ -130,6 +133,8 @@ def main(argv=None):
     ap.add_argument("--scenario", default="jsbsim-A")
     ap.add_argument("--seed", type=int, default=1)
     ap.add_argument("--run", type=int, default=0)
+    ap.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
+                    help="scenario overrides, as cosim's --set")
     ap.add_argument("--time", type=float, default=7.0, help="time cursor, s (default 7)")
     ap.add_argument("--out", default=str(ROOT / "docs" / "rerun-screenshot.png"))
     ap.add_argument("--max-size", type=int, default=1600, help="longest side, px")
@@ -138,7 +143,7 @@ def main(argv=None):
     args = ap.parse_args(argv)
     with tempfile.TemporaryDirectory() as tmp:
         rrd = Path(args.keep_rrd) if args.keep_rrd else Path(tmp) / "run.rrd"
-        write_recording(rrd, args.scenario, args.seed, args.run)
+        write_recording(rrd, args.scenario, args.seed, args.run, args.set)
         png = screenshot(rrd, args.out, args.time, args.max_size, args.settle)
     print(f"{png}: {png.stat().st_size / 1024:.0f} KiB")
 
