@@ -98,11 +98,7 @@ def cmd_run(args):
     out = _out_dir(args.out)
     record = None
     if args.rrd:
-        rrd = Path(args.rrd)
-        if rrd.suffix != ".rrd":
-            raise UsageError(f"--rrd {args.rrd}: allowed: a file name ending in .rrd")
-        if not rrd.parent.is_dir():
-            raise UsageError(f"--rrd {args.rrd}: the folder {rrd.parent} does not exist")
+        rrd = _check_rrd_path(args.rrd)
         record = batch_mod.RecordSpec(str(rrd.parent), frozenset([0]))
     result = batch_mod.run_batch(sc, runs=1, seed=args.seed, workers=1, record=record)
     if result.failed:
@@ -145,7 +141,8 @@ def cmd_batch(args):
                              "(or --resume DIR)")
         for flag, value in (("--runs", args.runs), ("--seed", args.seed), ("--out", args.out)):
             if value is None:
-                raise UsageError(f"{flag}: missing; allowed: see cosim batch --help")
+                raise UsageError(f"{flag}: required (except with --resume DIR); allowed: see "
+                                 "cosim batch --help")
         sc = _scenario(args)
         runs, seed = args.runs, args.seed
         if runs < 1:
@@ -228,6 +225,76 @@ def _report_recordings(out):
             print(f"  run {run}: recording failed: {rec[len('error: '):]}", file=sys.stderr)
         else:
             say(f"  run {run}: {rec} ({why})")
+
+
+def cmd_track(args):
+    import math
+
+    from tracker.records import RecordError, load_record
+
+    from .run import tracking
+
+    for flag, value, ok, allowed in (
+            ("--init-range-m", args.init_range_m, lambda v: v > 0, "a number > 0"),
+            ("--init-closing-speed-mps", args.init_closing_speed_mps, lambda v: True, "a number"),
+            ("--target-speed-mps", args.target_speed_mps, lambda v: v >= 0, "a number >= 0")):
+        if value is not None and not (math.isfinite(value) and ok(value)):
+            raise UsageError(f"{flag}: got {value:g}; allowed: {allowed}")
+    sc = tracking.tracking_scenario(args.set or [])
+    out = _out_dir(args.out)
+    if args.rrd:
+        _check_rrd_path(args.rrd)
+    try:
+        record = load_record(args.file)
+    except FileNotFoundError:
+        raise UsageError(f"{args.file}: no such file") from None
+    except (RecordError, OSError, ValueError) as exc:  # pyarrow's parse errors are ValueErrors
+        first = str(exc).strip().splitlines()[0] if str(exc).strip() else type(exc).__name__
+        raise UsageError(f"{args.file}: {first}") from None
+    res = tracking.track_file_record(record, sc, args.init_range_m, args.init_closing_speed_mps,
+                                     args.target_speed_mps)
+    init = {"init_range_m": args.init_range_m,
+            "init_closing_speed_mps": args.init_closing_speed_mps,
+            "target_speed_mps": args.target_speed_mps}
+    summary = tracking.track_summary(record, res, sc, init, args.file)
+    out.mkdir(parents=True, exist_ok=True)
+    outputs.write_table(out / "track.parquet", tracking.track_columns(record, res))
+    outputs.write_json(out / "summary.json", summary)
+    if args.rrd:
+        from .io.recording import RecordingError, RecordScene, write_run_recording
+
+        scene = RecordScene.of(record, sc, args.init_range_m)
+        try:
+            write_run_recording(args.rrd, scene, res, 0,
+                                recording_id=f"track-{Path(args.file).stem}",
+                                properties={"record": str(args.file)},
+                                name=f"track of {Path(args.file).name}")
+        except RecordingError as exc:
+            print(f"cosim track: {exc}", file=sys.stderr)
+            return 1
+        say(f"wrote {args.rrd} (open it with: rerun {args.rrd})")
+    if summary["track_start_s"] is None:
+        say(f"{args.file}: {summary['rows']} rows, no usable bearing: no track")
+    else:
+        last = summary["last"]
+        end = summary["track_end"] or "lived to the end"
+        say(f"{args.file}: {summary['rows']} rows, {summary['bearings']} bearings; track "
+            f"{summary['track_start_s']:.1f}-{last['t_s']:.1f} s ({end}); last estimate: range "
+            f"{last['range_m']:.0f} m (sigma {last['sigma_range_m']:.0f}), range rate "
+            f"{last['range_rate_mps']:.1f} m/s, time to go {last['ttg_s']:.1f} s; mean NIS "
+            f"{summary['mean_nis']:.2f} (95 % band {summary['nis_band_95'][0]:.2f}-"
+            f"{summary['nis_band_95'][1]:.2f})")
+    say(f"wrote {out / 'track.parquet'} and {out / 'summary.json'}")
+    return 0
+
+
+def _check_rrd_path(text):
+    rrd = Path(text)
+    if rrd.suffix != ".rrd":
+        raise UsageError(f"--rrd {text}: allowed: a file name ending in .rrd")
+    if not rrd.parent.is_dir():
+        raise UsageError(f"--rrd {text}: the folder {rrd.parent} does not exist")
+    return rrd
 
 
 def cmd_regress(args):
@@ -338,6 +405,37 @@ def build_parser():
                     "track diverged or ended while bearings still came, or whose NEES left its "
                     "95 %% chi-square band; run_facts.parquet says why (recorded_because)")
     sp.set_defaults(func=cmd_batch)
+    sp = sub.add_parser("track", help="track your own bearings: track.parquet, summary.json",
+                        description="Track a recorded file of bearings and own-ship navigation "
+                                    "(CSV or Parquet, docs/record-format.md) with the "
+                                    "simulator's tracker defaults, and write DIR/track.parquet "
+                                    "(per row: track_id, live, updated, z1..z6 and their "
+                                    "sigmas, range, range rate, time to go, the estimated "
+                                    "target position, NIS, model probabilities) and "
+                                    "DIR/summary.json. No truth is needed.",
+                        epilog="examples:\n  cosim track flight.csv --out out/track "
+                               "--init-range-m 3000 --init-closing-speed-mps 150\n"
+                               "  cosim track flight.parquet --out out/t --init-range-m 3000 "
+                               "--init-closing-speed-mps 150 --set tracker.filter=\"imm\" "
+                               "--rrd track.rrd",
+                        formatter_class=argparse.RawDescriptionHelpFormatter)
+    sp.add_argument("file", metavar="FILE", help="the record (.csv or .parquet)")
+    need = sp.add_argument_group("required")
+    need.add_argument("--out", metavar="DIR", required=True, help="output folder")
+    need.add_argument("--init-range-m", type=float, required=True, metavar="R",
+                      help="initial range guess (m)")
+    need.add_argument("--init-closing-speed-mps", type=float, required=True, metavar="V",
+                      help="initial closing speed guess (m/s, positive closing)")
+    sp.add_argument("--target-speed-mps", type=float, metavar="V", default=None,
+                    help="the intruder's speed for P1's line-of-sight-rate terms (default: "
+                         "the closing speed)")
+    sp.add_argument("--set", action="append", metavar="KEY=VALUE",
+                    help="tracker.KEY=VALUE (or sensor.sigma_az_mrad, sensor.sigma_el_mrad, "
+                         "sensor.fov_az_deg, sensor.fov_el_deg); repeatable")
+    sp.add_argument("--rrd", metavar="FILE", help="also write a Rerun recording (bearings, "
+                    "own-ship, estimate, covariance; no truth)")
+    sp.set_defaults(func=cmd_track)
+
     from .regress import SUITE_DIR
 
     sp = sub.add_parser("regress", help="the fixed-seed regression suite against its goldens",

@@ -111,6 +111,15 @@ def chi2_band(n_runs, dof, confidence=0.95):
     return band
 
 
+def track_ids(res):
+    """(N, K) id of the live track per step, -1 where none: ``res.track_id`` where the
+    tracker gives it, else the one track a run has (0 where live)."""
+    ids = getattr(res, "track_id", None)
+    if ids is not None:
+        return np.asarray(ids)
+    return np.where(np.asarray(res.live, bool), 0, -1)
+
+
 def run_nees_test(nees, confidence=0.95, dof=6):
     """A per-run consistency test of one run's NEES sequence (n finite values, NaN where the
     track is not live), valid although the steps of a run are strongly correlated.

@@ -756,7 +756,7 @@ def run_events(enc, res, i=0):
     for k in np.flatnonzero(seen[:-1] != seen[1:]) + 1:
         ev.append((t[k], "WARN" if not seen[k] else "INFO", word[int(seen[k])]))
     live = np.asarray(res.live[i], bool)
-    ids = track_ids(res)[i]
+    ids = metrics.track_ids(res)[i]
     for k in np.flatnonzero(live & ~np.concatenate([[False], live[:-1]])):
         ev.append((t[k], "INFO", f"track {ids[k]} started"))
     reasons = getattr(res, "end_reason", None)
@@ -770,16 +770,7 @@ def run_events(enc, res, i=0):
         d = np.linalg.norm(rel, axis=1)
         k = int(np.argmin(d))
         ev.append((t[k], "INFO", f"closest approach: {d[k]:.0f} m"))
-    return sorted(ev, key=lambda e: e[0])
-
-
-def track_ids(res):
-    """Per step the id of the live track, -1 where none (``TrackResult.track_id`` where the
-    tracker gives it; else the one track a run has)."""
-    ids = getattr(res, "track_id", None)
-    if ids is not None:
-        return np.asarray(ids)
-    return np.where(np.asarray(res.live, bool), 0, -1)
+    return sorted(((float(a), b, c) for a, b, c in ev), key=lambda e: e[0])
 
 
 def log_events(rec, enc, res, i=0):

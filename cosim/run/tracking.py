@@ -1,0 +1,109 @@
+"""Tracking a recorded file (a user's bearings, docs/record-format.md) with the simulator's own
+tracker defaults: ``cosim track``.
+
+The tracker set-up is the scenario schema's: ``DEFAULTS["tracker"]`` and the sensor's noise
+sigmas, changed by ``--set tracker.KEY=VALUE`` (and ``sensor.sigma_*_mrad``, which set R, and
+``sensor.fov_*_deg``, which only draw the field of view in a recording) through the schema's
+own validation, and turned into a ``TrackerConfig`` by ``engine.tracker_config``, as every
+simulated run is. There is no truth: P1 is evaluated at the initial guess.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from tracker import metrics
+from tracker.msc import msc_to_cartesian
+from tracker.track import TrackResult, track_batch
+
+from ..scenario import ScenarioError, resolve_table
+from . import engine
+
+# The scenario keys a record's tracking reads; the others describe a simulation.
+TRACK_KEYS = ("tracker.", "sensor.sigma_az_mrad", "sensor.sigma_el_mrad", "sensor.fov_az_deg",
+              "sensor.fov_el_deg")
+
+
+def tracking_scenario(overrides=()):
+    """The scenario defaults with ``overrides`` (``tracker.*`` and the sensor keys above),
+    validated by the schema. Raises ``ScenarioError`` naming a key that is not allowed."""
+    for text in overrides:
+        key = text.split("=", 1)[0].strip()
+        if not key.startswith(TRACK_KEYS):
+            raise ScenarioError(f"--set {key}: not a tracking key; allowed with cosim track: "
+                                "tracker.KEY, sensor.sigma_az_mrad, sensor.sigma_el_mrad, "
+                                "sensor.fov_az_deg, sensor.fov_el_deg")
+    return resolve_table({"name": "track"}, overrides)
+
+
+def track_file_record(record, scenario, init_range_m, init_closing_speed_mps,
+                      target_speed_mps=None) -> TrackResult:
+    """Track one record with the scenario's tracker set-up, from the initial guess (range,
+    closing speed); P1 (if chosen) at that guess, its line-of-sight-rate terms with
+    ``target_speed_mps`` (default: the closing speed), its range-rate term as the simulator's
+    ``tracker.p1_speed_term`` says."""
+    cfg = engine.tracker_config(scenario)
+    vt = init_closing_speed_mps if target_speed_mps is None else target_speed_mps
+    vc = vt if scenario["tracker"]["p1_speed_term"] == "target" else init_closing_speed_mps
+    P0 = cfg.initial_covariance(init_range_m, vc, vt)
+    y, R = record.level_bearings(cfg.sigma_az_rad, cfg.sigma_el_rad)
+    return track_batch(record.t, y[None], R[None], record.position[None],
+                       record.velocity[None], cfg, [init_range_m], [init_closing_speed_mps], P0)
+
+
+def track_columns(record, res, i=0):
+    """track.parquet: one row per record row."""
+    z, P = res.z[i], res.P[i]
+    live = np.asarray(res.live[i], bool)
+    cols = {"t_s": record.t, "track_id": metrics.track_ids(res)[i].astype(np.int64), "live": live,
+            "updated": np.asarray(res.updated[i], bool)}
+    for j in range(6):
+        cols[f"z{j + 1}"] = z[:, j]
+    for j in range(6):
+        cols[f"sigma_z{j + 1}"] = np.sqrt(P[:, j, j])
+    with np.errstate(divide="ignore", invalid="ignore"):
+        cols["range_m"] = 1.0 / z[:, 0]
+        cols["sigma_range_m"] = np.sqrt(P[:, 0, 0]) / z[:, 0] ** 2  # first order
+        cols["range_rate_mps"] = z[:, 3] / z[:, 0]
+        cols["ttg_s"] = metrics.time_to_go(z)
+        rel = msc_to_cartesian(np.where(live[:, None], z, np.nan))
+    for j, axis in enumerate("ned"):
+        cols[f"target_{axis}_m"] = record.position[:, j] + rel[:, j]
+    cols["nis"] = res.nis[i]
+    for j in range(res.model_probabilities.shape[2]):
+        cols[f"mu{j + 1}"] = res.model_probabilities[i, :, j]
+    return cols
+
+
+def track_summary(record, res, scenario, init, source, i=0):
+    """summary.json: the set-up, the track's life, the last estimate and the truth-free
+    consistency check (the innovations of a consistent filter are white, so the summed NIS
+    over n updates is chi-square with 2n dof: its time mean against that band)."""
+    cols = track_columns(record, res, i)
+    live = cols["live"]
+    nis = res.nis[i][np.isfinite(res.nis[i])]
+    band = metrics.chi2_band(nis.size, 2)[0] if nis.size else [None, None]
+    last = int(np.flatnonzero(live)[-1]) if live.any() else None
+    reason = res.end_reason[i] if res.end_reason else ""
+    out = {
+        "record": str(source),
+        "rows": len(record),
+        "bearings": int(record.valid.sum()),
+        "duration_s": float(record.t[-1] - record.t[0]),
+        **init,
+        "tracker": scenario["tracker"],
+        "sensor_sigma_mrad": [scenario["sensor"]["sigma_az_mrad"],
+                              scenario["sensor"]["sigma_el_mrad"]],
+        "tracks": int(len(set(cols["track_id"][live].tolist()))),
+        "track_start_s": float(record.t[np.flatnonzero(live)[0]]) if live.any() else None,
+        "track_end": reason or None,
+        "track_end_s": None if not reason else float(res.end_time[i]),
+        "updates": int(nis.size),
+        "mean_nis": float(nis.mean()) if nis.size else None,
+        "nis_band_95": [float(b) if b is not None else None for b in band],
+    }
+    out["nis_consistent"] = None if not nis.size else bool(band[0] <= out["mean_nis"] <= band[1])
+    if last is not None:
+        out["last"] = {k: float(cols[k][last]) for k in
+                       ("t_s", "range_m", "sigma_range_m", "range_rate_mps", "ttg_s")}
+    return out

@@ -1,0 +1,170 @@
+"""cosim track on a record written by hand in the documented format (docs/record-format.md),
+not by our simulator: the estimate against the truth that wrote it, the same numbers through
+the Python API, a recording without truth, and bad files."""
+
+from __future__ import annotations
+
+import csv
+import json
+import math
+
+import numpy as np
+import pyarrow.parquet as pq
+import pytest
+
+from cosim.cli import main
+from cosim.run import engine
+from cosim.scenario import resolve_table
+from tracker import load_record, track_record
+
+G = 9.80665
+
+
+def rotation(roll, pitch, yaw):
+    """Body-to-NED rotation matrix of Z-Y-X Euler angles, written out."""
+    cr, sr, cp, sp, cy, sy = (math.cos(roll), math.sin(roll), math.cos(pitch), math.sin(pitch),
+                              math.cos(yaw), math.sin(yaw))
+    rz = np.array([[cy, -sy, 0], [sy, cy, 0], [0, 0, 1]])
+    ry = np.array([[cp, 0, sp], [0, 1, 0], [-sp, 0, cp]])
+    rx = np.array([[1, 0, 0], [0, cr, -sr], [0, sr, cr]])
+    return rz @ ry @ rx
+
+
+def hand_written_record(path, seed=5):
+    """A UAV at 60 m/s, 1000 m up, flying east, banked S-turn (5 deg/s, right 4-7 s, left 7-10
+    s); an intruder 4 km away to the north-east closing at 90 m/s; camera along the body
+    x-axis, yawed 10 deg right on its mount; 0.2 mrad noise; no bearing 12-13 s. Returns the
+    truth (t, own position, target position)."""
+    rng = np.random.default_rng(seed)
+    dt_sub, rate = 0.001, 10
+    t = np.arange(0, 24.0 + 1e-9, 1.0 / rate)
+    speed, heading, p = 60.0, math.pi / 2, np.array([0.0, 0.0, -1000.0])
+    tgt0 = np.array([2500.0, 3000.0, -1100.0])
+    v_tgt = -90.0 * (tgt0 - p) / np.linalg.norm(tgt0 - p) + np.array([0.0, 15.0, 0.0])
+    rows, truth = [], []
+    sub = 0
+    for k, tk in enumerate(t):
+        while sub * dt_sub < tk - 1e-12:  # integrate the own-ship to tk
+            ts = sub * dt_sub
+            omega = math.radians(5.0) * (1 if 4 <= ts < 7 else -1 if 7 <= ts < 10 else 0)
+            p = p + dt_sub * speed * np.array([math.cos(heading), math.sin(heading), 0.0])
+            heading += omega * dt_sub
+            sub += 1
+        omega = math.radians(5.0) * (1 if 4 <= tk < 7 else -1 if 7 <= tk < 10 else 0)
+        roll = math.atan(speed * omega / G)
+        q = tgt0 + v_tgt * tk
+        rel = np.linalg.inv(rotation(roll, 0.0, heading) @ rotation(0, 0, math.radians(10))) @ (
+            q - p)
+        az = math.atan2(rel[1], rel[0]) + rng.normal(0, 2e-4)
+        el = math.atan2(-rel[2], math.hypot(rel[0], rel[1])) + rng.normal(0, 2e-4)
+        seen = not 12.0 <= tk < 13.0
+        v = speed * np.array([math.cos(heading), math.sin(heading), 0.0])
+        rows.append([f"{tk:.1f}", f"{az:.9f}" if seen else "", f"{el:.9f}" if seen else "",
+                     "true" if seen else "false", *(f"{x:.4f}" for x in p),
+                     *(f"{x:.4f}" for x in v), f"{roll:.9f}", "0", f"{heading:.9f}", "0", "0",
+                     f"{math.radians(10):.9f}"])
+        truth.append((tk, p.copy(), q))
+        del k
+    with open(path, "w", newline="") as fh:
+        w = csv.writer(fh)
+        w.writerow(["t_s", "az_rad", "el_rad", "valid", "north_m", "east_m", "down_m", "vn_mps",
+                    "ve_mps", "vd_mps", "roll_rad", "pitch_rad", "yaw_rad", "mount_roll_rad",
+                    "mount_pitch_rad", "mount_yaw_rad"])
+        w.writerows(rows)
+    t_true = np.array([a for a, _, _ in truth])
+    return t_true, np.array([b for _, b, _ in truth]), np.array([c for _, _, c in truth])
+
+
+@pytest.fixture(scope="module")
+def tracked(tmp_path_factory):
+    d = tmp_path_factory.mktemp("track")
+    path = d / "flight.csv"
+    truth = hand_written_record(path)
+    args = ["track", str(path), "--out", str(d / "out"), "--init-range-m", "3500",
+            "--init-closing-speed-mps", "140", "--set", "sensor.sigma_az_mrad=0.2",
+            "--set", "sensor.sigma_el_mrad=0.2", "--set", 'tracker.p_init="P1"',
+            "--rrd", str(d / "track.rrd")]
+    assert main(args) == 0
+    return path, d, truth, pq.read_table(d / "out" / "track.parquet").to_pydict()
+
+
+def test_the_estimate_finds_the_truth_that_wrote_the_record(tracked):
+    path, d, (t, own, tgt), cols = tracked
+    assert cols["t_s"] == pytest.approx(list(t))
+    r_true = np.linalg.norm(tgt - own, axis=1)
+    live = np.array(cols["live"])
+    assert live.all()  # a 1 s gap is coasted through
+    rng = np.array(cols["range_m"])
+    rel_err = np.abs(rng / r_true - 1.0)
+    assert rel_err[0] == pytest.approx(abs(3500 / r_true[0] - 1), abs=1e-3)  # the guess
+    late = t >= 15
+    assert rel_err[late].max() < 0.03, rel_err[late].max()
+    est = np.column_stack([cols[f"target_{a}_m"] for a in "ned"])
+    assert np.linalg.norm(est[late] - tgt[late], axis=1).max() < 0.03 * r_true[late].min()
+    rdot_true = np.sum((tgt - own)[1:] * np.diff(tgt - own, axis=0), axis=1) / r_true[1:] / 0.1
+    assert np.abs(np.array(cols["range_rate_mps"])[1:][late[1:]] - rdot_true[late[1:]]).max() < 10
+    # Where the record has no bearing, the track only predicts.
+    upd = np.array(cols["updated"])
+    assert not upd[(t >= 12) & (t < 13)].any() and upd[t < 12].all()
+    assert set(cols["track_id"]) == {0}
+    summary = json.loads((d / "out" / "summary.json").read_text())
+    assert summary["rows"] == len(t) and summary["bearings"] == int(upd.sum())
+    assert summary["tracker"]["p_init"] == "P1" and summary["sensor_sigma_mrad"] == [0.2, 0.2]
+    lo, hi = summary["nis_band_95"]
+    assert lo < 2 < hi and summary["updates"] == int(upd.sum())
+
+
+def test_the_python_api_gives_the_same_numbers(tracked):
+    path, _, _, cols = tracked
+    sc = resolve_table({}, ["sensor.sigma_az_mrad=0.2", "sensor.sigma_el_mrad=0.2",
+                            'tracker.p_init="P1"'])
+    res = track_record(load_record(path), engine.tracker_config(sc), init_range_m=3500.0,
+                       init_closing_speed_mps=140.0)
+    for j in range(6):
+        np.testing.assert_array_equal(np.array(cols[f"z{j + 1}"]), res.z[0, :, j])
+        np.testing.assert_array_equal(np.array(cols[f"sigma_z{j + 1}"]),
+                                      np.sqrt(res.P[0, :, j, j]))
+    np.testing.assert_array_equal(np.array(cols["nis"], float), res.nis[0])
+
+
+def test_the_recording_has_no_truth(tracked):
+    from rerun.chunk import RrdReader
+
+    _, d, _, _ = tracked
+    entities = {line.split()[0] for line in
+                RrdReader(d / "track.rrd").store().summary().splitlines() if line.strip()}
+    for e in ("/world/uav", "/world/uav/camera/bearing", "/world/estimate",
+              "/world/estimate/covariance", "/map/uav", "/map/estimate", "/sensor/bearing",
+              "/sensor/estimated_direction", "/plots/range", "/plots/nis", "/events"):
+        assert e in entities, e
+    for e in ("/world/intruder", "/world/line_of_sight", "/plots/nees", "/plots/range_error",
+              "/sensor/true_direction", "/map/intruder"):
+        assert e not in entities, e
+
+
+@pytest.mark.parametrize("content, message", [
+    (None, "no such file"),
+    ("t_s,az_rad\n0,1\n", "missing column(s): el_rad"),
+    ("t_s,az_rad,el_rad,north_m,east_m,down_m,vn_mps,ve_mps,vd_mps,roll_rad,pitch_rad,yaw_rad\n"
+     "0.2,0,0,0,0,0,1,0,0,0,0,0\n0.1,0,0,0,0,0,1,0,0,0,0,0\n", "t_s: row 1 is out of time order"),
+])
+def test_bad_files_one_line_exit_2(tmp_path, capsys, content, message):
+    path = tmp_path / "bad.csv"
+    if content is not None:
+        path.write_text(content)
+    assert main(["track", str(path), "--out", str(tmp_path / "o"), "--init-range-m", "3000",
+                 "--init-closing-speed-mps", "150"]) == 2
+    err = capsys.readouterr().err.strip()
+    assert len(err.splitlines()) == 1 and message in err and str(path) in err
+    assert not (tmp_path / "o").exists()
+
+
+def test_only_tracking_keys_can_be_set(tmp_path, capsys):
+    path = tmp_path / "f.csv"
+    hand_written_record(path)
+    assert main(["track", str(path), "--out", str(tmp_path / "o"), "--init-range-m", "3000",
+                 "--init-closing-speed-mps", "150", "--set", "geometry.range_m=5"]) == 2
+    assert "geometry.range_m: not a tracking key" in capsys.readouterr().err
+    assert main(["track", str(path), "--out", str(tmp_path / "o"), "--init-range-m", "3000",
+                 "--init-closing-speed-mps", "150", "--set", "tracker.omega_max_dps=400"]) == 2
+    assert "tracker.omega_max_dps" in capsys.readouterr().err
