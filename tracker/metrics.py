@@ -130,7 +130,7 @@ def run_nees_test(nees, confidence=0.95, dof=6):
     (thesis-A, P1 with the initial errors drawn from the prior). Here every step is held to
     the two-sided chi-square(dof) band at the Bonferroni level (1 - confidence) / n, which
     bounds the chance that a consistent run fails by 1 - confidence whatever the correlation
-    (10 of 200 on the case above, 5 %).
+    (8 of 200 on the case above, 4 %).
 
     Returns None if the run passes (or has no NEES), else (k, value, lo, hi): the first step
     outside its band and the band.

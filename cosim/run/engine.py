@@ -204,4 +204,13 @@ def run_table_columns(enc: Encounter, res: TrackResult, i: int, nees_row):
         cols[f"mu{j + 1}"] = res.model_probabilities[i, :, j]
     if enc.columns:
         cols.update(enc.columns)
+        # Attitude in the origin's NED frame, as the recording and the tracker use it; JSBSim's
+        # own Euler angles (relative to the local level where each aircraft is, up to 0.5 mrad
+        # apart 3 km away: what the autopilot flies) keep their values as *_local_level_rad.
+        for side, att in (("uav", enc.uav_attitude), ("target", enc.target_attitude)):
+            for j, angle in enumerate(("roll", "pitch", "yaw")):
+                key = f"{side}_{angle}_rad"
+                if key in cols and att is not None:
+                    cols[f"{side}_{angle}_local_level_rad"] = cols[key]
+                    cols[key] = att[:, j]
     return cols

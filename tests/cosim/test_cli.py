@@ -118,3 +118,101 @@ def test_bad_input_one_line_exit_2_nothing_written(tmp_path, capsys, args, key):
     err = capsys.readouterr().err.strip()
     assert len(err.splitlines()) == 1 and key in err and "allowed" in err
     assert not out.exists()
+
+
+def test_list_names_every_builtin_with_its_description():
+    from cosim.scenario import builtin_descriptions, builtin_names
+
+    out = cosim("list")
+    assert out.returncode == 0
+    lines = out.stdout.splitlines()
+    for name, truth, description in builtin_descriptions():
+        assert any(line.startswith(name) and truth in line and description in line
+                   for line in lines), name
+    assert len(builtin_names()) == 8
+
+
+def test_version():
+    from importlib import metadata
+
+    out = cosim("--version")
+    assert out.returncode == 0 and metadata.version("uav-cosim") in out.stdout
+
+
+def test_a_file_can_build_on_a_builtin(tmp_path, capsys):
+    mine = tmp_path / "mine.toml"
+    mine.write_text('base = "jsbsim-A"\n[geometry]\nrange_m = 4000\n')
+    assert main(["show", str(mine)]) == 0
+    text = capsys.readouterr().out
+    import tomllib
+
+    sc = tomllib.loads(text)
+    assert sc["truth"] == "jsbsim" and sc["geometry"]["range_m"] == 4000.0
+    assert sc["name"] == "mine" and sc["description"].startswith("based on jsbsim-A: ")
+    assert "base" not in sc
+    # Everything else is jsbsim-A's.
+    from cosim.scenario import resolve
+
+    want = resolve("jsbsim-A", ["geometry.range_m=4000"])
+    assert {k: v for k, v in sc.items() if k not in ("name", "description")} == {
+        k: v for k, v in want.items() if k not in ("name", "description")}
+    # A chain: a file on a file (relative to it), its own keys last.
+    (tmp_path / "sub").mkdir()
+    top = tmp_path / "sub" / "top.toml"
+    top.write_text('base = "../mine.toml"\nduration_s = 10\n')
+    assert main(["show", str(top)]) == 0
+    sc = tomllib.loads(capsys.readouterr().out)
+    assert sc["truth"] == "jsbsim" and sc["geometry"]["range_m"] == 4000.0
+    assert sc["duration_s"] == 10.0
+
+
+@pytest.mark.parametrize("files, message", [
+    ({"a.toml": 'base = "a.toml"\n'}, "is its own base"),
+    ({"a.toml": 'base = "b.toml"\n', "b.toml": 'base = "a.toml"\n'}, "is its own base"),
+    ({"a.toml": 'base = "nowhere"\n'}, "scenario 'nowhere': neither a built-in"),
+    ({"a.toml": "base = 3\n"}, "base: got 3"),
+    ({"a.toml": 'base = "thesis-A"\n[tracker]\nfilter = "ukf"\n'}, "tracker.filter"),
+])
+def test_bad_bases(tmp_path, capsys, files, message):
+    for name, text in files.items():
+        (tmp_path / name).write_text(text)
+    assert main(["show", str(tmp_path / "a.toml")]) == 2
+    err = capsys.readouterr().err.strip()
+    assert len(err.splitlines()) == 1 and message in err
+
+
+def test_batch_help_marks_its_required_options():
+    out = cosim("batch", "--help").stdout
+    assert "cosim batch NAME|FILE --runs N --seed S --out DIR" in out
+    assert "required (except with --resume DIR)" in out
+    err = cosim("batch", "thesis-A", "--runs", "2", "--out", "x").stderr.strip()
+    assert err == ("cosim batch: error: --seed: required (except with --resume DIR); allowed: "
+                   "see cosim batch --help")
+    assert "required: --out, --init-range-m" in cosim("track", "f.csv").stderr
+
+
+def test_run_lists_take_ranges():
+    from cosim.cli import UsageError, parse_run_list
+
+    assert parse_run_list("0-9,15", 20) == set(range(10)) | {15}
+    assert parse_run_list(" 3 , 3-4,", 5) == {3, 4}
+    for text, msg in (("5-2", "low <= high"), ("0-20", "run 20 is not in the batch"),
+                      ("a-b", "got 'a-b'")):
+        with pytest.raises(UsageError, match=msg):
+            parse_run_list(text, 20)
+
+
+def test_a_closed_pipe_ends_quietly(tmp_path):
+    """cosim batch ... | head -1: no traceback, the batch's files are all written. (The reader
+    here, `true`, has gone before the batch prints its first line: every write meets a closed
+    pipe.)"""
+    out = tmp_path / "b"
+    cmd = (f"{sys.executable} -m cosim.cli batch thesis-A --runs 3 --seed 1 --out {out} "
+           "--workers 1 | true; exit ${PIPESTATUS[0]}")
+    res = subprocess.run(["bash", "-c", cmd], capture_output=True, text=True, timeout=600)
+    assert res.returncode == 0, res.stderr
+    assert "Traceback" not in res.stderr and "BrokenPipe" not in res.stderr, res.stderr
+    assert (out / "metrics.json").exists() and (out / "versions.json").exists()
+    res = subprocess.run(["bash", "-c", f"{sys.executable} -m cosim.cli show thesis-A | head -1"],
+                         capture_output=True, text=True, timeout=600)
+    assert res.stdout == 'name = "thesis-A"\n' and res.stderr == ""

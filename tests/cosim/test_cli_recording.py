@@ -27,7 +27,27 @@ def test_batch_records_the_chosen_runs_and_the_inconsistent_ones(tmp_path):
     facts = pq.read_table(out / "f" / "run_facts.parquet").to_pydict()
     recorded = {r for r, rec in zip(facts["run"], facts["recording"], strict=True) if rec}
     assert recorded == {p for p in range(8) if (out / "rrdf" / f"run-{p:06d}.rrd").exists()}
-    assert recorded  # P2 is overconfident after the maneuver: NEES outside its band
+    # Every recorded run says why; no other run was recorded.
+    why = dict(zip(facts["run"], facts["recorded_because"], strict=True))
+    assert {r for r, w in why.items() if w} == recorded
+    assert all("NEES" in why[r] and "band" in why[r] or "track" in why[r] for r in recorded)
+    # The rule, applied to the run table's own NEES, picks the same runs.
+    from cosim.run.batch import failure_reasons
+
+    table = pq.read_table(out / "f" / "runs.parquet").to_pydict()
+    import numpy as np
+
+    runs = np.array(table["run"])
+    expect = set()
+    for r in range(8):
+        m = runs == r
+        t = np.array(table["t_s"])[m]
+        end_s = facts["track_end_s"][r]
+        if failure_reasons(t, facts["track_end"][r] or "", np.nan if end_s is None else end_s,
+                           np.array(table["in_view"])[m],
+                           np.array(table["nees"], float)[m]):
+            expect.add(r)
+    assert expect == recorded
 
 
 @pytest.mark.parametrize("args, message", [

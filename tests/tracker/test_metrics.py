@@ -68,3 +68,32 @@ def test_summary_of_a_consistent_filter(rng):
     assert in_band[1:].mean() > 0.8
     assert 1.5 < np.nanmean(s["anis"]) < 2.5
     assert 3.0 < np.nanmean(s["anees"]) < 12.0
+
+
+def test_run_nees_test_holds_its_level_under_any_correlation():
+    """A consistent run's NEES steps are chi-square(6) each but strongly correlated; the
+    per-run test must fail at most 5 % of consistent runs whatever the correlation, where a
+    summed chi-square(6 n) test (steps taken as independent) fails most of them."""
+    from scipy.stats import chi2
+
+    rng = np.random.default_rng(0)
+    n_runs, n = 800, 200
+    white = rng.chisquare(6, (n_runs, n))
+    # AR(1) Gaussian errors with correlation 0.99 between steps, each step's NEES chi2(6).
+    e = np.empty((n_runs, n, 6))
+    e[:, 0] = rng.normal(size=(n_runs, 6))
+    for k in range(1, n):
+        e[:, k] = 0.99 * e[:, k - 1] + np.sqrt(1 - 0.99**2) * rng.normal(size=(n_runs, 6))
+    correlated = np.sum(e**2, axis=2)
+    for runs in (white, correlated):
+        rate = np.mean([metrics.run_nees_test(r) is not None for r in runs])
+        assert rate <= 0.05 + 3 * np.sqrt(0.05 * 0.95 / n_runs), rate
+    lo, hi = chi2.ppf([0.025, 0.975], 6 * n)
+    summed = np.mean(~((correlated.sum(axis=1) >= lo) & (correlated.sum(axis=1) <= hi)))
+    assert summed > 0.5  # why not that test
+    # An overconfident run (errors 3x its sigma for 20 steps) fails, and says where.
+    bad = white[0].copy()
+    bad[100:120] *= 9.0
+    k, v, lo, hi = metrics.run_nees_test(bad)
+    assert 100 <= k < 120 and v > hi
+    assert metrics.run_nees_test(np.full(5, np.nan)) is None

@@ -115,3 +115,19 @@ def test_jsbsim_batch_is_deterministic_and_agrees_with_the_kinematic_twin(tmp_pa
     runs = pq.read_table(tmp_path / "j1" / "runs.parquet")
     assert {"target_roll_rad", "uav_aileron_cmd_norm", "target_turn_rate_rad_s"} <= set(
         runs.column_names)
+
+
+def test_run_table_attitude_is_the_origin_frame_of_the_recording_and_the_tracker():
+    """run.parquet's roll/pitch/yaw are the body attitude in the origin's NED frame (what the
+    recording shows and the tracker is given); JSBSim's local-level angles, which differ by up to
+    half a milliradian 3 km out, are kept as *_local_level_rad."""
+    res = batch.run_batch(resolve("jsbsim-A"), runs=1, seed=1, workers=1)
+    cols = res.columns[0]
+    enc = engine.simulate(resolve("jsbsim-A"), batch.run_seed(1, 0))
+    for side, att in (("uav", enc.uav_attitude), ("target", enc.target_attitude)):
+        for j, angle in enumerate(("roll", "pitch", "yaw")):
+            np.testing.assert_array_equal(cols[f"{side}_{angle}_rad"], att[:, j])
+            np.testing.assert_array_equal(cols[f"{side}_{angle}_local_level_rad"],
+                                          enc.columns[f"{side}_{angle}_rad"])
+    d = np.abs(cols["target_pitch_rad"] - cols["target_pitch_local_level_rad"])
+    assert 1e-4 < d.max() < 1e-3  # the two frames do differ, by the earth's curvature
