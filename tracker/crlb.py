@@ -12,7 +12,7 @@ grad(g)^T J_k^-1 grad(g); for the relative range error (r_est - r)/r, g = r, div
 
 Where the expectation is taken matters here. By default H is evaluated along the true
 trajectory: the bound of an estimator given this encounter, with the prior's information added
-(DESIGN.md's check values: 0.109, 0.072, 0.0136, 0.0099, 0.0074 at 2, 5, 8, 10, 12 s on
+(docs/design.md's check values: 0.109, 0.072, 0.0136, 0.0099, 0.0074 at 2, 5, 8, 10, 12 s on
 scenario A with its S-turn). The strict Van Trees form averages H^T R^-1 H over trajectories
 drawn from the prior (``n_samples`` > 0); for bearings-only tracking it is far looser (about
 0.0006 at 10 s), because trajectories whose lines of sight differ by more than the 0.1 mrad

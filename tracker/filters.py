@@ -22,7 +22,7 @@ from . import ekf
 from .motion import StepModel
 from .msc import wrap_angle
 
-# DESIGN.md: p(j|i), rows = from (CV, CT+, CT-), columns = to.
+# docs/design.md: p(j|i), rows = from (CV, CT+, CT-), columns = to.
 THESIS_TRANSITION = np.array([[0.9, 0.05, 0.05], [0.1, 0.8, 0.1], [0.1, 0.1, 0.8]])
 THESIS_INITIAL_PROBABILITIES = np.array([0.9, 0.05, 0.05])
 INNOVATION_LIKELIHOOD_EPS = 1e-7

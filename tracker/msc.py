@@ -1,6 +1,6 @@
 """Modified spherical coordinates (MSC): transforms to and from the Cartesian relative state.
 
-Conventions (DESIGN.md): the Cartesian relative state is ``x = [n, e, d, vn, ve, vd]``
+Conventions (docs/design.md): the Cartesian relative state is ``x = [n, e, d, vn, ve, vd]``
 (target minus own-ship) in a local-level North-East-Down frame; azimuth is positive to the
 right (clockwise from the frame's x-axis seen from above), elevation positive *above* the
 horizontal plane. The MSC state is

@@ -1,6 +1,6 @@
 """Running a tracker over bearings: initialisation, the track rules, and the per-step record.
 
-Track rules (DESIGN.md):
+Track rules (docs/design.md):
 - the track starts at the first usable bearing: the initial state (``initialisation``) is the
   prior z_0|-1 and that bearing is its first update, as in the thesis;
 - a step without a usable bearing (out of view, invalid, NaN) only predicts;
@@ -33,7 +33,7 @@ class TrackerConfig:
     sigma_el_rad: float = 1e-4
     sigma_q: float = 1e-4  # white-acceleration sigma, m/s^2
     p_init: str = "P1"  # "P1" | "P2"
-    # P1's propagation inputs (DESIGN.md): sigmas of the initial guess.
+    # P1's propagation inputs (docs/design.md): sigmas of the initial guess.
     sigma_range_m: float = 300.0
     sigma_speed_mps: float = 10.0
     sigma_direction_rad: float = 0.04

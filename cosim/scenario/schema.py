@@ -6,8 +6,9 @@ A scenario is resolved in three layers, each replacing what it names (lists whol
 
 where a file may start from another scenario with ``base = "NAME"`` (a built-in or a file;
 see ``read_layers``), and then validated against ``SCHEMA``: an unknown key, a wrong type or a
-value out of range raises ``ScenarioError`` with one line naming the key and what is allowed. Integers are
-accepted where a float is expected. Built-in scenarios live in ``cosim/scenario/builtin/*.toml``.
+value out of range raises ``ScenarioError`` with one line naming the key and what is allowed.
+Integers are accepted where a float is expected. Built-in scenarios live in
+``cosim/scenario/builtin/*.toml``.
 """
 
 from __future__ import annotations

@@ -456,10 +456,10 @@ def monte_carlo(R):
     last = float(np.asarray(d["t"])[np.flatnonzero(np.asarray(d["n_tracks"]) > 0)[-1]])
     rows.append(Row("F6.6d", "6.19", "Scenario D: the target is in view only 7.2 s",
                     "out of view after 7.2 s",
-                    f"out of view at {f(R.extra.get('d_exit', float('nan')), 1)} s (DESIGN.md: "
+                    f"out of view at {f(R.extra.get('d_exit', float('nan')), 1)} s (docs/design.md: "
                     f"7.4 s); tracks end at {f(last, 1)} s (2 s later)",
                     "differs" if abs(R.extra.get("d_exit", 0) - 7.2) > 0.1 else "agrees",
-                    "Our geometry (DESIGN.md's conversion: el0 -10 deg, beta +2 deg, FOV 15 deg) "
+                    "Our geometry (docs/design.md's conversion: el0 -10 deg, beta +2 deg, FOV 15 deg) "
                     "leaves the view when el passes -15 deg, at 7.37 s by hand as well; the "
                     "thesis's 7.2 s would need a slightly different geometry or FOV test."))
     return rows
@@ -608,7 +608,7 @@ def bound_rows(R):
     r10 = value_at(b, "rmse_rrel", 10) / bound[int(np.argmin(np.abs(ts - 10)))]
     return [Row("B1", "(new)", "MSC-EKF with a prior consistent with the initial errors against "
                 "the moving-observer Cramér-Rao bound (scenario A, S-turn, 500 runs)",
-                "DESIGN.md: a Cartesian EKF reaches 0.010 at 10 s, bound 0.0099; the thesis's "
+                "docs/design.md: a Cartesian EKF reaches 0.010 at 10 s, bound 0.0099; the thesis's "
                 "MSC-EKF about three times worse", "; ".join(cells)
                 + f"; ANEES at 10 s {f(value_at(b, 'anees', 10), 2)}; P2 in the same runs "
                 f"{f(value_at(p2, 'rmse_rrel', 10), 4)} at 10 s (ANEES "

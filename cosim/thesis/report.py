@@ -307,7 +307,7 @@ def report_markdown(rows, studies, figures, results, extra, quick_mode, seconds,
         "",
         "Set-up: the thesis's parameters converted to our signs (azimuth positive right, "
         "elevation positive up, a positive turn rate a right turn; the thesis has all three the "
-        "other way, see DESIGN.md). 10 Hz bearings with 0.1 mrad noise, field of view 110 by "
+        "other way, see docs/design.md). 10 Hz bearings with 0.1 mrad noise, field of view 110 by "
         "15 deg, 0.1 mm/s^2 process noise on both aircraft, root seed 1 for every case (common "
         "random numbers). Chapter 6: MSC-EKF with P2 (as the thesis after its section 6.1), "
         "right 4 s S-turn at 4 deg/s, dr = 300 m and dv = 10 m/s fixed, 30 runs, 200 in the "
@@ -344,7 +344,7 @@ def report_markdown(rows, studies, figures, results, extra, quick_mode, seconds,
         "",
         "## Conventions and corrections",
         "",
-        "- **Signs.** Every angle, rate and turn of the thesis is converted (DESIGN.md); "
+        "- **Signs.** Every angle, rate and turn of the thesis is converted (docs/design.md); "
         "results are invariant under the mirror, so a finding about a 'right' turn is about "
         "the physical right turn in both.",
         "- **P1.** Appendix C put the target speed (100 m/s) where the closing speed (150 m/s) "

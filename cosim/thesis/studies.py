@@ -2,7 +2,7 @@
 
 A case is a built-in scenario plus ``--set`` overrides and a number of runs; all cases use the
 same root seed, so cases that differ in one key see the same noise (common random numbers).
-The set-ups follow the thesis as converted to our signs (DESIGN.md; the inventory of its
+The set-ups follow the thesis as converted to our signs (docs/design.md; the inventory of its
 findings is summarised in docs/thesis-reproduction.md): chapter 6 uses the MSC-EKF with P2 and
 a right 4 s S-turn at 4 deg/s, dr = 300 m and dv = 10 m/s fixed, 30 runs; chapter 7 uses the
 IMM with P1, UAV right S-turns at 3-7 s and 14-18 s, and a target S-turn 8-14 s, right first.

@@ -71,7 +71,7 @@ def unbanked_attitude(velocity):
 
 def target_start(range_m, az0, el0, alpha, beta, target_speed, uav_heading=0.0):
     """Target position and velocity (NED) relative to a UAV at the origin flying at
-    ``uav_heading``, from DESIGN.md's geometry: the target at (range, az0, el0) in the UAV's
+    ``uav_heading``, from docs/design.md's geometry: the target at (range, az0, el0) in the UAV's
     heading frame, its velocity V_t * (-cos b cos a, cos b sin a, -sin b) there."""
     ca, sa, cb, sb = np.cos(alpha), np.sin(alpha), np.cos(beta), np.sin(beta)
     los = np.array([np.cos(el0) * np.cos(az0), np.cos(el0) * np.sin(az0), -np.sin(el0)])

@@ -443,7 +443,8 @@ def test_imm_per_model_estimates(tmp_path, imm):
         np.testing.assert_allclose(pts[k][j], enc.uav_position[k] + msc_to_cartesian(zj)[:3],
                                    **F32)
     rng = scalars(rec, "/plots/range_models")
-    np.testing.assert_allclose(rng[np.flatnonzero(live).size - 1], 1.0 / (res.z[0, k, 0] * shift[:, 0]), rtol=1e-9)
+    np.testing.assert_allclose(rng[np.flatnonzero(live).size - 1],
+                               1.0 / (res.z[0, k, 0] * shift[:, 0]), rtol=1e-9)
 
 
 # ----------------------------------------------------------------------------------------------

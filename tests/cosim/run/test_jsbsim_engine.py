@@ -18,7 +18,7 @@ def encounter(name, *overrides, run=0):
 
 
 def test_straight_flight_reproduces_the_kinematic_geometry():
-    """Without maneuvers JSBSim flies the DESIGN.md geometry: scenario A passes about 99 m off
+    """Without maneuvers JSBSim flies the docs/design.md geometry: scenario A passes about 99 m off
     at 20 s. In scenario D the body-fixed camera looks along the body x-axis, pitched up by the
     trimmed pitch attitude: the target below leaves its 15 deg limit earlier than the kinematic
     7.4 s, and a camera mounted down by that pitch brings the exit back to 7.4 s."""

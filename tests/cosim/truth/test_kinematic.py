@@ -1,4 +1,4 @@
-"""Kinematic truth: DESIGN.md's scenario table, maneuver shapes, process noise statistics."""
+"""Kinematic truth: docs/design.md's scenario table, maneuver shapes, process noise statistics."""
 
 import numpy as np
 import pytest
