@@ -7,6 +7,9 @@ back with ``tracker.load_record``, runs the MSC-EKF and the IMM from a 10 % wron
 and prints the relative range error and its sigma once a second.
 
     python scripts/track_example.py [--out out] [--seed 1]
+
+Any record in the documented format is tracked from the command line by ``cosim track FILE
+--out DIR --init-range-m R --init-closing-speed-mps V`` (same defaults as the simulator).
 """
 
 from __future__ import annotations

@@ -3,8 +3,11 @@
 ``write_run_recording(path, enc, res, i, recording_id=..., properties=...)`` writes run ``i``
 of a ``TrackResult`` together with its ``Encounter`` to one ``.rrd`` file: the truth, the
 bearings, the estimate with its covariance, the filter's own signals and, for JSBSim truth,
-the autopilots; plus the run's recording properties and a default blueprint (a 3D view beside
-the time series). Open it with ``rerun FILE``. docs/recording.md lists every entity path.
+the autopilots; a top-down map, the camera's view and the run's events; plus the run's
+recording properties and a default blueprint (a 3D view framing both aircraft, the map and the
+camera view below it, the time series and the events beside). Open it with ``rerun FILE``.
+docs/recording.md lists every entity path. A ``RecordScene`` (a user's record, no truth) is
+logged the same way without the parts that need the truth.
 
 Everything is logged once per run from the arrays the simulator already holds, with column
 sends (``send_columns``); there is no Rerun call in any physics or filter loop. The recording is
