@@ -456,11 +456,11 @@ def monte_carlo(R):
     last = float(np.asarray(d["t"])[np.flatnonzero(np.asarray(d["n_tracks"]) > 0)[-1]])
     rows.append(Row("F6.6d", "6.19", "Scenario D: the target is in view only 7.2 s",
                     "out of view after 7.2 s",
-                    f"out of view at {f(R.extra.get('d_exit', float('nan')), 1)} s (docs/design.md: "
-                    f"7.4 s); tracks end at {f(last, 1)} s (2 s later)",
+                    f"out of view at {f(R.extra.get('d_exit', float('nan')), 1)} s "
+                    f"(docs/design.md: 7.4 s); tracks end at {f(last, 1)} s (2 s later)",
                     "differs" if abs(R.extra.get("d_exit", 0) - 7.2) > 0.1 else "agrees",
-                    "Our geometry (docs/design.md's conversion: el0 -10 deg, beta +2 deg, FOV 15 deg) "
-                    "leaves the view when el passes -15 deg, at 7.37 s by hand as well; the "
+                    "Our geometry (docs/design.md's conversion: el0 -10 deg, beta +2 deg, FOV 15 "
+                    "deg) leaves the view when el passes -15 deg, at 7.37 s by hand as well; the "
                     "thesis's 7.2 s would need a slightly different geometry or FOV test."))
     return rows
 
