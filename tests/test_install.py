@@ -2,9 +2,10 @@
 JSBSim encounter and the regression suite from a folder outside the source tree.
 
 The wheel is built from a copy of the source (so the tree gets no build/ or egg-info), and
-installed with --no-deps into a new venv; the dependencies come from this interpreter's
-site-packages through a .pth file (nothing is downloaded; .pth files there, such as an
-editable install's, are not run, so the only uav-cosim the venv can import is the wheel's).
+installed with --no-deps into a new venv made with --system-site-packages, so the dependencies
+come from this interpreter's base installation and nothing is downloaded. The venv's own
+site-packages comes first on the path (an editable install's finder in the base runs after
+it), and the test checks that the package imported is the wheel's.
 """
 
 from __future__ import annotations
@@ -29,10 +30,6 @@ def run(cmd, cwd, env=None):
     return out
 
 
-def dependency_dirs():
-    return [p for p in sys.path if p.rstrip("/").endswith(("site-packages", "dist-packages"))]
-
-
 def test_the_built_wheel_runs_jsbsim_and_the_regression_suite(tmp_path):
     src = tmp_path / "src"
     shutil.copytree(ROOT, src, ignore=SKIP)
@@ -41,13 +38,12 @@ def test_the_built_wheel_runs_jsbsim_and_the_regression_suite(tmp_path):
     (wheel,) = dist.glob("uav_cosim-*.whl")
 
     env_dir = tmp_path / "env"
-    venv.create(env_dir, with_pip=False, symlinks=os.name != "nt")
+    venv.create(env_dir, with_pip=False, system_site_packages=True, symlinks=os.name != "nt")
     scripts = Path(sysconfig.get_path("scripts", vars={"base": str(env_dir)}))
     purelib = Path(sysconfig.get_path("purelib", vars={"base": str(env_dir)}))
     python = scripts / "python"
     run([sys.executable, "-m", "pip", "--python", python, "install", "--no-deps", "-q", wheel],
         tmp_path)
-    (purelib / "_cosim_test_dependencies.pth").write_text("\n".join(dependency_dirs()) + "\n")
 
     cwd = tmp_path / "elsewhere"
     cwd.mkdir()
