@@ -58,3 +58,16 @@ def test_the_built_wheel_runs_jsbsim_and_the_regression_suite(tmp_path):
     out = run([cosim, "regress"], cwd, env)
     assert "0 worse than their golden" in out.stdout, out.stdout
     assert sorted(p.name for p in cwd.iterdir()) == ["X"]  # JSBSim wrote nothing into the cwd
+
+
+def test_every_package_is_listed_in_pyproject():
+    """pyproject.toml lists its packages (to map the top-level aircraft/ into the wheel): a new
+    package must be listed there too, or a plain install lacks it."""
+    import tomllib
+
+    from setuptools import find_packages
+
+    listed = set(tomllib.loads((ROOT / "pyproject.toml").read_text())["tool"]["setuptools"][
+        "packages"])
+    found = set(find_packages(str(ROOT), include=["tracker*", "cosim*"]))
+    assert found | {"cosim.aircraft"} == listed

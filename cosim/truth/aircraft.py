@@ -1,4 +1,4 @@
-"""JSBSim aircraft flown by our own autopilot (``cosim/aircraft/autopilot.xml``).
+"""JSBSim aircraft flown by our own autopilot (``aircraft/autopilot.xml``).
 
 An :class:`Aircraft` is one stock JSBSim model from the ``jsbsim`` package's own data
 (``c172x`` for the UAV, ``t6texan2`` for the intruder) with our autopilot system added, set at
@@ -69,7 +69,7 @@ class PropertyNameError(KeyError):
 
 @dataclass(frozen=True)
 class AutopilotGains:
-    """Limits and gains of ``cosim/aircraft/autopilot.xml``, in its units (ft, s, rad, normalised
+    """Limits and gains of ``aircraft/autopilot.xml``, in its units (ft, s, rad, normalised
     commands). Each field is written to the property of the same name in
     :data:`GAIN_PROPERTIES`."""
 

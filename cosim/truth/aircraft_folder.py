@@ -19,8 +19,16 @@ from pathlib import Path
 
 import jsbsim
 
-# Package data (cosim/aircraft/), so that a plain (non-editable) install carries it.
-AUTOPILOT_XML = Path(__file__).resolve().parents[1] / "aircraft" / "autopilot.xml"
+
+def _autopilot_xml() -> Path:
+    """Our autopilot system: the source tree's top-level ``aircraft/``, which a built wheel
+    carries as package data in ``cosim/aircraft/`` (pyproject.toml maps one onto the other)."""
+    here = Path(__file__).resolve()
+    installed = here.parents[1] / "aircraft" / "autopilot.xml"
+    return installed if installed.exists() else here.parents[2] / "aircraft" / "autopilot.xml"
+
+
+AUTOPILOT_XML = _autopilot_xml()
 # The name our system takes inside the temporary aircraft folder: distinct from the stock
 # systems/Autopilot.xml, which "autopilot.xml" would shadow on a case-insensitive disk.
 SYSTEM_NAME = "cosim_autopilot"
