@@ -236,8 +236,7 @@ def cmd_track(args):
 
     for flag, value, ok, allowed in (
             ("--init-range-m", args.init_range_m, lambda v: v > 0, "a number > 0"),
-            ("--init-closing-speed-mps", args.init_closing_speed_mps, lambda v: True, "a number"),
-            ("--target-speed-mps", args.target_speed_mps, lambda v: v >= 0, "a number >= 0")):
+            ("--init-closing-speed-mps", args.init_closing_speed_mps, lambda v: True, "a number")):
         if value is not None and not (math.isfinite(value) and ok(value)):
             raise UsageError(f"{flag}: got {value:g}; allowed: {allowed}")
     sc = tracking.tracking_scenario(args.set or [])
@@ -251,11 +250,9 @@ def cmd_track(args):
     except (RecordError, OSError, ValueError) as exc:  # pyarrow's parse errors are ValueErrors
         first = str(exc).strip().splitlines()[0] if str(exc).strip() else type(exc).__name__
         raise UsageError(f"{args.file}: {first}") from None
-    res = tracking.track_file_record(record, sc, args.init_range_m, args.init_closing_speed_mps,
-                                     args.target_speed_mps)
+    res = tracking.track_file_record(record, sc, args.init_range_m, args.init_closing_speed_mps)
     init = {"init_range_m": args.init_range_m,
-            "init_closing_speed_mps": args.init_closing_speed_mps,
-            "target_speed_mps": args.target_speed_mps}
+            "init_closing_speed_mps": args.init_closing_speed_mps}
     summary = tracking.track_summary(record, res, sc, init, args.file)
     out.mkdir(parents=True, exist_ok=True)
     outputs.write_table(out / "track.parquet", tracking.track_columns(record, res))
@@ -426,9 +423,6 @@ def build_parser():
                       help="initial range guess (m)")
     need.add_argument("--init-closing-speed-mps", type=float, required=True, metavar="V",
                       help="initial closing speed guess (m/s, positive closing)")
-    sp.add_argument("--target-speed-mps", type=float, metavar="V", default=None,
-                    help="the intruder's speed for P1's line-of-sight-rate terms (default: "
-                         "the closing speed)")
     sp.add_argument("--set", action="append", metavar="KEY=VALUE",
                     help="tracker.KEY=VALUE (or sensor.sigma_az_mrad, sensor.sigma_el_mrad, "
                          "sensor.fov_az_deg, sensor.fov_el_deg); repeatable")

@@ -45,7 +45,7 @@ class Check:
 
 def case_metrics(case, suite_dir, workers=1):
     """The metrics a case pins: rrel RMSE at fixed times, ttg RMSE at 10 s, time-mean ANEES and
-    ANIS over the steps with live tracks, and the number of failed runs."""
+    ANIS over the steps with live tracks, the number of failed runs and of diverged tracks."""
     name = case["scenario"]
     source = name if (BUILTIN_DIR / f"{name}.toml").exists() else str(suite_dir / name)
     sc = resolve(source, list(case.get("set", [])))
@@ -53,7 +53,8 @@ def case_metrics(case, suite_dir, workers=1):
     from tracker import metrics
 
     s = metrics.summarise(res.track_view(), res.z_true) if res.runs else None
-    out = {"failed_runs": len(res.failed)}
+    out = {"failed_runs": len(res.failed),
+           "diverged_tracks": sum(f["diverged_tracks"] for f in res.facts)}
     if s is None:
         return out
     t = res.t
@@ -77,7 +78,7 @@ def compare(name, golden, now, tol):
     checks = []
     for metric, g in golden.items():
         n = now.get(metric)
-        if metric == "failed_runs":
+        if metric in ("failed_runs", "diverged_tracks"):
             ok = n is not None and n <= g
             checks.append(Check(name, metric, g, n, "no more", ok))
             continue

@@ -51,8 +51,9 @@ DEFAULT_SIGMA_Q_MPS2 = 3e-3
 # The IMM's default model set (turn rates, deg/s; 0 = CV) and mean sojourn times (s), chosen
 # by measurement on the thesis's chapter-7 encounters (see docs/design.md).
 DEFAULT_IMM_RATES_DPS = (0.0, 5.0, -5.0, 10.0, -10.0, 15.0, -15.0)
-DEFAULT_IMM_SOJOURN_S = 2.0
-DEFAULT_IMM_TURN_SIGMA_Q_MPS2 = None
+DEFAULT_IMM_SOJOURN_S = 5.0  # the turn models'
+DEFAULT_IMM_CV_SOJOURN_S = 30.0
+DEFAULT_IMM_TURN_SIGMA_Q_MPS2 = 3.0
 
 
 @dataclass
@@ -69,7 +70,9 @@ class TrackerConfig:
     # IMM: "thesis" (CV, CT(+-omega_max), the thesis's matrix) or turn rates (rad/s, 0 = CV)
     # with mean sojourn times (s, one or one per model).
     imm_models: tuple | str = tuple(float(np.deg2rad(w)) for w in DEFAULT_IMM_RATES_DPS)
-    imm_sojourn_s: float | tuple = DEFAULT_IMM_SOJOURN_S
+    imm_sojourn_s: float | tuple = DEFAULT_IMM_SOJOURN_S  # mean time in a turn model (s), or
+    # one per model
+    imm_cv_sojourn_s: float = DEFAULT_IMM_CV_SOJOURN_S  # mean time in the CV model (s)
     imm_turn_sigma_q: float | None = DEFAULT_IMM_TURN_SIGMA_Q_MPS2  # the turn models' process
     # noise (m/s^2); None: sigma_q
     omega_max_rad_s: float = float(np.deg2rad(20.0))  # the thesis's IMM
@@ -97,6 +100,11 @@ class TrackerConfig:
             self.imm_models = tuple(float(w) for w in self.imm_models)
             if not self.imm_models:
                 raise ValueError("imm_models: at least one model")
+            if not np.isscalar(self.imm_sojourn_s) and len(self.imm_sojourn_s) != len(
+                    self.imm_models):
+                raise ValueError(f"imm_sojourn_s: {len(self.imm_sojourn_s)} values for "
+                                 f"{len(self.imm_models)} models; allowed: one number (the "
+                                 "turn models') or one per model")
         if self.health_nis_window < 1 or self.health_range_clips < 1:
             raise ValueError("health_nis_window and health_range_clips must be >= 1")
 
@@ -108,7 +116,10 @@ class TrackerConfig:
             w = self.omega_max_rad_s
             return Imm(self.sigma_q, (0.0, w, -w), **kw)
         omegas = np.asarray(self.imm_models, float)
-        sojourn = np.broadcast_to(np.asarray(self.imm_sojourn_s, float), omegas.shape)
+        if np.isscalar(self.imm_sojourn_s):
+            sojourn = np.where(omegas == 0.0, self.imm_cv_sojourn_s, self.imm_sojourn_s)
+        else:
+            sojourn = np.asarray(self.imm_sojourn_s, float)
         turn_q = self.sigma_q if self.imm_turn_sigma_q is None else self.imm_turn_sigma_q
         sigma_q = np.where(omegas == 0.0, self.sigma_q, turn_q)
         return Imm(sigma_q, omegas, SojournTransition(sojourn), **kw)

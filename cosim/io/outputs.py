@@ -114,8 +114,31 @@ def at_times(t, series, times=REPORT_TIMES_S):
     return out
 
 
-def metrics_document(sums, t, failed, scenario, seed, runs_requested, runs_ok):
-    """metrics.json: the contract the team's checks read (see the README)."""
+TRACK_SCOPE = ("every live track: a run's first track and any that started after one ended "
+               "(a diverged track stops counting where it ends)")
+
+
+def anees_verdict(anees, n_counted):
+    """The batch's consistency in one word, from its time-mean ANEES (over the steps with live
+    tracks) against the 95 % band of one step's ANEES for the mean number of runs counted per
+    step: "consistent" inside, "overconfident" above (the filter claims more accuracy than it
+    has), "underconfident" below. Steps of a run are correlated, so a band for the time mean
+    would be narrower and is not used: this one is the conservative test."""
+    a = np.asarray(anees, float)
+    n = np.asarray(n_counted, float)
+    live = np.isfinite(a) & (n > 0)
+    if not live.any():
+        return None
+    mean = float(np.mean(a[live]))
+    lo, hi = (float(b) for b in metrics.chi2_band(float(np.mean(n[live])), 6)[0])
+    word = "consistent" if lo <= mean <= hi else ("overconfident" if mean > hi
+                                                  else "underconfident")
+    return {"ideal": 6.0, "time_mean": mean, "band_95": [lo, hi], "verdict": word}
+
+
+def metrics_document(sums, t, failed, scenario, seed, runs_requested, runs_ok, tracks=None):
+    """metrics.json: the contract the team's checks read (see the README). ``tracks``: the
+    batch's counts of tracks started and diverged."""
     if sums is not None:
         s = sums.finish()
     else:
@@ -141,6 +164,9 @@ def metrics_document(sums, t, failed, scenario, seed, runs_requested, runs_ok):
         "rmse_time_mean": {k: metrics.time_mean(v) for k, v in rmse.items()},
         "rmse_at_s": {k: at_times(t, v) for k, v in (("rrel", rmse["rrel"]),
                                                      ("ttg", rmse["ttg"]))},
+        "anees_verdict": anees_verdict(s["anees"], sums.arrays["n_nees"] if sums is not None
+                                       else np.zeros(len(t))),
+        "tracks": dict({"started": 0, "diverged": 0}, **(tracks or {}), scope=TRACK_SCOPE),
         "runs": runs_requested,
         "runs_ok": runs_ok,
         "failed": [{"run": r, "reason": why} for r, why in failed.items()],
@@ -175,7 +201,9 @@ def write_batch_summary(out_dir, sums, t, facts, failed, scenario, seed, runs_re
     if facts:  # one row per run: closest approach, view exit, end of track, draws
         keys = list(dict.fromkeys(k for f in facts for k in f))
         write_table(out / "run_facts.parquet", {k: [f.get(k) for f in facts] for k in keys})
-    doc = metrics_document(sums, t, failed, scenario, seed, runs_requested, runs_ok)
+    tracks = {"started": sum(f.get("tracks", 0) for f in facts),
+              "diverged": sum(f.get("diverged_tracks", 0) for f in facts)}
+    doc = metrics_document(sums, t, failed, scenario, seed, runs_requested, runs_ok, tracks)
     write_json(out / "metrics.json", doc)
     write_text(out / "scenario.toml", to_toml(scenario))
     write_json(out / "versions.json", versions())
@@ -190,16 +218,22 @@ def summary_table(doc, times=("5", "10", "15")):
                       for b in doc["nees_band_95"]], float)
     live = np.isfinite(anees)
     inside = ((anees >= bands[:, 0]) & (anees <= bands[:, 1]))[live]
+    tr = doc.get("tracks") or {}
     lines = [f"runs {doc['runs_ok']} of {doc['runs']} ({len(doc['failed'])} failed), "
-             f"scenario {doc['scenario']}, filter {doc['filter']}, seed {doc['seed']}",
+             f"scenario {doc['scenario']}, filter {doc['filter']}, seed {doc['seed']}; "
+             f"{tr.get('started', 0)} tracks, {tr.get('diverged', 0)} diverged",
              f"{'':14s}" + "".join(f"{t + ' s':>10s}" for t in times)]
     for name, unit in (("rrel", ""), ("ttg", " [s]")):
         vals = [at[name].get(t) for t in times]
         lines.append(f"{'RMSE ' + name + unit:14s}" + "".join(
             f"{'n/a' if v is None else format(v, '.4f'):>10s}" for v in vals))
-    if live.any():
-        lines.append(f"ANEES (6 dof): time mean {np.nanmean(anees):.2f}; inside its 95 % band "
-                     f"at {100 * inside.mean():.0f} % of {int(live.sum())} steps")
+    v = doc.get("anees_verdict")
+    if live.any() and v:
+        lo, hi = v["band_95"]
+        lines.append(f"ANEES (6 dof): time mean {v['time_mean']:.2f} (ideal 6, 95 % band "
+                     f"[{lo:.2f}, {hi:.2f}]): {v['verdict']}; inside its per-step band at "
+                     f"{100 * inside.mean():.0f} % of {int(live.sum())} steps")
+    lines.append("(statistics over every live track)")
     return lines
 
 

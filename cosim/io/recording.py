@@ -760,12 +760,10 @@ def run_events(enc, res, i=0):
     ids = metrics.track_ids(res)[i]
     for k in np.flatnonzero(live & ~np.concatenate([[False], live[:-1]])):
         ev.append((t[k], "INFO", f"track {ids[k]} started"))
-    reasons = getattr(res, "end_reason", None)
-    reason = reasons[i] if reasons else ""
-    if reason:
-        t_end = float(res.end_time[i])
-        ev.append((t_end, "ERROR" if reason == "diverged" else "WARN",
-                   f"track ended: {reason}"))
+    for tr in res.tracks[i]:
+        if tr["end_reason"]:
+            ev.append((tr["end_s"], "ERROR" if tr["end_reason"] == "diverged" else "WARN",
+                       f"track {tr['track_id']} ended: {tr['end_reason']}"))
     if has_truth(enc):
         rel = enc.target_position - enc.uav_position
         d = np.linalg.norm(rel, axis=1)

@@ -141,7 +141,7 @@ def run_chunk(scenario, seed, runs, index=0, keep_arrays=False, record=None) -> 
     tracks = [tr for _, _, res in pairs for tr in res.tracks]
     z_true = np.stack([e.z_true for e in keep_encs])
     view = _ResultView(t, cat)
-    view.end_reason, view.end_time = end_reason, end_time
+    view.end_reason, view.end_time, view.tracks = end_reason, end_time, tracks
     sums = metrics.MetricSums.from_result(view, z_true)
     err = metrics.state_error(cat["z"], z_true)
     nees = metrics.nees(np.where(cat["live"][..., None], err, np.nan), cat["P"])
@@ -163,6 +163,7 @@ def run_chunk(scenario, seed, runs, index=0, keep_arrays=False, record=None) -> 
             why = ["chosen (--rrd-runs)"] if keep_runs[i] in record.runs else []
             if record.failed:
                 why += failure_reasons(t, tracks[i], np.asarray(enc.valid, bool), nees[i])
+            f["recording"] = f["recorded_because"] = None
             if why:
                 f["recording"] = _record(record, scenario, seed, keep_runs[i], enc, view, i)
                 f["recorded_because"] = "; ".join(why)

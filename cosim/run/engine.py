@@ -166,6 +166,7 @@ def tracker_config(scenario) -> TrackerConfig:
         imm_models=models if models == "thesis" else tuple(np.deg2rad(models)),
         imm_sojourn_s=(trk["imm_sojourn_s"] if np.isscalar(trk["imm_sojourn_s"])
                        else tuple(trk["imm_sojourn_s"])),
+        imm_cv_sojourn_s=trk["imm_cv_sojourn_s"],
         imm_turn_sigma_q=(None if trk["imm_turn_noise_mps2"] == "auto"
                           else trk["imm_turn_noise_mps2"]),
         omega_max_rad_s=float(np.deg2rad(trk["omega_max_dps"])), likelihood=trk["likelihood"],

@@ -5,7 +5,8 @@ The tracker set-up is the scenario schema's: ``DEFAULTS["tracker"]`` and the sen
 sigmas, changed by ``--set tracker.KEY=VALUE`` (and ``sensor.sigma_*_mrad``, which set R, and
 ``sensor.fov_*_deg``, which only draw the field of view in a recording) through the schema's
 own validation, and turned into a ``TrackerConfig`` by ``engine.tracker_config``, as every
-simulated run is. There is no truth: P1 is evaluated at the initial guess.
+simulated run is. There is no truth: a track starts from the initial guess (a target flying
+straight at the UAV), P1 evaluated there.
 """
 
 from __future__ import annotations
@@ -14,7 +15,7 @@ import numpy as np
 
 from tracker import metrics
 from tracker.msc import msc_to_cartesian
-from tracker.track import TrackResult, track_batch
+from tracker.track import TrackResult, track_record
 
 from ..scenario import ScenarioError, resolve_table
 from . import engine
@@ -36,19 +37,15 @@ def tracking_scenario(overrides=()):
     return resolve_table({"name": "track"}, overrides)
 
 
-def track_file_record(record, scenario, init_range_m, init_closing_speed_mps,
-                      target_speed_mps=None) -> TrackResult:
-    """Track one record with the scenario's tracker set-up, from the initial guess (range,
-    closing speed); P1 (if chosen) at that guess, its line-of-sight-rate terms with
-    ``target_speed_mps`` (default: the closing speed), its range-rate term as the simulator's
-    ``tracker.p1_speed_term`` says."""
+def track_file_record(record, scenario, init_range_m, init_closing_speed_mps) -> TrackResult:
+    """Track one record with the scenario's tracker set-up from the initial guess (range,
+    closing speed): a target flying straight at the UAV (``tracker.track.HeadOnStart``, with
+    P1 at that guess), or the thesis's start with ``tracker.initial_guess = "thesis"``. A
+    record has no truth, so the simulator's default start from the truth ("truth") is the
+    head-on one here."""
     cfg = engine.tracker_config(scenario)
-    vt = init_closing_speed_mps if target_speed_mps is None else target_speed_mps
-    vc = vt if scenario["tracker"]["p1_speed_term"] == "target" else init_closing_speed_mps
-    P0 = cfg.initial_covariance(init_range_m, vc, vt)
-    y, R = record.level_bearings(cfg.sigma_az_rad, cfg.sigma_el_rad)
-    return track_batch(record.t, y[None], R[None], record.position[None],
-                       record.velocity[None], cfg, [init_range_m], [init_closing_speed_mps], P0)
+    start = "thesis" if scenario["tracker"]["initial_guess"] == "thesis" else "head-on"
+    return track_record(record, cfg, init_range_m, init_closing_speed_mps, start=start)
 
 
 def track_columns(record, res, i=0):

@@ -20,8 +20,6 @@ import tomllib
 from dataclasses import dataclass
 from pathlib import Path
 
-import numpy as np
-
 from tracker.track import TrackerConfig
 
 BUILTIN_DIR = Path(__file__).parent / "builtin"
@@ -45,8 +43,8 @@ def _tracker_defaults():
         "p_init": cfg.p_init,
         "likelihood": cfg.likelihood,
         "imm_models": [round(math.degrees(w), 12) for w in cfg.imm_models],
-        "imm_sojourn_s": (float(cfg.imm_sojourn_s) if np.isscalar(cfg.imm_sojourn_s)
-                          else list(cfg.imm_sojourn_s)),
+        "imm_sojourn_s": float(cfg.imm_sojourn_s),
+        "imm_cv_sojourn_s": float(cfg.imm_cv_sojourn_s),
         "imm_turn_noise_mps2": ("auto" if cfg.imm_turn_sigma_q is None
                                 else cfg.imm_turn_sigma_q),
         "omega_max_dps": round(math.degrees(cfg.omega_max_rad_s), 12),
@@ -291,6 +289,7 @@ SCHEMA = {
         "likelihood": Choice(("gaussian", "innovation")),
         "imm_models": ImmModels(),
         "imm_sojourn_s": NumOrList(Num(0.0, 1e6, lo_open=True)),
+        "imm_cv_sojourn_s": Num(0.0, 1e6, lo_open=True),
         "imm_turn_noise_mps2": NumOr(Num(0.0, 100.0, lo_open=True), "auto"),
         "omega_max_dps": Num(0.0, 180.0),
         "range_error_m": Num(-1e6, 1e6),

@@ -111,7 +111,8 @@ def test_the_estimate_finds_the_truth_that_wrote_the_record(tracked):
     assert summary["rows"] == len(t) and summary["bearings"] == int(upd.sum())
     assert summary["tracker"]["p_init"] == "P1" and summary["sensor_sigma_mrad"] == [0.2, 0.2]
     lo, hi = summary["nis_band_95"]
-    assert lo < 2 < hi and summary["updates"] == int(upd.sum())
+    # Every bearing but the one that started the track is an update.
+    assert lo < 2 < hi and summary["updates"] == int(upd.sum()) - summary["tracks"]
 
 
 def test_the_python_api_gives_the_same_numbers(tracked):

@@ -131,3 +131,44 @@ def test_msc_ekf_with_ct_model_tracks_a_turning_target_better_than_cv(rng):
         errs[omega] = np.nanmean(metrics.rmse(metrics.relative_range_error(res.z, zt[None]),
                                               res.live)[-30:])
     assert errs[w] < 0.5 * errs[0.0]
+
+
+def test_transition_from_sojourn_times():
+    """p_ii = exp(-dt/tau): a model's mean sojourn is tau (simulated chain), rows sum to 1."""
+    from tracker.filters import transition_from_sojourn
+
+    tau = np.array([30.0, 5.0, 5.0])
+    Pi = transition_from_sojourn(tau, 0.1)
+    np.testing.assert_allclose(Pi.sum(axis=1), 1.0)
+    np.testing.assert_allclose(np.diag(Pi), np.exp(-0.1 / tau))
+    np.testing.assert_allclose(Pi[1, 0], Pi[1, 2])  # the rest shared equally
+    rng = np.random.default_rng(3)
+    stays = rng.random(200_000) < Pi[1, 1]
+    runs = np.diff(np.flatnonzero(~stays))  # steps between leaving: geometric
+    assert abs(np.mean(runs) * 0.1 - 1.0 / (1.0 - np.exp(-0.1 / 5.0)) * 0.1) < 0.15
+    np.testing.assert_allclose(1.0 / (1.0 - Pi[1, 1]) * 0.1, 5.0, rtol=0.02)
+    # Irregular steps: the matrix follows dt.
+    np.testing.assert_allclose(np.diag(transition_from_sojourn(tau, 0.3)), np.exp(-0.3 / tau))
+
+
+def test_imm_process_noise_per_model():
+    """The turn models carry their own process noise: their predicted covariance is larger
+    than the CV model's by exactly the difference of the Q's."""
+    from tracker.filters import SojournTransition
+    from tracker.motion import process_noise
+    from tracker.msc import jacobian_cartesian_to_msc, msc_to_cartesian
+
+    t, pu, vu, att, zt = encounter(duration=1.0)
+    imm = Imm(np.array([1e-4, 3.0]), (0.0, 0.0), SojournTransition([1e9, 1e9]))
+    imm.initialise(zt[:1], np.eye(6) * 1e-10)
+    imm.predict(StepInput(0.1, vu[:1], pu[1:2] - pu[:1], vu[1:2] - vu[:1]))
+    J = jacobian_cartesian_to_msc(msc_to_cartesian(imm.zm[0, 1]))
+    dQ = J @ (process_noise(0.1, 3.0) - process_noise(0.1, 1e-4)) @ J.T
+    np.testing.assert_allclose(imm.Pm[0, 1] - imm.Pm[0, 0], dQ, rtol=1e-6, atol=1e-20)
+
+
+def test_model_labels():
+    from tracker.filters import model_label
+
+    assert [model_label(np.deg2rad(w)) for w in (0, 5, -5, 12.5)] == ["cv", "ct+5", "ct-5",
+                                                                       "ct+12.5"]

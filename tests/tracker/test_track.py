@@ -1,10 +1,19 @@
 import numpy as np
+import pytest
 
 from tests.tracker.encounters import encounter, level_bearings
 from tracker import metrics
-from tracker.msc import cartesian_to_msc
+from tracker.initialisation import prior_at_guess
+from tracker.msc import cartesian_to_msc, msc_to_cartesian
 from tracker.records import BearingRecord, load_record, save_record
-from tracker.track import END_COAST, END_ELEVATION, TrackerConfig, track_batch, track_record
+from tracker.track import (
+    END_COAST,
+    END_DIVERGED,
+    END_ELEVATION,
+    TrackerConfig,
+    track_batch,
+    track_record,
+)
 
 
 def run(cfg, t, pu, vu, y, R):
@@ -102,3 +111,75 @@ def test_same_inputs_same_bits(rng):
     # A run's result does not depend on which other runs share its batch.
     c = run(TrackerConfig(filter="imm"), t, pu, vu, y[2:3], R)
     assert np.array_equal(a.z[2], c.z[0], equal_nan=True)
+
+
+# ---------------------------------------------------------------------------- track health
+
+
+def test_a_cv_filter_on_a_turning_target_is_ended_as_diverged_and_restarts(rng):
+    """The MSC-EKF's CV model cannot follow a 10 deg/s target S-turn from the left (thesis
+    scenario B): without the health rule its range error runs away; with it the track ends
+    as diverged and a new one starts on the next bearing."""
+    from tests.tracker.encounters import target_s_turn
+
+    t, pu, vu, att, zt = encounter(az0_deg=-30.0, alpha_deg=5.0, beta_deg=0.0, duration=18.0,
+                                   target_turn=target_s_turn(10.0, direction="left"))
+    y, R = level_bearings(zt, rng, n_runs=4)
+    x_true = msc_to_cartesian(zt)
+
+    def from_truth(sel, k, y_k, R_k, own_v, previous):  # a consistent start: the truth
+        return zt[k][None].repeat(len(sel), 0), prior_at_guess(
+            x_true[k][None].repeat(len(sel), 0), own_v, R_k, 300.0, 10.0, 0.04)
+    from_truth.update_first_bearing = False
+
+    def track(cfg):
+        return track_batch(t, y, R, np.repeat(pu[None], 4, 0), np.repeat(vu[None], 4, 0), cfg,
+                           start=from_truth)
+    off = track(TrackerConfig(health=False))
+    assert np.nanmax(np.abs(rrel_of(off, zt)[np.searchsorted(t, 14.0):])) > 0.5
+    assert all(len(tr) == 1 for tr in off.tracks)
+    on = track(TrackerConfig())
+    for i in range(4):
+        first = on.tracks[i][0]
+        assert first["end_reason"] == END_DIVERGED and 8.0 < first["end_s"] < 16.0
+        second = on.tracks[i][1]
+        assert second["track_id"] == 1 and abs(second["start_s"] - first["end_s"] - 0.1) < 1e-9
+        k = np.searchsorted(t, second["start_s"] + 1e-9) - 1
+        assert on.track_id[i, k] == 1 and on.track_id[i, k - 1] == -1  # gap: the end step
+    started, diverged = on.track_counts()
+    assert (started >= 2).all() and (diverged >= 1).all()
+
+
+def test_a_consistent_track_is_not_flagged(rng):
+    """50 runs of a consistent tracker (exact prior, CV target): no track ends diverged."""
+    t, pu, vu, att, zt = encounter()
+    y, R = level_bearings(zt, rng, n_runs=50)
+    res = run(TrackerConfig(), t, pu, vu, y, R)
+    assert all(len(tr) == 1 and tr[0]["end_reason"] != END_DIVERGED for tr in res.tracks)
+
+
+def test_a_hole_in_the_record_ends_the_track_like_rows_without_bearings(rng):
+    """The coast rule is by time: 3 s with no rows at all ends the track as 3 s of rows without
+    bearings does; the next bearing starts track 1."""
+    t, pu, vu, att, zt = encounter(duration=16.0)
+    y, R = level_bearings(zt, rng)
+    hole = (t > 6.0) & (t < 9.0)
+    keep = ~hole
+    rows = run(TrackerConfig(), t[keep], pu[keep], vu[keep], y[:, keep], R[keep])
+    y_nan = y.copy()
+    y_nan[:, hole] = np.nan
+    nans = run(TrackerConfig(), t, pu, vu, y_nan, R)
+    for res in (rows, nans):
+        tr = res.tracks[0]
+        assert [x["end_reason"] for x in tr] == [END_COAST, ""] and tr[1]["track_id"] == 1
+        assert tr[1]["start_s"] == pytest.approx(9.0, abs=0.01)
+    assert rows.tracks[0][0]["end_s"] == pytest.approx(9.0, abs=0.01)  # the first row after
+
+
+def test_the_nis_window_threshold_has_its_false_alarm_rate():
+    from tracker.track import nis_window_threshold
+
+    rng = np.random.default_rng(5)
+    sums = rng.chisquare(2.0, (400_000, 30)).sum(axis=1)
+    for p in (0.01, 0.001):
+        assert np.mean(sums > nis_window_threshold(30, p)) == pytest.approx(p, rel=0.15)

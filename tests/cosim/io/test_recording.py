@@ -99,7 +99,7 @@ def write_and_read(tmp_path, name, overrides=(), seed=1, run=0):
 
 
 # P2 (the thesis's wide prior) so that the early ellipsoids are clipped for display.
-WIDE_PRIOR = ['tracker.p_init="P2"', 'tracker.initial_guess="thesis"']
+WIDE_PRIOR = ['tracker.p_init="P2"', 'tracker.initial_guess="thesis"', "tracker.health=false"]
 
 
 @pytest.fixture(scope="module")
@@ -149,7 +149,8 @@ def test_entity_paths(kinematic, jsbsim, imm):
     assert kinematic[2].entities == WORLD_ENTITIES | PLOT_ENTITIES | VIEWS | props
     assert jsbsim[2].entities == WORLD_ENTITIES | PLOT_ENTITIES | AUTOPILOT | VIEWS | props
     assert imm[2].entities == (WORLD_ENTITIES | PLOT_ENTITIES | VIEWS | props
-                               | {"/plots/model_probability"})
+                               | {"/plots/model_probability", "/plots/range_models",
+                                  "/world/estimate/models"})
 
 
 def test_one_row_per_sample_on_a_nanosecond_duration_timeline(run):
@@ -400,7 +401,7 @@ def test_events(run):
     assert ev["UAV maneuver: s-turn right 4 deg/s (5-9 s)"] == ns(5.0)
     assert ev["UAV maneuver ends: s-turn right 4 deg/s"] == ns(9.0)
     assert ev["target left the view"] == ns(enc.t[np.flatnonzero(~enc.valid)[0]])
-    assert ev["track ended: no-measurement"] == ns(res.end_time[0])
+    assert ev["track 0 ended: no-measurement"] == ns(res.end_time[0])
     d = np.linalg.norm(enc.target_position - enc.uav_position, axis=1)
     assert ev[f"closest approach: {d.min():.0f} m"] == ns(enc.t[np.argmin(d)])
     assert ev["track 0 started"] == 0
@@ -441,7 +442,7 @@ def test_imm_per_model_estimates(imm):
             pts[k][j], enc.uav_position[k] + msc_to_cartesian(res.model_z[0, k, j])[:3], **F32)
     rng = scalars(rec, "/plots/range_models")
     np.testing.assert_allclose(rng[np.flatnonzero(live).size - 1],
-                               1.0 / (res.z[0, k, 0] * shift[:, 0]), rtol=1e-9)
+                               1.0 / res.model_z[0, k, :, 0], rtol=1e-9)
 
 
 # ----------------------------------------------------------------------------------------------
