@@ -52,7 +52,7 @@ DEFAULT_SIGMA_Q_MPS2 = 3e-3
 # by measurement on the thesis's chapter-7 encounters (see docs/design.md).
 DEFAULT_IMM_RATES_DPS = (0.0, 5.0, -5.0, 10.0, -10.0, 15.0, -15.0)
 DEFAULT_IMM_SOJOURN_S = 5.0  # the turn models'
-DEFAULT_IMM_CV_SOJOURN_S = 30.0
+DEFAULT_IMM_CV_SOJOURN_S = 40.0
 DEFAULT_IMM_TURN_SIGMA_Q_MPS2 = 3.0
 
 
