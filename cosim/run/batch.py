@@ -83,16 +83,19 @@ class RecordSpec:
         return Path(self.folder) / f"run-{run:06d}.rrd"
 
 
-def failure_reasons(t, end_reason, end_time, usable, nees_row):
-    """Why a run's track failed, as short phrases ([] if it did not): it diverged; it ended
-    while bearings still came (the track was lost, not the target); or its NEES left the
-    95 % band of the per-run test ``tracker.metrics.run_nees_test``."""
+def failure_reasons(t, tracks, usable, nees_row):
+    """Why a run's tracking failed, as short phrases ([] if it did not): a track diverged; a
+    track ended, not for want of bearings, while bearings still came (the track was lost, not
+    the target); or its NEES left the 95 % band of the per-run test
+    ``tracker.metrics.run_nees_test``."""
     out = []
-    if end_reason == "diverged":
-        out.append(f"track diverged at {end_time:.1f} s")
-    elif end_reason and np.any(usable & (t > end_time)):
-        out.append(f"track ended early ({end_reason}) at {end_time:.1f} s while bearings "
-                   "still came")
+    for tr in tracks:
+        why, end = tr["end_reason"], tr["end_s"]
+        if why == "diverged":
+            out.append(f"track {tr['track_id']} diverged at {end:.1f} s")
+        elif why and why != "no-measurement" and np.any(usable & (t > end)):
+            out.append(f"track {tr['track_id']} ended early ({why}) at {end:.1f} s while "
+                       "bearings still came")
     bad = metrics.run_nees_test(nees_row)
     if bad is not None:
         k, v, lo, hi = bad
@@ -111,7 +114,8 @@ def run_chunk(scenario, seed, runs, index=0, keep_arrays=False, record=None) -> 
     for r in runs:
         try:
             enc = engine.simulate(scenario, run_seed(seed, r))
-            engine.initial_guess(enc)
+            if enc.scenario["tracker"]["initial_guess"] == "thesis":
+                engine.initial_guess(enc)  # refuses a guess that is not a range
             encs.append(enc)
             ok.append(r)
         except Exception as exc:  # noqa: BLE001 - a run's failure is data, not a crash
@@ -131,15 +135,13 @@ def run_chunk(scenario, seed, runs, index=0, keep_arrays=False, record=None) -> 
     keep_runs = [r for rs, _, _ in pairs for r in rs]
     keep_encs = [e for _, es, _ in pairs for e in es]
     cat = {k: np.concatenate([getattr(res, k) for _, _, res in pairs]) for k in
-           ("z", "P", "live", "updated", "nis", "model_probabilities")}
-    for k in OPTIONAL_RESULT_FIELDS:  # where the tracker gives them
-        if all(getattr(res, k, None) is not None for _, _, res in pairs):
-            cat[k] = np.concatenate([getattr(res, k) for _, _, res in pairs])
+           ("z", "P", "live", "updated", "nis", "model_probabilities", "track_id", "model_z")}
     end_reason = [r for _, _, res in pairs for r in res.end_reason]
     end_time = np.concatenate([res.end_time for _, _, res in pairs])
+    tracks = [tr for _, _, res in pairs for tr in res.tracks]
     z_true = np.stack([e.z_true for e in keep_encs])
     view = _ResultView(t, cat)
-    view.end_reason, view.end_time = end_reason, end_time
+    view.end_reason, view.end_time, view.tracks = end_reason, end_time, tracks
     sums = metrics.MetricSums.from_result(view, z_true)
     err = metrics.state_error(cat["z"], z_true)
     nees = metrics.nees(np.where(cat["live"][..., None], err, np.nan), cat["P"])
@@ -150,6 +152,9 @@ def run_chunk(scenario, seed, runs, index=0, keep_arrays=False, record=None) -> 
         live_nees = nees[i][cat["live"][i] & np.isfinite(nees[i])]
         f.update(track_end=end_reason[i] or None,
                  track_end_s=None if np.isnan(end_time[i]) else float(end_time[i]),
+                 tracks=len(tracks[i]),
+                 diverged_tracks=sum(x["end_reason"] == "diverged" for x in tracks[i]),
+                 track_list=tracks[i],
                  range_error_m=enc.range_error_m, speed_error_mps=enc.speed_error_mps,
                  mean_nees=float(live_nees.mean()) if live_nees.size else None,
                  nees_steps=int(live_nees.size),
@@ -157,8 +162,8 @@ def run_chunk(scenario, seed, runs, index=0, keep_arrays=False, record=None) -> 
         if record is not None:
             why = ["chosen (--rrd-runs)"] if keep_runs[i] in record.runs else []
             if record.failed:
-                why += failure_reasons(t, end_reason[i], end_time[i],
-                                       np.asarray(enc.valid, bool), nees[i])
+                why += failure_reasons(t, tracks[i], np.asarray(enc.valid, bool), nees[i])
+            f["recording"] = f["recorded_because"] = None
             if why:
                 f["recording"] = _record(record, scenario, seed, keep_runs[i], enc, view, i)
                 f["recorded_because"] = "; ".join(why)
@@ -181,11 +186,6 @@ def _record(spec, scenario, seed, run, enc, view, i):
         return f"error: {exc}"
 
 
-# TrackResult fields that not every tracker version has: per-step track ids (N, K), the IMM's
-# per-model estimates (N, K, M, 6). Carried to the recordings where present.
-OPTIONAL_RESULT_FIELDS = ("track_id", "model_z")
-
-
 class _ResultView:
     """The fields of a TrackResult that the run table, the metric sums and the recordings
     read."""
@@ -195,8 +195,8 @@ class _ResultView:
         self.z, self.P, self.live = cat["z"], cat["P"], cat["live"]
         self.updated, self.nis = cat["updated"], cat["nis"]
         self.model_probabilities = cat["model_probabilities"]
-        for k in OPTIONAL_RESULT_FIELDS:
-            setattr(self, k, cat.get(k))
+        self.track_id = cat.get("track_id")
+        self.model_z = cat.get("model_z")
 
 
 def chunks(runs, size=CHUNK_RUNS):
@@ -323,12 +323,14 @@ class BatchResult:
     columns: list
     facts: list
     failed: dict
+    track_id: np.ndarray | None = None  # (N, K)
 
     def track_view(self):
         """The batch as the TrackResult-like view that ``tracker.metrics`` reads."""
         return _ResultView(self.t, {"z": self.z, "P": self.P, "live": self.live,
                                     "updated": self.updated, "nis": self.nis,
-                                    "model_probabilities": self.mu})
+                                    "model_probabilities": self.mu,
+                                    "track_id": self.track_id})
 
 
 def run_batch(scenario, runs, seed, workers=None, backend="processes", scheduler=None,
@@ -352,7 +354,7 @@ def run_batch(scenario, runs, seed, workers=None, backend="processes", scheduler
         cat("updated", np.empty((0, k), bool)), cat("nis", np.empty((0, k))),
         cat("mu", np.empty((0, k, 1))), cat("z_true", np.empty((0, k, 6))),
         [c for r in ok for c in r.columns], [f for r in ok for f in r.facts],
-        dict(sorted(failed.items())),
+        dict(sorted(failed.items())), cat("track_id", np.empty((0, k), np.int64)),
     )
 
 
