@@ -1,5 +1,6 @@
 """Benchmarks, each measured side by side in one run and printed as ratios.
 
+    python scripts/bench.py encounter # the JSBSim encounter against bare JSBSim
     python scripts/bench.py tracker   # cost per update: ours vs filterpy's objects
     python scripts/bench.py batch     # encounters per second on 1 and 2 workers, efficiency
     python scripts/bench.py logging   # a run's Rerun recording against the run itself
@@ -68,6 +69,113 @@ def bench_tracker(repeats, batch_runs):
     print(f"{'filter':8s} {'implementation':28s} {'us/update':>10s} {'speed-up vs filterpy':>21s}")
     for name, label, us, ratio in rows:
         print(f"{name:8s} {label:28s} {us:10.2f} {ratio:20.1f}x")
+
+
+def bare_jsbsim(scenario):
+    """What JSBSim itself costs for the scenario's flight: both stock models (no autopilot)
+    loaded, put at the scenario's initial conditions, trimmed, and stepped in lockstep for the
+    whole encounter, with no property read."""
+    import math
+
+    import jsbsim
+
+    from cosim.truth.aircraft import FT, RATE_HZ
+    from cosim.truth.aircraft_folder import jsbsim_log_captured
+    from cosim.truth.kinematic import target_start
+
+    g = scenario["geometry"]
+    heading = math.radians(g["uav_heading_deg"])
+    rel_p0, v_tgt0 = target_start(g["range_m"], math.radians(g["az0_deg"]),
+                                  math.radians(g["el0_deg"]), math.radians(g["alpha_deg"]),
+                                  math.radians(g["beta_deg"]), g["target_speed_mps"], heading)
+    lat0, lon0 = math.radians(g["origin_lat_deg"]), math.radians(g["origin_lon_deg"])
+    conditions = [
+        (scenario["uav"]["aircraft"], g["uav_speed_mps"], heading, 0.0, 0.0, 0.0,
+         g["altitude_m"]),
+        (scenario["target"]["aircraft"], float(np.linalg.norm(v_tgt0)),
+         math.atan2(v_tgt0[1], v_tgt0[0]),
+         math.atan2(-v_tgt0[2], math.hypot(v_tgt0[0], v_tgt0[1])),
+         rel_p0[0], rel_p0[1], g["altitude_m"] - rel_p0[2]),
+    ]
+    fdms = []
+    with jsbsim_log_captured():
+        for model, speed, psi, gamma, north, east, alt in conditions:
+            fdm = jsbsim.FGFDMExec(None)
+            fdm.set_debug_level(0)
+            fdm.load_model(model)
+            fdm.disable_output()  # the stock c172x writes a CSV log otherwise
+            fdm.set_dt(1.0 / RATE_HZ)
+            fdm["ic/lat-geod-rad"] = lat0 + north / 6.371e6
+            fdm["ic/long-gc-rad"] = lon0 + east / (6.371e6 * math.cos(lat0))
+            fdm["ic/h-sl-ft"] = alt / FT
+            fdm["ic/psi-true-rad"] = psi % (2.0 * math.pi)
+            fdm["ic/vt-fps"] = speed / FT
+            fdm["ic/gamma-rad"] = gamma
+            if model == "t6texan2":  # gear up, as ours flies
+                fdm["gear/gear-cmd-norm"] = 0.0
+                fdm["gear/gear-pos-norm"] = 0.0
+            fdm.run_ic()
+            fdm["propulsion/set-running"] = -1
+            fdm.do_trim(1)
+            fdms.append(fdm)
+    runs = [fdm.run for fdm in fdms]
+    for _ in range(round(scenario["duration_s"] * RATE_HZ)):
+        for run in runs:
+            run()
+
+
+def bench_encounter(repeats):
+    """The JSBSim encounter (jsbsim-A, 25 s, both aircraft at 120 Hz) against bare JSBSim, each
+    repetition a new geometry (the target's initial bearing moved by a few hundredths of a
+    degree) so that no flight is reused; the cases alternate within each repetition, and the
+    ratios are the medians of the per-repetition ratios."""
+    from cosim.run import batch, engine
+    from cosim.scenario import resolve
+    from cosim.truth import jsbsim as jsbsim_truth
+
+    base = resolve("jsbsim-A")
+    geometries = iter(np.linspace(-0.5, 0.5, 4 * (repeats + 1) + 1))
+
+    def fresh(filter_name="msc-ekf"):
+        sc = resolve("jsbsim-A", [f"geometry.az0_deg={float(next(geometries))!r}",
+                                  f"tracker.filter=\"{filter_name}\""])
+        return sc
+
+    def flight():
+        jsbsim_truth.fly(fresh())
+
+    def tracked(filter_name):
+        def run():
+            sc = fresh(filter_name)
+            enc = engine.simulate(sc, batch.run_seed(1, 0))
+            engine.initial_guess(enc)
+            engine.track(sc, [enc])
+        return run
+
+    cases = {
+        "bare-jsbsim": lambda: bare_jsbsim(fresh()),
+        "encounter": flight,
+        "tracked-msc-ekf": tracked("msc-ekf"),
+        "tracked-imm": tracked("imm"),
+    }
+    for fn in cases.values():  # warm up: imports, the model XML, first loads
+        fn()
+    times = {name: [] for name in cases}
+    for _ in range(repeats):
+        for name, fn in cases.items():
+            t0 = time.perf_counter()
+            fn()
+            times[name].append(time.perf_counter() - t0)
+    bare = np.array(times["bare-jsbsim"])
+    print(f"encounter: {base['name']}, {base['duration_s']:g} s, both aircraft at 120 Hz, "
+          f"{repeats} repetitions, a new geometry each")
+    print(f"{'case':18s} {'median [ms]':>12s} {'paired median / bare':>21s}")
+    ratios = {}
+    for name, ts in times.items():
+        ratios[name] = float(np.median(np.array(ts) / bare))
+        print(f"{name:18s} {1e3 * np.median(ts):12.1f} {ratios[name]:21.2f}")
+    for name in ("encounter", "tracked-msc-ekf", "tracked-imm"):
+        print(f"{name}/bare-jsbsim: {ratios[name]:.2f}")
 
 
 def _busy(n):
@@ -161,13 +269,15 @@ def bench_logging(repeats):
 
 def main(argv=None):
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawTextHelpFormatter)
-    ap.add_argument("what", choices=["tracker", "batch", "logging"])
+    ap.add_argument("what", choices=["encounter", "tracker", "batch", "logging"])
     ap.add_argument("--repeats", type=int, default=5)
     ap.add_argument("--batch-runs", type=int, default=200)
     ap.add_argument("--kinematic-runs", type=int, default=4000)
     ap.add_argument("--jsbsim-runs", type=int, default=100)
     args = ap.parse_args(argv)
-    if args.what == "tracker":
+    if args.what == "encounter":
+        bench_encounter(args.repeats if args.repeats != 5 else 15)
+    elif args.what == "tracker":
         bench_tracker(args.repeats, args.batch_runs)
     elif args.what == "batch":
         bench_batch(args.kinematic_runs, args.jsbsim_runs)

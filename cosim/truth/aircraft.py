@@ -7,8 +7,9 @@ its ``FGFDMExec``; FDMs are not picklable, so build the object inside the proces
 it. Importing this module has no side effects.
 
 Adding our system to a stock aircraft
-    :mod:`cosim.truth.aircraft_folder` builds a throw-away aircraft folder of links to the stock
-    model with our ``<system>`` added; nothing of JSBSim's is copied into the repository. While
+    :mod:`cosim.truth.aircraft_folder` builds an aircraft folder of links to the stock model with
+    our ``<system>`` added, one per process and model in the temporary directory, removed when
+    the process exits; nothing of JSBSim's is copied into the repository. While
     loading and trimming, JSBSim's log goes to a collector (it would print a page per
     aircraft), and a failed trim's report goes into the :class:`TrimError`.
 
@@ -42,11 +43,13 @@ Heading targets and checks
 from __future__ import annotations
 
 import math
+import os
 import shutil
 import tempfile
 import warnings
 from collections.abc import Sequence
 from dataclasses import asdict, dataclass, fields
+from multiprocessing.util import Finalize
 from pathlib import Path
 
 import jsbsim
@@ -259,7 +262,7 @@ class AircraftState:
 
 # Every property the object reads or writes, checked once after loading: a misspelling fails at
 # set-up instead of JSBSim silently creating a new property.
-_STATE_PROPERTIES = {
+STATE_PROPERTIES = {
     "ecef_x": "position/ecef-x-ft",
     "ecef_y": "position/ecef-y-ft",
     "ecef_z": "position/ecef-z-ft",
@@ -315,6 +318,24 @@ _SETUP_PROPERTIES = (
 )
 _GEAR_PROPERTIES = ("gear/gear-cmd-norm", "gear/gear-pos-norm")
 
+
+
+_FOLDERS: dict[str, Path] = {}
+
+
+def _aircraft_folder(model: str, stock_dir: Path) -> Path:
+    """This process's aircraft folder for ``model`` (our autopilot added), written on first use
+    and removed when the process exits, also a multiprocessing worker (``Finalize`` runs in
+    both). One folder a process rather than one a load: removing it after every load cost 10-25
+    ms on a busy disk, more than the load itself."""
+    folder = _FOLDERS.get(model)
+    if folder is None or not (folder / "aircraft" / model / f"{model}.xml").exists():
+        folder = Path(tempfile.mkdtemp(prefix=f"cosim-aircraft-{os.getpid()}-"))
+        Finalize(None, shutil.rmtree, args=(str(folder),), kwargs={"ignore_errors": True},
+                 exitpriority=0)
+        write_aircraft_folder(model, stock_dir, folder / "aircraft" / model)
+        _FOLDERS[model] = folder
+    return folder
 
 
 def _matrix(get) -> np.ndarray:
@@ -374,29 +395,24 @@ class Aircraft:
     def _load(self, log) -> jsbsim.FGFDMExec:
         fdm = jsbsim.FGFDMExec(None)  # the package's own aircraft, engine and systems data
         fdm.set_debug_level(0)
-        stock_dir = Path(fdm.get_root_dir()) / "aircraft" / self.model
-        tmp = Path(tempfile.mkdtemp(prefix="cosim-aircraft-"))
-        try:
-            write_aircraft_folder(self.model, stock_dir, tmp / "aircraft" / self.model)
-            fdm.set_output_path(str(tmp))
-            fdm.set_aircraft_path(str(tmp / "aircraft"))
-            if not fdm.load_model(self.model):
-                raise RuntimeError(f"JSBSim could not load {self.model}: {log.records[-5:]}")
-        finally:
-            shutil.rmtree(tmp, ignore_errors=True)
+        folder = _aircraft_folder(self.model, Path(fdm.get_root_dir()) / "aircraft" / self.model)
+        fdm.set_output_path(str(folder))
+        fdm.set_aircraft_path(str(folder / "aircraft"))
+        if not fdm.load_model(self.model):
+            raise RuntimeError(f"JSBSim could not load {self.model}: {log.records[-5:]}")
         fdm.disable_output()
         fdm.set_dt(1.0 / RATE_HZ)
         return fdm
 
     def _check_properties(self) -> dict[str, object]:
-        names = [*_STATE_PROPERTIES.values(), *_SETUP_PROPERTIES]
+        names = [*STATE_PROPERTIES.values(), *_SETUP_PROPERTIES]
         if self.type.retract_gear:
             names += _GEAR_PROPERTIES
         manager = self._fdm.get_property_manager()
         missing = [name for name in names if not manager.hasNode(name)]
         if missing:
             raise PropertyNameError(f"{self.model} has no properties {missing}")
-        return {key: self._node(name) for key, name in _STATE_PROPERTIES.items()}
+        return {key: self._node(name) for key, name in STATE_PROPERTIES.items()}
 
     def _node(self, name: str):
         node = self._fdm.get_property_manager().get_node(name, False)
@@ -542,22 +558,52 @@ class Aircraft:
 
     def get(self, name: str) -> float:
         """Any JSBSim property by name; an unknown name raises :class:`PropertyNameError`."""
-        node = self._extra_nodes.get(name)
-        if node is None:
-            node = self._extra_nodes[name] = self._node(name)
-        return node.get_double_value()
+        return self._cached_node(name).get_double_value()
 
     def set(self, name: str, value: float) -> None:
         """Set an existing JSBSim property; an unknown name raises :class:`PropertyNameError`."""
-        node = self._extra_nodes.get(name)
-        if node is None:
-            node = self._extra_nodes[name] = self._node(name)
-        node.set_double_value(float(value))
+        self._cached_node(name).set_double_value(float(value))
+
+    def readers(self, *names: str) -> tuple:
+        """No-argument readers of the given JSBSim properties, for loops that read every frame:
+        bound ``get_double_value`` methods of their property nodes, the cheapest read the binding
+        offers (about 35 ns, against about 80 ns for ``fdm[name]`` and 300 ns for
+        ``get_property_value``). An unknown name raises :class:`PropertyNameError`."""
+        return tuple(self._cached_node(name).get_double_value for name in names)
+
+    def writer(self, name: str):
+        """A one-argument writer (float) of an existing JSBSim property, as :meth:`readers`."""
+        return self._cached_node(name).set_double_value
+
+    @property
+    def run_frame(self):
+        """JSBSim's own ``run`` (one frame; returns False if JSBSim stopped), for tight loops."""
+        return self._fdm.run
+
+    @property
+    def origin_frame(self) -> tuple[np.ndarray, np.ndarray]:
+        """(ECEF position of the origin in ft, rotation from ECEF to the origin's NED axes)."""
+        return self._ecef0_ft, self._c_ned0_ecef
+
+    @property
+    def ecef_to_body_getter(self):
+        """The binding's own ``get_Tec2b`` (a numpy.matrix, which warns on creation), for tight
+        loops that silence the warning once."""
+        return self._fdm.get_propagate().get_Tec2b
+
+    def ecef_to_body(self) -> np.ndarray:
+        """JSBSim's rotation from ECEF to the body axes (its ``Tec2b``), as a plain array."""
+        return _matrix(self._fdm.get_propagate().get_Tec2b)
 
     def body_to_ned(self) -> np.ndarray:
         """Rotation matrix from the body axes (FRD) to the origin's NED axes."""
-        c_body_ecef = _matrix(self._fdm.get_propagate().get_Tec2b)
-        return self._c_ned0_ecef @ c_body_ecef.T
+        return self._c_ned0_ecef @ self.ecef_to_body().T
+
+    def _cached_node(self, name: str):
+        node = self._extra_nodes.get(name)
+        if node is None:
+            node = self._extra_nodes[name] = self._node(name)
+        return node
 
     def state(self) -> AircraftState:
         v = {key: node.get_double_value() for key, node in self._nodes.items()}
@@ -598,7 +644,7 @@ class Aircraft:
     # ----- lifetime -----
 
     def close(self) -> None:
-        """Drop the FDM (its temporary folder is already gone)."""
+        """Drop the FDM (JSBSim read its files at load time)."""
         self._fdm = None
         self._nodes = {}
         self._extra_nodes = {}

@@ -6,7 +6,8 @@ folder of symbolic links to the stock model's files (copies where links are not 
 stock ``<model>.xml`` re-written with one ``<system file="cosim_autopilot"/>`` before its
 ``<flight_control>`` and without its ``<output>`` elements, and a link to our
 ``autopilot.xml``. JSBSim reads every file at load time, so the folder can go once the model is
-loaded.
+loaded. The re-written model file is built once per process and model (parsing and writing the
+stock XML cost about as much as JSBSim's own load of it).
 """
 
 from __future__ import annotations
@@ -15,6 +16,7 @@ import os
 import shutil
 import xml.etree.ElementTree as ET
 from contextlib import contextmanager
+from functools import cache
 from pathlib import Path
 
 import jsbsim
@@ -83,8 +85,13 @@ def write_aircraft_folder(model: str, stock_dir: Path, dest_dir: Path) -> None:
         if entry.name != f"{model}.xml":
             _link_or_copy(entry, dest_dir / entry.name)
     _link_or_copy(AUTOPILOT_XML, dest_dir / f"{SYSTEM_NAME}.xml")
+    (dest_dir / f"{model}.xml").write_bytes(_model_xml_with_autopilot(model, str(stock_dir)))
 
-    tree = ET.parse(stock_dir / f"{model}.xml")
+
+@cache
+def _model_xml_with_autopilot(model: str, stock_dir: str) -> bytes:
+    """The stock ``<model>.xml`` without its outputs and with our system added, as bytes."""
+    tree = ET.parse(Path(stock_dir) / f"{model}.xml")
     root = tree.getroot()
     for output in root.findall("output"):
         root.remove(output)
@@ -94,4 +101,4 @@ def write_aircraft_folder(model: str, stock_dir: Path, dest_dir: Path) -> None:
     system = ET.Element("system", {"file": SYSTEM_NAME})
     system.tail = "\n"
     root.insert(tags.index("flight_control"), system)
-    tree.write(dest_dir / f"{model}.xml", encoding="utf-8", xml_declaration=True)
+    return ET.tostring(root, encoding="utf-8", xml_declaration=True)

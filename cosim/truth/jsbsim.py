@@ -15,16 +15,18 @@ the camera noise, the initial errors and the navigation errors are drawn per run
 
 from __future__ import annotations
 
+import bisect
 import json
 import math
+import warnings
 from dataclasses import dataclass
 from functools import lru_cache
 
 import numpy as np
 from scipy.spatial.transform import Rotation
 
-from .aircraft import RATE_HZ, Aircraft, Geodetic
-from .guidance import HeadingLegs
+from .aircraft import FT, RATE_HZ, STATE_PROPERTIES, Aircraft, Geodetic
+from .guidance import HeadingLegs, wrap_pi
 from .kinematic import target_start
 
 # Per-sample columns kept for each aircraft (names of cosim.aircraft.AircraftState)
@@ -43,7 +45,11 @@ def steps_per_sample(rate_hz):
 
 
 class ManeuverCommander:
-    """Turn-rate commands of one aircraft from its validated maneuver segments."""
+    """Turn-rate commands of one aircraft from its validated maneuver segments.
+
+    ``turn_rate(t, track_rad)`` gives the command at time ``t`` (call it every frame);
+    ``plan(n_frames)`` gives every frame's command ahead, so the flight loop reads the track
+    angle only while a heading-target maneuver flies."""
 
     def __init__(self, segments):
         self.items = []
@@ -52,7 +58,8 @@ class ManeuverCommander:
             if kind == "cv":
                 continue
             if kind == "rate-table":
-                self.items.append((seg["times_s"][0], "table", seg))
+                rates = tuple(math.radians(r) for r in seg["rates_dps"])
+                self.items.append((seg["times_s"][0], "table", (tuple(seg["times_s"]), rates)))
                 continue
             sign = 1.0 if seg["direction"] == "right" else -1.0
             rate = sign * math.radians(seg["rate_dps"])
@@ -60,20 +67,43 @@ class ManeuverCommander:
                     "ct": HeadingLegs.turn}[kind]
             self.items.append((seg["start_s"], "legs", make(seg["start_s"], seg["duration_s"],
                                                             rate)))
+        self._starts = [start for start, _, _ in self.items]
+
+    def _active(self, t):
+        # The last item started by t (items are sorted by start); None before the first
+        i = bisect.bisect_right(self._starts, t + 1e-9) - 1
+        return self.items[i] if i >= 0 else None
 
     def turn_rate(self, t, track_rad):
-        active = None
-        for start, kind, item in self.items:
-            if start <= t + 1e-9:
-                active = (kind, item)
+        active = self._active(t)
         if active is None:
             return 0.0
-        kind, item = active
+        _, kind, item = active
         if kind == "legs":
             return item.turn_rate(t, track_rad)
-        times, rates = item["times_s"], item["rates_dps"]
-        i = int(np.searchsorted(times, t, side="right")) - 1
-        return math.radians(rates[i]) if 0 <= i < len(rates) else 0.0
+        return self._table_rate(item, t)
+
+    @staticmethod
+    def _table_rate(item, t):
+        times, rates = item
+        i = bisect.bisect_right(times, t) - 1
+        return rates[i] if 0 <= i < len(rates) else 0.0
+
+    def plan(self, n_frames):
+        """The command of every frame 0..n_frames-1 at t = frame / 120 s: a float where it is
+        fixed in advance (no maneuver, a rate table), else the :class:`HeadingLegs` that flies
+        then (call its ``turn_rate(t, track)`` in that frame, in order)."""
+        out = []
+        for frame in range(n_frames):
+            t = frame / RATE_HZ
+            active = self._active(t)
+            if active is None:
+                out.append(0.0)
+            elif active[1] == "legs":
+                out.append(active[2])
+            else:
+                out.append(self._table_rate(active[2], t))
+        return out
 
 
 @dataclass
@@ -117,59 +147,129 @@ def _fly_cached(key) -> JsbsimFlight:
     uav_start = np.array([0.0, 0.0, -g["altitude_m"]])
     tgt_speed = float(np.linalg.norm(v_tgt0))
     tgt_gamma = math.atan2(-v_tgt0[2], math.hypot(v_tgt0[0], v_tgt0[1]))
-    aircraft = {
-        "uav": Aircraft(sc["uav"]["aircraft"], origin=origin, airspeed_mps=g["uav_speed_mps"],
-                        heading_rad=heading, start_ned_m=uav_start),
-        "target": Aircraft(sc["target"]["aircraft"], origin=origin, airspeed_mps=tgt_speed,
-                           heading_rad=math.atan2(v_tgt0[1], v_tgt0[0]),
-                           start_ned_m=uav_start + rel_p0, flight_path_rad=tgt_gamma),
-    }
-    commanders = {side: ManeuverCommander(sc[side]["maneuvers"]) for side in aircraft}
-    climb = {"uav": 0.0, "target": -float(v_tgt0[2])}
-    h0 = {side: a.state().altitude_m for side, a in aircraft.items()}
-    full = {side: [] for side in aircraft}
-    rotations = {side: [] for side in aircraft}
-    n_frames = (n_samples - 1) * every
+    aircraft = {}
     try:
-        for frame in range(n_frames + 1):
-            t = frame / RATE_HZ
-            for side, a in aircraft.items():
-                s = a.state()
-                full[side].append(s)
-                if frame % every == 0:
-                    rotations[side].append(a.body_to_ned())
-                if frame == n_frames:
-                    continue
-                a.set_turn_rate(commanders[side].turn_rate(t, s.track_rad))
-                if climb[side]:
-                    a.set_climb(h0[side] + climb[side] * (t + 1.0 / RATE_HZ), climb[side])
-            if frame < n_frames:
-                for a in aircraft.values():
-                    a.step()
+        aircraft["uav"] = Aircraft(sc["uav"]["aircraft"], origin=origin,
+                                   airspeed_mps=g["uav_speed_mps"], heading_rad=heading,
+                                   start_ned_m=uav_start)
+        aircraft["target"] = Aircraft(sc["target"]["aircraft"], origin=origin,
+                                      airspeed_mps=tgt_speed,
+                                      heading_rad=math.atan2(v_tgt0[1], v_tgt0[0]),
+                                      start_ned_m=uav_start + rel_p0, flight_path_rad=tgt_gamma)
+        climb = {"uav": 0.0, "target": -float(v_tgt0[2])}
+        flown = {side: _Recorder(a, ManeuverCommander(sc[side]["maneuvers"]), climb[side])
+                 for side, a in aircraft.items()}
+        n_frames = (n_samples - 1) * every
+        _fly_frames([flown["uav"], flown["target"]], n_frames, every)
     finally:
         for a in aircraft.values():
             a.close()
-    out = {}
+    out, columns = {}, {}
     full_rate = {"t": np.arange(n_frames + 1) / RATE_HZ}
-    columns = {}
-    for side in aircraft:
-        rows = full[side]
-        names = rows[0].as_dict().keys()
-        arrays = {k: np.array([getattr(r, k) for r in rows]) for k in names}
-        for k, v in arrays.items():
-            full_rate[f"{side}_{k}"] = v
-        sel = slice(0, None, every)
-        out[f"{side}_position"] = np.column_stack(
-            [arrays["north_m"][sel], arrays["east_m"][sel], arrays["down_m"][sel]])
-        out[f"{side}_velocity"] = np.column_stack(
-            [arrays["v_north_mps"][sel], arrays["v_east_mps"][sel], arrays["v_down_mps"][sel]])
+    for side, rec in flown.items():
+        pose, samples = rec.arrays()
+        ned = _ned_rows(rec.c_ned0_ecef, pose[:, :3] - rec.ecef0_ft)
+        for j, axis in enumerate(("north_m", "east_m", "down_m")):
+            full_rate[f"{side}_{axis}"] = ned[:, j]
+        for j, name in enumerate(("roll_rad", "pitch_rad", "yaw_rad")):
+            full_rate[f"{side}_{name}"] = pose[:, 3 + j]
+        out[f"{side}_position"] = ned[::every]
+        out[f"{side}_velocity"] = _ned_rows(rec.c_ned0_ecef, samples[:, :3])
         # Body attitude in the origin's NED frame (JSBSim's own Euler angles are relative to
         # the local level where the aircraft is, 0.5 mrad off 3 km away).
-        out[f"{side}_attitude"] = Rotation.from_matrix(np.array(rotations[side])).as_euler(
-            "ZYX")[:, ::-1]
-        for k in SAMPLE_FIELDS:
-            columns[f"{side}_{k}"] = arrays[k][sel]
+        ecef_to_body = np.array([np.asarray(m, dtype=float) for m in rec.ecef_to_body])
+        body_to_ned = rec.c_ned0_ecef @ np.transpose(ecef_to_body, (0, 2, 1))
+        out[f"{side}_attitude"] = Rotation.from_matrix(body_to_ned).as_euler("ZYX")[:, ::-1]
+        for j, name in enumerate(SAMPLE_FIELDS):
+            columns[f"{side}_{name}"] = samples[:, 3 + j] * _SAMPLED_SCALE.get(name, 1.0)
+    columns = {f"{side}_{k}": columns[f"{side}_{k}"] for side in flown for k in SAMPLE_FIELDS}
     t = np.arange(n_samples) / sc["rate_hz"]
     return JsbsimFlight(t, out["uav_position"], out["uav_velocity"], out["uav_attitude"],
                         out["target_position"], out["target_velocity"], out["target_attitude"],
                         columns, full_rate)
+
+
+# What the flight reads, and when. Every frame: the pose for the recording's 120 Hz poses
+# (ECEF position, JSBSim's Euler angles). Every sample: the ECEF velocity, then SAMPLE_FIELDS
+# (as AircraftState names, from the properties below), and the body attitude matrix. The track
+# angle only while a heading-target maneuver flies.
+_POSE = ("ecef_x", "ecef_y", "ecef_z", "phi", "theta", "psi")
+_SAMPLE_KEYS = ("vecef_x", "vecef_y", "vecef_z", "phi", "theta", "psi", "beta", "track_rate",
+                "turn_rate_cmd", "bank_cmd", "aileron_cmd", "elevator_cmd", "rudder_cmd",
+                "throttle_cmd", "vtrue", "h_sl")
+_SAMPLED_SCALE = {"airspeed_mps": FT, "altitude_m": FT}  # JSBSim's ft and ft/s to SI
+assert len(_SAMPLE_KEYS) == 3 + len(SAMPLE_FIELDS)
+
+
+def _ned_rows(c_ned0_ecef, rows_ft):
+    """``c_ned0_ecef @ row * FT`` for every row, as a stacked matmul: the same bits as the
+    per-row product (a (N, 3) @ (3, 3) product sums in another order)."""
+    return (c_ned0_ecef @ rows_ft[:, :, None])[:, :, 0] * FT
+
+
+class _Recorder:
+    """One aircraft in the lockstep loop: its bound property readers and writers, its
+    commander, and the rows it records (flat Python lists: appending floats to a list measured
+    faster than writing rows of a preallocated array, 1.7 against 2.3 ms a flight)."""
+
+    def __init__(self, aircraft, commander, climb_mps):
+        self.aircraft = aircraft
+        self.ecef0_ft, self.c_ned0_ecef = aircraft.origin_frame
+        names = STATE_PROPERTIES
+        self.read_pose = aircraft.readers(*(names[k] for k in _POSE))
+        self.read_sample = aircraft.readers(*(names[k] for k in _SAMPLE_KEYS))
+        (self.read_track,) = aircraft.readers(names["track"])
+        self.set_turn_rate = aircraft.writer(names["turn_rate_cmd"])
+        self.set_altitude_hold_ft = aircraft.writer("ap/altitude-hold-ft")
+        self.set_climb_ff_fps = aircraft.writer("ap/climb-rate-ff-fps")
+        self.run = aircraft.run_frame
+        self.get_tec2b = aircraft.ecef_to_body_getter
+        self.commander = commander
+        self.plan = None  # the commands of every frame (ManeuverCommander.plan), set by the loop
+        self.climb_mps = climb_mps
+        (read_h,) = aircraft.readers(names["h_sl"])
+        self.h0_m = read_h() * FT
+        self.turn_rate_sent = aircraft.get(names["turn_rate_cmd"])
+        self.pose, self.samples, self.ecef_to_body = [], [], []
+
+    def arrays(self):
+        return (np.array(self.pose).reshape(-1, len(_POSE)),
+                np.array(self.samples).reshape(-1, len(_SAMPLE_KEYS)))
+
+
+def _fly_frames(flown, n_frames, every):
+    """Record, command and step every aircraft for ``n_frames`` frames of 1/120 s (reading
+    frame 0 to ``n_frames``). The same reads, commands and order as ``Aircraft.state()`` /
+    ``set_turn_rate`` / ``set_climb`` / ``step`` per frame, without building any state."""
+    dt = 1.0 / RATE_HZ
+    copysign = math.copysign
+    for f in flown:
+        f.plan = f.commander.plan(n_frames)
+    with warnings.catch_warnings():  # numpy.matrix from get_Tec2b: see aircraft._matrix
+        warnings.simplefilter("ignore", PendingDeprecationWarning)
+        for frame in range(n_frames + 1):
+            t = frame / RATE_HZ
+            sample = frame % every == 0
+            for f in flown:
+                f.pose.extend([read() for read in f.read_pose])
+                if sample:
+                    f.samples.extend([read() for read in f.read_sample])
+                    f.ecef_to_body.append(f.get_tec2b())
+                if frame == n_frames:
+                    continue
+                rate = f.plan[frame]
+                if rate.__class__ is not float:  # a heading-target maneuver: needs the track
+                    rate = float(rate.turn_rate(t, wrap_pi(f.read_track())))
+                sent = f.turn_rate_sent
+                if rate != sent or copysign(1.0, rate) != copysign(1.0, sent):
+                    # unchanged commands are not rewritten: the property keeps its value
+                    f.set_turn_rate(rate)
+                    f.turn_rate_sent = rate
+                if f.climb_mps:
+                    f.set_altitude_hold_ft((f.h0_m + f.climb_mps * (t + dt)) / FT)
+                    f.set_climb_ff_fps(f.climb_mps / FT)
+            if frame < n_frames:
+                for f in flown:
+                    if not f.run():
+                        raise RuntimeError(f"{f.aircraft.model}: JSBSim stopped at t = "
+                                           f"{f.aircraft.time_s:.3f} s")
