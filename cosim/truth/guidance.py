@@ -90,21 +90,28 @@ class HeadingLegs:
     def turn_rate(self, t_s: float, track_rad: float) -> float:
         """The turn-rate command at time ``t_s`` for the current (wrapped) track angle.
 
-        Call it every step: it unwraps the track from one call to the next.
+        Call it every step: it unwraps the track from one call to the next. (Written out with
+        local names: the JSBSim flight calls it at 120 Hz. The arithmetic is that of
+        :func:`wrap_pi`, :meth:`target_rad` and :func:`heading_capture_turn_rate`.)
         """
-        if self._unwrapped is None:
-            self._unwrapped = track_rad
+        unwrapped = self._unwrapped
+        if unwrapped is None:
+            unwrapped = track_rad
         else:
-            self._unwrapped += wrap_pi(track_rad - self._unwrapped)
+            unwrapped += (track_rad - unwrapped + math.pi) % _TWO_PI - math.pi
+        self._unwrapped = unwrapped
         if t_s < self.start_s:
             return 0.0
-        if self._initial is None:
-            self._initial = self._unwrapped
-        while (
-            self._leg < len(self.offsets_rad) - 1
-            and abs(self.target_rad() - self._unwrapped) < self.switch_tolerance_rad
-        ):
-            self._leg += 1
-        return heading_capture_turn_rate(
-            self._unwrapped, self.target_rad(), self.rate_rad_s, self.capture_time_s
-        )
+        initial = self._initial
+        if initial is None:
+            initial = self._initial = unwrapped
+        offsets, leg = self.offsets_rad, self._leg
+        last = len(offsets) - 1
+        while leg < last and abs(initial + offsets[leg] - unwrapped) < self.switch_tolerance_rad:
+            leg += 1
+        self._leg = leg
+        rate = abs(self.rate_rad_s)
+        return min(max((initial + offsets[leg] - unwrapped) / self.capture_time_s, -rate), rate)
+
+
+_TWO_PI = 2.0 * math.pi

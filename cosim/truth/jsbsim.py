@@ -93,16 +93,17 @@ class ManeuverCommander:
         """The command of every frame 0..n_frames-1 at t = frame / 120 s: a float where it is
         fixed in advance (no maneuver, a rate table), else the :class:`HeadingLegs` that flies
         then (call its ``turn_rate(t, track)`` in that frame, in order)."""
-        out = []
-        for frame in range(n_frames):
-            t = frame / RATE_HZ
-            active = self._active(t)
-            if active is None:
-                out.append(0.0)
-            elif active[1] == "legs":
-                out.append(active[2])
+        out = [0.0] * n_frames
+        if not self.items:
+            return out
+        # Each item holds from its first frame (the test of _active) to the next item's
+        first = [next((k for k in range(n_frames) if start <= k / RATE_HZ + 1e-9), n_frames)
+                 for start in self._starts] + [n_frames]
+        for (_, kind, item), a, b in zip(self.items, first[:-1], first[1:], strict=True):
+            if kind == "legs":
+                out[a:b] = [item] * (b - a)
             else:
-                out.append(self._table_rate(active[2], t))
+                out[a:b] = [self._table_rate(item, k / RATE_HZ) for k in range(a, b)]
         return out
 
 
@@ -225,7 +226,6 @@ class _Recorder:
         self.run = aircraft.run_frame
         self.get_tec2b = aircraft.ecef_to_body_getter
         self.commander = commander
-        self.plan = None  # the commands of every frame (ManeuverCommander.plan), set by the loop
         self.climb_mps = climb_mps
         (read_h,) = aircraft.readers(names["h_sl"])
         self.h0_m = read_h() * FT
@@ -239,37 +239,43 @@ class _Recorder:
 
 def _fly_frames(flown, n_frames, every):
     """Record, command and step every aircraft for ``n_frames`` frames of 1/120 s (reading
-    frame 0 to ``n_frames``). The same reads, commands and order as ``Aircraft.state()`` /
-    ``set_turn_rate`` / ``set_climb`` / ``step`` per frame, without building any state."""
-    dt = 1.0 / RATE_HZ
-    copysign = math.copysign
-    for f in flown:
-        f.plan = f.commander.plan(n_frames)
+    frame 0 to ``n_frames``). The aircraft do not interact, so each flies its whole flight in
+    turn, on the same frames, in a loop of local names: the same reads, commands and order per
+    frame as ``Aircraft.state()``, ``set_turn_rate``, ``set_climb`` and ``step``."""
     with warnings.catch_warnings():  # numpy.matrix from get_Tec2b: see aircraft._matrix
         warnings.simplefilter("ignore", PendingDeprecationWarning)
-        for frame in range(n_frames + 1):
-            t = frame / RATE_HZ
-            sample = frame % every == 0
-            for f in flown:
-                f.pose.extend([read() for read in f.read_pose])
-                if sample:
-                    f.samples.extend([read() for read in f.read_sample])
-                    f.ecef_to_body.append(f.get_tec2b())
-                if frame == n_frames:
-                    continue
-                rate = f.plan[frame]
-                if rate.__class__ is not float:  # a heading-target maneuver: needs the track
-                    rate = float(rate.turn_rate(t, wrap_pi(f.read_track())))
-                sent = f.turn_rate_sent
-                if rate != sent or copysign(1.0, rate) != copysign(1.0, sent):
-                    # unchanged commands are not rewritten: the property keeps its value
-                    f.set_turn_rate(rate)
-                    f.turn_rate_sent = rate
-                if f.climb_mps:
-                    f.set_altitude_hold_ft((f.h0_m + f.climb_mps * (t + dt)) / FT)
-                    f.set_climb_ff_fps(f.climb_mps / FT)
-            if frame < n_frames:
-                for f in flown:
-                    if not f.run():
-                        raise RuntimeError(f"{f.aircraft.model}: JSBSim stopped at t = "
-                                           f"{f.aircraft.time_s:.3f} s")
+        for f in flown:
+            _fly_one(f, n_frames, every)
+
+
+def _fly_one(f, n_frames, every):
+    plan = f.commander.plan(n_frames)
+    read_x, read_y, read_z, read_phi, read_theta, read_psi = f.read_pose
+    read_sample, get_tec2b, read_track = f.read_sample, f.get_tec2b, f.read_track
+    add_pose, add_sample, add_tec2b = f.pose.extend, f.samples.extend, f.ecef_to_body.append
+    set_turn_rate, run, copysign = f.set_turn_rate, f.run, math.copysign
+    climb_mps, h0_m = f.climb_mps, f.h0_m
+    set_altitude_hold_ft, set_climb_ff_fps = f.set_altitude_hold_ft, f.set_climb_ff_fps
+    sent = f.turn_rate_sent
+    dt = 1.0 / RATE_HZ
+    for frame in range(n_frames + 1):
+        add_pose((read_x(), read_y(), read_z(), read_phi(), read_theta(), read_psi()))
+        if frame % every == 0:
+            add_sample([read() for read in read_sample])
+            add_tec2b(get_tec2b())
+        if frame == n_frames:
+            break
+        t = frame / RATE_HZ
+        rate = plan[frame]
+        if rate.__class__ is not float:  # a heading-target maneuver: it needs the track
+            rate = float(rate.turn_rate(t, wrap_pi(read_track())))
+        if rate != sent or copysign(1.0, rate) != copysign(1.0, sent):
+            # an unchanged command is not rewritten: the property keeps its value
+            set_turn_rate(rate)
+            sent = rate
+        if climb_mps:
+            set_altitude_hold_ft((h0_m + climb_mps * (t + dt)) / FT)
+            set_climb_ff_fps(climb_mps / FT)
+        if not run():
+            raise RuntimeError(f"{f.aircraft.model}: JSBSim stopped at t = "
+                               f"{f.aircraft.time_s:.3f} s")
