@@ -1,8 +1,14 @@
 """Seeded runs on local processes or a cluster, streamed to disk and merged canonically.
 
-Runs are cut into fixed chunks of ``CHUNK_RUNS`` consecutive indices, whatever the number of
-workers or the backend, and each chunk is tracked as one array batch (tracker/ steps many runs
-at once). Each run draws only from its own ``SeedSequence(seed, spawn_key=(run,))``, the run-th
+Runs are cut into chunks of consecutive indices by ``chunk_plan(scenario, runs)``, a pure
+function of the scenario and the run count (never of the workers or the backend), and each chunk
+is tracked as one array batch (tracker/ steps many runs at once). Chunks are sized by cost:
+``CHUNK_RUNS`` runs where runs are cheap (kinematic truth, or one JSBSim flight shared by every
+run in a process); where every run flies its own JSBSim flight (a sampled geometry or aircraft
+setting: the flight is then most of the cost), few enough runs that the batch has about
+``TARGET_CHUNKS`` chunks, so that a batch of any size keeps every worker busy.
+
+Each run draws only from its own ``SeedSequence(seed, spawn_key=(run,))``, the run-th
 child of the batch's root. So a run's numbers do not depend on how the batch was split, and the
 merged tables, sorted by run and time, are the same bytes with any ``--workers`` or backend.
 
@@ -40,7 +46,13 @@ from tracker import metrics
 from ..io import outputs
 from . import engine
 
-CHUNK_RUNS = 50
+CHUNK_RUNS = 50  # the most runs in a chunk
+FLIGHT_CHUNK_RUNS = 8  # the most where every run flies its own JSBSim flight (1-3 s of work)
+TARGET_CHUNKS = 32  # where runs fly their own flights: about this many chunks (at least half
+# as many, when there are the runs), more than there are workers so that uneven runs even out
+# Sampled keys that leave the JSBSim flight unchanged (see jsbsim._truth_key): the camera's
+# field of view, navigation errors, tracker settings; any other gives every run its own flight.
+_FLIGHT_NEUTRAL = ("tracker.", "sensor.fov_", "uav.nav_", "target.nav_")
 BACKENDS = ("processes", "dask", "ray")
 BATCH_FORMAT = 1
 
@@ -69,6 +81,7 @@ class ChunkResult:
     failed: dict = field(default_factory=dict)  # run -> reason
     sums: metrics.MetricSums | None = None  # None when no run succeeded
     arrays: dict | None = None  # z, P, live, updated, nis, mu, z_true (in-memory batches)
+    pid: int = field(default_factory=os.getpid)  # the process that ran it (never written)
 
 
 @dataclass(frozen=True)
@@ -176,6 +189,28 @@ def chunks(runs, size=CHUNK_RUNS):
     return [list(range(a, min(a + size, runs))) for a in range(0, runs, size)]
 
 
+def flies_per_run(scenario):
+    """Whether every run of a JSBSim scenario flies its own flight (a sampled key that the
+    flight depends on); otherwise a process flies it once for all its runs."""
+    if scenario["truth"] != "jsbsim":
+        return False
+    return any(not key.startswith(_FLIGHT_NEUTRAL) for key in scenario.get("sample", {}))
+
+
+def chunk_size(scenario, runs):
+    """Runs per chunk: ``CHUNK_RUNS``, or for runs that each fly their own JSBSim flight
+    ``ceil(runs / TARGET_CHUNKS)``, at most ``FLIGHT_CHUNK_RUNS`` (40 runs: 20 chunks of 2).
+    A pure function of (scenario, runs): resume and merge recompute the same plan."""
+    if not flies_per_run(scenario):
+        return CHUNK_RUNS
+    return max(1, min(FLIGHT_CHUNK_RUNS, -(-runs // TARGET_CHUNKS)))
+
+
+def chunk_plan(scenario, runs):
+    """The batch's chunks: lists of consecutive run indices, in order."""
+    return chunks(runs, chunk_size(scenario, runs))
+
+
 def default_workers():
     return max(1, len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity")
                else os.cpu_count() or 1)
@@ -192,7 +227,7 @@ def _run_chunk_task(args):
     if out is None:
         return chunk
     write_part(out, chunk)
-    return ChunkResult(index, chunk.runs, chunk.t, [], [], chunk.failed)
+    return ChunkResult(index, chunk.runs, chunk.t, [], [], chunk.failed, pid=chunk.pid)
 
 
 def iter_chunks(scenario, seed, work, workers, backend="processes", scheduler=None,
@@ -308,7 +343,7 @@ def run_batch(scenario, runs, seed, workers=None, backend="processes", scheduler
               record=None):
     """A batch in memory: every run's arrays, merged by run."""
     workers = workers or default_workers()
-    work = list(enumerate(chunks(runs)))
+    work = list(enumerate(chunk_plan(scenario, runs)))
     results = sorted(iter_chunks(scenario, seed, work, workers, backend, scheduler,
                                  keep_arrays=True, record=record), key=lambda c: c.index)
     ok = [r for r in results if r.runs]
@@ -362,7 +397,7 @@ def finished_parts(out):
 
 def _batch_meta(scenario, runs, seed):
     return {"format": BATCH_FORMAT, "scenario": scenario, "runs": runs, "seed": seed,
-            "chunk_runs": CHUNK_RUNS}
+            "chunk_runs": chunk_size(scenario, runs)}
 
 
 def read_batch_meta(out):
@@ -391,9 +426,10 @@ def run_batch_to_dir(scenario, runs, seed, out, workers=None, backend="processes
             shutil.rmtree(out / "parts")
         outputs.write_json(out / "batch.json", meta)
     done = finished_parts(out) if resume else set()
-    work = [(i, c) for i, c in enumerate(chunks(runs)) if i not in done]
+    plan = chunk_plan(scenario, runs)
+    work = [(i, c) for i, c in enumerate(plan) if i not in done]
     if progress is not None:
-        progress.start(runs, sum(len(c) for i, c in enumerate(chunks(runs)) if i in done))
+        progress.start(runs, sum(len(c) for i, c in enumerate(plan) if i in done))
     if record is not None:
         Path(record.folder).mkdir(parents=True, exist_ok=True)
     for chunk in iter_chunks(scenario, seed, work, workers, backend, scheduler, out=out,
@@ -408,7 +444,7 @@ def run_batch_to_dir(scenario, runs, seed, out, workers=None, backend="processes
 def merge_parts(out, scenario, runs, seed):
     """The final files from the parts, in chunk order; then the parts go."""
     out = Path(out)
-    n_chunks = len(chunks(runs))
+    n_chunks = len(chunk_plan(scenario, runs))
     missing = sorted(set(range(n_chunks)) - finished_parts(out))
     if missing:
         raise BatchError(f"{out}: chunks {missing[:5]} not finished")
