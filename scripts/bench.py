@@ -36,11 +36,14 @@ def best_of(fn, repeats):
 
 
 def bench_tracker(repeats, batch_runs):
+    """Cost per update (predict + update) of ours against the lean filterpy assembly
+    (tracker.reference: filterpy's ExtendedKalmanFilter / IMMEstimator on our models, the
+    motion model built once per step), one run and ``batch_runs`` runs, side by side."""
     t, pu, vu, att, zt = encounter(duration=16.0)
     k = len(t)
     y1, R = level_bearings(zt, np.random.default_rng(1))
     yb, _ = level_bearings(zt, np.random.default_rng(2), n_runs=batch_runs)
-    rows = []
+    rows, speedups = [], {}
     for name, ref_cls in (("msc-ekf", FilterpyMscEkf), ("imm", FilterpyImm)):
         cfg = TrackerConfig(filter=name)
         P0 = cfg.initial_covariance(3000.0, 150.0, 100.0)
@@ -58,17 +61,23 @@ def bench_tracker(repeats, batch_runs):
 
         per_update = {
             "filterpy": best_of(filterpy_run, repeats) / (k - 1),
-            "ours, 1 run": best_of(lambda: ours(y1), repeats) / k,
-            f"ours, {batch_runs} runs batched": best_of(lambda: ours(yb), repeats)
-            / (k * batch_runs),
+            "1 run": best_of(lambda: ours(y1), repeats) / k,
+            f"{batch_runs} runs": best_of(lambda: ours(yb), repeats) / (k * batch_runs),
         }
         base = per_update["filterpy"]
         for label, sec in per_update.items():
             rows.append((name, label, sec * 1e6, base / sec))
-    print(f"tracker: cost per update (predict + update), {k} steps, best of {repeats}")
-    print(f"{'filter':8s} {'implementation':28s} {'us/update':>10s} {'speed-up vs filterpy':>21s}")
+            if label != "filterpy":
+                speedups[f"{name} {label} / filterpy"] = base / sec
+    print(f"tracker: cost per update (predict + update), {k} steps, best of {repeats}; "
+          "filterpy = the lean filterpy assembly (motion model once per step)")
+    print(f"{'filter':8s} {'implementation':16s} {'us/update':>10s} "
+          f"{'times faster than filterpy':>27s}")
     for name, label, us, ratio in rows:
-        print(f"{name:8s} {label:28s} {us:10.2f} {ratio:20.1f}x")
+        print(f"{name:8s} {label:16s} {us:10.2f} {ratio:26.1f}x")
+    for runs in ("1 run", f"{batch_runs} runs"):
+        for name in ("msc-ekf", "imm"):
+            print(f"{name} {runs} / filterpy: {speedups[f'{name} {runs} / filterpy']:.1f}")
 
 
 def bare_jsbsim(scenario):

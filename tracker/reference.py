@@ -14,7 +14,7 @@ import numpy as np
 from filterpy.kalman import ExtendedKalmanFilter, IMMEstimator, KalmanFilter
 
 from .filters import OMEGA_MAX_DEFAULT, THESIS_INITIAL_PROBABILITIES, THESIS_TRANSITION
-from .motion import own_ship_input, process_noise, transition
+from .motion import StepModel
 from .msc import (
     cartesian_to_msc,
     jacobian_cartesian_to_msc,
@@ -28,13 +28,14 @@ C[0, 1] = C[1, 2] = 1.0
 
 
 def _msc_time_update(f, omega, sigma_q, dt, own_v, own_dp, own_dv):
-    """Set f.F = Phi and f.Q = J_Z Q J_Z^T and return the propagated MSC state."""
-    A = transition(omega, dt)
-    u = own_ship_input(omega, dt, own_v, own_dp, own_dv)
-    xp = A @ msc_to_cartesian(f.x) + u
+    """Set f.F = Phi and f.Q = J_Z Q J_Z^T and return the propagated MSC state. The motion
+    model (A, Q, the input map) is built once per step, as a lean assembly would."""
+    model = StepModel(omega, dt, sigma_q)
+    A = model.A
+    xp = A @ msc_to_cartesian(f.x) + model.input(own_v, own_dp, own_dv)
     Jz = jacobian_cartesian_to_msc(xp)
     f.F = Jz @ A @ jacobian_msc_to_cartesian(f.x)
-    f.Q = Jz @ process_noise(dt, sigma_q) @ Jz.T
+    f.Q = Jz @ model.Q @ Jz.T
     return cartesian_to_msc(xp)
 
 
