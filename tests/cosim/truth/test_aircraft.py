@@ -125,7 +125,26 @@ def test_loading_writes_nothing_into_the_repository_or_the_working_directory(
     new = repo_files() - before
     assert {p for p in new if len(p.parts) == 1 or p.parts[0] == "aircraft"} == set()
     assert {p for p in new if p.suffix == ".csv"} == set()
-    assert set(Path(tempfile.gettempdir()).glob("cosim-aircraft-*")) == leftovers
+    # The aircraft folders are this process's own (one per model), kept until it exits
+    ours = set(Path(tempfile.gettempdir()).glob("cosim-aircraft-*")) - leftovers
+    assert all(p.name.startswith(f"cosim-aircraft-{os.getpid()}-") for p in ours)
+
+
+def _folder_of_a_loaded_aircraft(model):
+    Aircraft(model, origin=CHECK_ORIGIN, airspeed_mps=CHECK_CONDITIONS[model][0])
+    return str(aircraft_module._FOLDERS[model])
+
+
+def test_a_process_removes_its_aircraft_folders_when_it_exits():
+    """Also a multiprocessing worker, which leaves through os._exit (no atexit)."""
+    ctx = multiprocessing.get_context("spawn")
+    with ctx.Pool(1) as pool:
+        folder = Path(pool.apply(_folder_of_a_loaded_aircraft, ("c172x",)))
+        again = Path(pool.apply(_folder_of_a_loaded_aircraft, ("c172x",)))
+        assert folder == again and (folder / "aircraft" / "c172x" / "c172x.xml").exists()
+        pool.close()
+        pool.join()
+    assert not folder.exists()
 
 
 def test_the_added_system_keeps_every_stock_property(tmp_path):
