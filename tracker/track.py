@@ -84,13 +84,14 @@ class TrackResult:
 
 
 def track_batch(t, y, R, own_position, own_velocity, config: TrackerConfig, init_range_m,
-                init_closing_speed_mps, P0, filt=None):
+                init_closing_speed_mps, P0, filt=None, single_run=True):
     """Track N runs on a shared grid.
 
     t (K,); y (N, K, 2) level-frame bearings, NaN where none; R (N, K, 2, 2) or (K, 2, 2);
     own_position, own_velocity (N, K, 3) NED; init_range_m, init_closing_speed_mps (N,) the
     initial guesses; P0 (6, 6) or (N, 6, 6). ``filt`` replaces the filter the config makes
-    (e.g. an ``MscEkf`` with a CT model).
+    (e.g. an ``MscEkf`` with a CT model). One run (N = 1) goes through the compiled
+    ``tracker.single`` unless ``single_run`` is false (equal results to rounding).
     """
     t = np.asarray(t, float)
     y = np.asarray(y, float)
@@ -104,6 +105,16 @@ def track_batch(t, y, R, own_position, own_velocity, config: TrackerConfig, init
     usable = np.all(np.isfinite(y), axis=-1)
 
     filt = config.make_filter() if filt is None else filt
+    if n == 1 and single_run:  # one run: the compiled path (tracker.single), same results
+        from . import single
+
+        if single.AVAILABLE:
+            fields = single.track_one(t, y[0], R[0], pos[0], vel[0], config, init_range[0],
+                                      init_vc[0], P0[0], filt)
+            z, P, lv, up, eps, nis_1, mu, why, when, clips_1 = fields
+            return TrackResult(t, z[None], P[None], lv[None], up[None], eps[None],
+                               nis_1[None], mu[None], [why], np.array([when]),
+                               np.array([clips_1]))
     m = filt.n_models
     # Placeholder state for runs not yet started, replaced at their first bearing.
     filt.initialise(initial_state(np.zeros(n), np.zeros(n), init_range, init_vc), P0)
