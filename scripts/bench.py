@@ -227,9 +227,13 @@ def bench_batch(kinematic_runs, jsbsim_runs, workers_list=(1, 2)):
         ("kinematic, IMM", "thesis-A", ["tracker.filter=imm"], kinematic_runs),
         ("JSBSim, MSC-EKF, one flight per run", "jsbsim-A", [draw, "duration_s=12"],
          jsbsim_runs),
+        ("JSBSim, IMM, one flight per run, 25 s", "jsbsim-A", [draw, "tracker.filter=imm"],
+         jsbsim_runs),
         ("JSBSim, MSC-EKF, shared flight", "jsbsim-A", [], kinematic_runs // 2),
     ]
-    print(f"batch: encounters per second, whole batches ({batch.CHUNK_RUNS} runs per chunk)")
+    print("batch: encounters per second, whole batches (chunks by batch.chunk_plan: "
+          f"{batch.CHUNK_RUNS} runs, or ceil(runs / {batch.TARGET_CHUNKS}) up to "
+          f"{batch.FLIGHT_CHUNK_RUNS} where each run flies its own flight)")
     print(f"{'case':38s} {'runs':>6s} " + " ".join(f"{f'{w} worker(s)':>12s}"
                                                  for w in workers_list) + "  efficiency")
     for label, name, sets, runs in cases:
