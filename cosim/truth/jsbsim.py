@@ -254,10 +254,13 @@ def _fly_one(f, n_frames, every):
     read_sample, get_tec2b, read_track = f.read_sample, f.get_tec2b, f.read_track
     add_pose, add_sample, add_tec2b = f.pose.extend, f.samples.extend, f.ecef_to_body.append
     set_turn_rate, run, copysign = f.set_turn_rate, f.run, math.copysign
+    set_altitude_hold_ft = f.set_altitude_hold_ft
     climb_mps, h0_m = f.climb_mps, f.h0_m
-    set_altitude_hold_ft, set_climb_ff_fps = f.set_altitude_hold_ft, f.set_climb_ff_fps
+    if climb_mps:  # the ramped altitude to hold in each frame; its rate is fed forward
+        dt = 1.0 / RATE_HZ
+        hold_ft = [(h0_m + climb_mps * (frame / RATE_HZ + dt)) / FT for frame in range(n_frames)]
+        f.set_climb_ff_fps(climb_mps / FT)  # the same every frame: the property keeps it
     sent = f.turn_rate_sent
-    dt = 1.0 / RATE_HZ
     for frame in range(n_frames + 1):
         add_pose((read_x(), read_y(), read_z(), read_phi(), read_theta(), read_psi()))
         if frame % every == 0:
@@ -265,17 +268,16 @@ def _fly_one(f, n_frames, every):
             add_tec2b(get_tec2b())
         if frame == n_frames:
             break
-        t = frame / RATE_HZ
         rate = plan[frame]
         if rate.__class__ is not float:  # a heading-target maneuver: it needs the track
-            rate = float(rate.turn_rate(t, wrap_pi(read_track())))
-        if rate != sent or copysign(1.0, rate) != copysign(1.0, sent):
-            # an unchanged command is not rewritten: the property keeps its value
+            rate = float(rate.turn_rate(frame / RATE_HZ, wrap_pi(read_track())))
+        # An unchanged command is not rewritten (the property keeps its value); a zero's sign
+        # counts, as writing it would.
+        if rate != sent or (rate == 0.0 and copysign(1.0, rate) != copysign(1.0, sent)):
             set_turn_rate(rate)
             sent = rate
         if climb_mps:
-            set_altitude_hold_ft((h0_m + climb_mps * (t + dt)) / FT)
-            set_climb_ff_fps(climb_mps / FT)
+            set_altitude_hold_ft(hold_ft[frame])
         if not run():
             raise RuntimeError(f"{f.aircraft.model}: JSBSim stopped at t = "
                                f"{f.aircraft.time_s:.3f} s")
