@@ -272,10 +272,11 @@ def _fly_one(f, n_frames, every):
         if rate.__class__ is not float:  # a heading-target maneuver: it needs the track
             rate = float(rate.turn_rate(frame / RATE_HZ, wrap_pi(read_track())))
         # An unchanged command is not rewritten (the property keeps its value); a zero's sign
-        # counts, as writing it would.
-        if rate != sent or (rate == 0.0 and copysign(1.0, rate) != copysign(1.0, sent)):
+        # counts, as writing it would. (A planned float repeats as the same object: `is` first.)
+        if rate is not sent and (rate != sent or (
+                rate == 0.0 and copysign(1.0, rate) != copysign(1.0, sent))):
             set_turn_rate(rate)
-            sent = rate
+        sent = rate
         if climb_mps:
             set_altitude_hold_ft(hold_ft[frame])
         if not run():
