@@ -1,6 +1,7 @@
 """Benchmarks, each measured side by side in one run and printed as ratios.
 
     python scripts/bench.py encounter # the JSBSim encounter against bare JSBSim
+    python scripts/bench.py autopilot # our XML autopilot against a Python skeleton of one
     python scripts/bench.py tracker   # cost per update: ours vs filterpy's objects
     python scripts/bench.py batch     # encounters per second on 1 and 2 workers, efficiency
     python scripts/bench.py logging   # a run's Rerun recording against the run itself
@@ -187,6 +188,98 @@ def bench_encounter(repeats):
         print(f"{name}/bare-jsbsim: {ratios[name]:.2f}")
 
 
+def bench_autopilot(repeats):
+    """Is the autopilot cheapest in JSBSim's XML? The stock c172x stepped 3000 frames bare, with
+    a Python skeleton of an autopilot (12 property-node reads, 4 writes and about 60 float
+    operations a frame: less than the real laws with their servos, limits and integrator
+    triggers), and ours (the XML system), medians of ``repeats`` alternated repetitions."""
+    import math
+
+    import jsbsim
+
+    from cosim.truth.aircraft import FT, Aircraft, Geodetic
+    from cosim.truth.aircraft_folder import jsbsim_log_captured
+
+    origin = Geodetic(math.radians(58.41), math.radians(15.62), 0.0)
+    reads = ("attitude/phi-rad", "attitude/theta-rad", "attitude/psi-rad",
+             "velocities/p-rad_sec", "velocities/q-rad_sec", "velocities/r-rad_sec",
+             "aero/beta-rad", "velocities/vtrue-fps", "position/h-sl-ft",
+             "flight-path/psi-gt-rad", "velocities/h-dot-fps", "accelerations/n-pilot-z-norm")
+    writes = ("fcs/aileron-cmd-norm", "fcs/elevator-cmd-norm", "fcs/rudder-cmd-norm",
+              "fcs/throttle-cmd-norm")
+
+    def stock():
+        with jsbsim_log_captured():
+            fdm = jsbsim.FGFDMExec(None)
+            fdm.set_debug_level(0)
+            fdm.load_model("c172x")
+            fdm.disable_output()
+            fdm.set_dt(1.0 / 120)
+            fdm["ic/lat-geod-rad"], fdm["ic/long-gc-rad"] = origin.lat_rad, origin.lon_rad
+            fdm["ic/h-sl-ft"], fdm["ic/vt-fps"] = 1000.0 / FT, 50.0 / FT
+            fdm.run_ic()
+            fdm["propulsion/set-running"] = -1
+            fdm.do_trim(1)
+        return fdm
+
+    def bare():
+        run = stock().run
+        t0 = time.perf_counter()
+        for _ in range(3000):
+            run()
+        return time.perf_counter() - t0
+
+    def skeleton():
+        fdm = stock()
+        pm = fdm.get_property_manager()
+        r = [pm.get_node(n, False).get_double_value for n in reads]
+        w0, w1, w2, w3 = (pm.get_node(n, False).set_double_value for n in writes)
+        run = fdm.run
+        i1 = i2 = i3 = i4 = 0.0
+        t0 = time.perf_counter()
+        for _ in range(3000):
+            phi, th, _, p, q, yr, b, v, _, _, hd, nz = (read() for read in r)
+            e1 = -phi
+            i1 += e1 * 0.0083
+            ail = min(max(0.5 * e1 + 0.1 * i1 - 0.05 * p, -1.0), 1.0)
+            e2 = -hd
+            i2 += e2 * 0.0083
+            e3 = 0.01 * e2 + 0.002 * i2 - th
+            i3 += e3 * 0.0083
+            elev = min(max(-(0.8 * e3 + 0.2 * i3 - 0.1 * q + 0.05 * (nz - 1.0)), -1.0), 1.0)
+            rud = min(max(0.3 * b + 0.05 * yr + 0.1 * ail, -1.0), 1.0)
+            e4 = 164.0 - v
+            i4 += e4 * 0.0083
+            thr = min(max(0.6 + 0.01 * e4 + 0.001 * i4, 0.0), 1.0)
+            # the commands are written, scaled to nothing: the stock aircraft flies trimmed
+            w0(0.0 * ail)
+            w1(0.0 * elev)
+            w2(0.0 * rud)
+            w3(0.6 + 0.0 * thr)
+            run()
+        return time.perf_counter() - t0
+
+    def ours():
+        run = Aircraft("c172x", origin=origin, airspeed_mps=50.0,
+                       start_ned_m=(0.0, 0.0, -1000.0)).run_frame
+        t0 = time.perf_counter()
+        for _ in range(3000):
+            run()
+        return time.perf_counter() - t0
+
+    cases = {"bare c172x": bare, "Python skeleton": skeleton, "our XML autopilot": ours}
+    times = {name: [] for name in cases}
+    for _ in range(repeats):
+        for name, fn in cases.items():
+            times[name].append(fn())
+    print(f"autopilot: the stock c172x, 3000 frames at 120 Hz, medians of {repeats}")
+    for name, ts in times.items():
+        print(f"{name:18s} {np.median(ts) * 1e6 / 3000:6.2f} us/frame")
+    extra = {n: np.median(times[n]) - np.median(times["bare c172x"]) for n in cases}
+    print(f"python-skeleton/xml-autopilot (cost beyond bare): "
+          f"{extra['Python skeleton'] / extra['our XML autopilot']:.2f}")
+
+
 def _busy(n):
     x = 0
     for i in range(n):
@@ -282,7 +375,7 @@ def bench_logging(repeats):
 
 def main(argv=None):
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawTextHelpFormatter)
-    ap.add_argument("what", choices=["encounter", "tracker", "batch", "logging"])
+    ap.add_argument("what", choices=["encounter", "autopilot", "tracker", "batch", "logging"])
     ap.add_argument("--repeats", type=int, default=5)
     ap.add_argument("--batch-runs", type=int, default=200)
     ap.add_argument("--kinematic-runs", type=int, default=4000)
@@ -290,6 +383,8 @@ def main(argv=None):
     args = ap.parse_args(argv)
     if args.what == "encounter":
         bench_encounter(args.repeats if args.repeats != 5 else 15)
+    elif args.what == "autopilot":
+        bench_autopilot(args.repeats if args.repeats != 5 else 7)
     elif args.what == "tracker":
         bench_tracker(args.repeats, args.batch_runs)
     elif args.what == "batch":
