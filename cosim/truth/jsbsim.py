@@ -1,4 +1,4 @@
-"""JSBSim truth: both aircraft flown by JSBSim under our autopilot, in lockstep at 120 Hz.
+"""JSBSim truth: both aircraft flown by JSBSim under our autopilot, on the same 120 Hz frames.
 
 The UAV starts at the scenario origin's north-east point at ``geometry.altitude_m`` and the
 target where the kinematic geometry puts it (relative to the UAV's velocity heading); each is
@@ -11,6 +11,16 @@ descending target holds a ramped altitude with the climb rate fed forward.
 The flight does not depend on the run's seed (JSBSim is deterministic and has no noise here),
 so each process flies a scenario once and reuses it for every run of it (``fly`` is cached);
 the camera noise, the initial errors and the navigation errors are drawn per run.
+
+Speed: the flight costs about 1.5 times what JSBSim itself costs for the two stock models
+(``scripts/bench.py encounter``). The aircraft do not interact, so each flies its whole flight
+in a tight loop of its own; commands are planned ahead (``ManeuverCommander.plan``); reads go
+through bound property-node readers into flat lists: the pose every frame (the recording's
+120 Hz poses, ``JsbsimFlight.full_rate``), the sample columns and the body attitude only on
+sample frames, the track angle only while a heading maneuver flies. The result is bit for bit
+that of stepping with ``Aircraft.state()`` every frame (``tests/cosim/truth/test_jsbsim_flight``).
+Each flight loads its two FDMs afresh: a reset FDM does not fly the same bits (see
+docs/benchmarks.md).
 """
 
 from __future__ import annotations
@@ -119,7 +129,8 @@ class JsbsimFlight:
     target_velocity: np.ndarray
     target_attitude: np.ndarray
     columns: dict  # per-sample extra columns: uav_*/target_* of SAMPLE_FIELDS
-    full_rate: dict  # "t", "uav_*", "target_*" arrays at 120 Hz
+    full_rate: dict  # 120 Hz poses: "t", "<side>_north_m", _east_m, _down_m, _roll_rad,
+    # _pitch_rad, _yaw_rad (JSBSim's local-level Euler angles) for side "uav" and "target"
 
 
 def _truth_key(scenario):
