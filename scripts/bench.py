@@ -1,5 +1,7 @@
 """Benchmarks, each measured side by side in one run and printed as ratios.
 
+    python scripts/bench.py encounter # the JSBSim encounter against bare JSBSim
+    python scripts/bench.py autopilot # our XML autopilot against a Python skeleton of one
     python scripts/bench.py tracker   # cost per update: ours vs filterpy's objects
     python scripts/bench.py batch     # encounters per second on 1 and 2 workers, efficiency
     python scripts/bench.py logging   # a run's Rerun recording against the run itself
@@ -35,11 +37,14 @@ def best_of(fn, repeats):
 
 
 def bench_tracker(repeats, batch_runs):
+    """Cost per update (predict + update) of ours against the lean filterpy assembly
+    (tracker.reference: filterpy's ExtendedKalmanFilter / IMMEstimator on our models, the
+    motion model built once per step), one run and ``batch_runs`` runs, side by side."""
     t, pu, vu, att, zt = encounter(duration=16.0)
     k = len(t)
     y1, R = level_bearings(zt, np.random.default_rng(1))
     yb, _ = level_bearings(zt, np.random.default_rng(2), n_runs=batch_runs)
-    rows = []
+    rows, speedups = [], {}
     for name, ref_cls in (("msc-ekf", FilterpyMscEkf), ("imm", FilterpyImm)):
         cfg = TrackerConfig(filter=name)
         P0 = cfg.initial_covariance(3000.0, 150.0, 100.0)
@@ -57,17 +62,222 @@ def bench_tracker(repeats, batch_runs):
 
         per_update = {
             "filterpy": best_of(filterpy_run, repeats) / (k - 1),
-            "ours, 1 run": best_of(lambda: ours(y1), repeats) / k,
-            f"ours, {batch_runs} runs batched": best_of(lambda: ours(yb), repeats)
-            / (k * batch_runs),
+            "1 run": best_of(lambda: ours(y1), repeats) / k,
+            f"{batch_runs} runs": best_of(lambda: ours(yb), repeats) / (k * batch_runs),
         }
         base = per_update["filterpy"]
         for label, sec in per_update.items():
             rows.append((name, label, sec * 1e6, base / sec))
-    print(f"tracker: cost per update (predict + update), {k} steps, best of {repeats}")
-    print(f"{'filter':8s} {'implementation':28s} {'us/update':>10s} {'speed-up vs filterpy':>21s}")
+            if label != "filterpy":
+                speedups[f"{name} {label} / filterpy"] = base / sec
+    print(f"tracker: cost per update (predict + update), {k} steps, best of {repeats}; "
+          "filterpy = the lean filterpy assembly (motion model once per step)")
+    print(f"{'filter':8s} {'implementation':16s} {'us/update':>10s} "
+          f"{'times faster than filterpy':>27s}")
     for name, label, us, ratio in rows:
-        print(f"{name:8s} {label:28s} {us:10.2f} {ratio:20.1f}x")
+        print(f"{name:8s} {label:16s} {us:10.2f} {ratio:26.1f}x")
+    for runs in ("1 run", f"{batch_runs} runs"):
+        for name in ("msc-ekf", "imm"):
+            print(f"{name} {runs} / filterpy: {speedups[f'{name} {runs} / filterpy']:.1f}")
+
+
+def bare_jsbsim(scenario):
+    """What JSBSim itself costs for the scenario's flight: both stock models (no autopilot)
+    loaded, put at the scenario's initial conditions, trimmed, and stepped in lockstep for the
+    whole encounter, with no property read."""
+    import math
+
+    import jsbsim
+
+    from cosim.truth.aircraft import FT, RATE_HZ
+    from cosim.truth.aircraft_folder import jsbsim_log_captured
+    from cosim.truth.kinematic import target_start
+
+    g = scenario["geometry"]
+    heading = math.radians(g["uav_heading_deg"])
+    rel_p0, v_tgt0 = target_start(g["range_m"], math.radians(g["az0_deg"]),
+                                  math.radians(g["el0_deg"]), math.radians(g["alpha_deg"]),
+                                  math.radians(g["beta_deg"]), g["target_speed_mps"], heading)
+    lat0, lon0 = math.radians(g["origin_lat_deg"]), math.radians(g["origin_lon_deg"])
+    conditions = [
+        (scenario["uav"]["aircraft"], g["uav_speed_mps"], heading, 0.0, 0.0, 0.0,
+         g["altitude_m"]),
+        (scenario["target"]["aircraft"], float(np.linalg.norm(v_tgt0)),
+         math.atan2(v_tgt0[1], v_tgt0[0]),
+         math.atan2(-v_tgt0[2], math.hypot(v_tgt0[0], v_tgt0[1])),
+         rel_p0[0], rel_p0[1], g["altitude_m"] - rel_p0[2]),
+    ]
+    fdms = []
+    with jsbsim_log_captured():
+        for model, speed, psi, gamma, north, east, alt in conditions:
+            fdm = jsbsim.FGFDMExec(None)
+            fdm.set_debug_level(0)
+            fdm.load_model(model)
+            fdm.disable_output()  # the stock c172x writes a CSV log otherwise
+            fdm.set_dt(1.0 / RATE_HZ)
+            fdm["ic/lat-geod-rad"] = lat0 + north / 6.371e6
+            fdm["ic/long-gc-rad"] = lon0 + east / (6.371e6 * math.cos(lat0))
+            fdm["ic/h-sl-ft"] = alt / FT
+            fdm["ic/psi-true-rad"] = psi % (2.0 * math.pi)
+            fdm["ic/vt-fps"] = speed / FT
+            fdm["ic/gamma-rad"] = gamma
+            if model == "t6texan2":  # gear up, as ours flies
+                fdm["gear/gear-cmd-norm"] = 0.0
+                fdm["gear/gear-pos-norm"] = 0.0
+            fdm.run_ic()
+            fdm["propulsion/set-running"] = -1
+            fdm.do_trim(1)
+            fdms.append(fdm)
+    runs = [fdm.run for fdm in fdms]
+    for _ in range(round(scenario["duration_s"] * RATE_HZ)):
+        for run in runs:
+            run()
+
+
+def bench_encounter(repeats):
+    """The JSBSim encounter (jsbsim-A, 25 s, both aircraft at 120 Hz) against bare JSBSim, each
+    repetition a new geometry (the target's initial bearing moved by a few hundredths of a
+    degree) so that no flight is reused; the cases alternate within each repetition, and the
+    ratios are the medians of the per-repetition ratios."""
+    from cosim.run import batch, engine
+    from cosim.scenario import resolve
+    from cosim.truth import jsbsim as jsbsim_truth
+
+    base = resolve("jsbsim-A")
+    geometries = iter(np.linspace(-0.5, 0.5, 4 * (repeats + 1) + 1))
+
+    def fresh(filter_name="msc-ekf"):
+        sc = resolve("jsbsim-A", [f"geometry.az0_deg={float(next(geometries))!r}",
+                                  f"tracker.filter=\"{filter_name}\""])
+        return sc
+
+    def flight():
+        jsbsim_truth.fly(fresh())
+
+    def tracked(filter_name):
+        def run():
+            sc = fresh(filter_name)
+            enc = engine.simulate(sc, batch.run_seed(1, 0))
+            engine.initial_guess(enc)
+            engine.track(sc, [enc])
+        return run
+
+    cases = {
+        "bare-jsbsim": lambda: bare_jsbsim(fresh()),
+        "encounter": flight,
+        "tracked-msc-ekf": tracked("msc-ekf"),
+        "tracked-imm": tracked("imm"),
+    }
+    for fn in cases.values():  # warm up: imports, the model XML, first loads
+        fn()
+    times = {name: [] for name in cases}
+    for _ in range(repeats):
+        for name, fn in cases.items():
+            t0 = time.perf_counter()
+            fn()
+            times[name].append(time.perf_counter() - t0)
+    bare = np.array(times["bare-jsbsim"])
+    print(f"encounter: {base['name']}, {base['duration_s']:g} s, both aircraft at 120 Hz, "
+          f"{repeats} repetitions, a new geometry each")
+    print(f"{'case':18s} {'median [ms]':>12s} {'paired median / bare':>21s}")
+    ratios = {}
+    for name, ts in times.items():
+        ratios[name] = float(np.median(np.array(ts) / bare))
+        print(f"{name:18s} {1e3 * np.median(ts):12.1f} {ratios[name]:21.2f}")
+    for name in ("encounter", "tracked-msc-ekf", "tracked-imm"):
+        print(f"{name}/bare-jsbsim: {ratios[name]:.2f}")
+
+
+def bench_autopilot(repeats):
+    """Is the autopilot cheapest in JSBSim's XML? The stock c172x stepped 3000 frames bare, with
+    a Python skeleton of an autopilot (12 property-node reads, 4 writes and about 60 float
+    operations a frame: less than the real laws with their servos, limits and integrator
+    triggers), and ours (the XML system), medians of ``repeats`` alternated repetitions."""
+    import math
+
+    import jsbsim
+
+    from cosim.truth.aircraft import FT, Aircraft, Geodetic
+    from cosim.truth.aircraft_folder import jsbsim_log_captured
+
+    origin = Geodetic(math.radians(58.41), math.radians(15.62), 0.0)
+    reads = ("attitude/phi-rad", "attitude/theta-rad", "attitude/psi-rad",
+             "velocities/p-rad_sec", "velocities/q-rad_sec", "velocities/r-rad_sec",
+             "aero/beta-rad", "velocities/vtrue-fps", "position/h-sl-ft",
+             "flight-path/psi-gt-rad", "velocities/h-dot-fps", "accelerations/n-pilot-z-norm")
+    writes = ("fcs/aileron-cmd-norm", "fcs/elevator-cmd-norm", "fcs/rudder-cmd-norm",
+              "fcs/throttle-cmd-norm")
+
+    def stock():
+        with jsbsim_log_captured():
+            fdm = jsbsim.FGFDMExec(None)
+            fdm.set_debug_level(0)
+            fdm.load_model("c172x")
+            fdm.disable_output()
+            fdm.set_dt(1.0 / 120)
+            fdm["ic/lat-geod-rad"], fdm["ic/long-gc-rad"] = origin.lat_rad, origin.lon_rad
+            fdm["ic/h-sl-ft"], fdm["ic/vt-fps"] = 1000.0 / FT, 50.0 / FT
+            fdm.run_ic()
+            fdm["propulsion/set-running"] = -1
+            fdm.do_trim(1)
+        return fdm
+
+    def bare():
+        run = stock().run
+        t0 = time.perf_counter()
+        for _ in range(3000):
+            run()
+        return time.perf_counter() - t0
+
+    def skeleton():
+        fdm = stock()
+        pm = fdm.get_property_manager()
+        r = [pm.get_node(n, False).get_double_value for n in reads]
+        w0, w1, w2, w3 = (pm.get_node(n, False).set_double_value for n in writes)
+        run = fdm.run
+        i1 = i2 = i3 = i4 = 0.0
+        t0 = time.perf_counter()
+        for _ in range(3000):
+            phi, th, _, p, q, yr, b, v, _, _, hd, nz = (read() for read in r)
+            e1 = -phi
+            i1 += e1 * 0.0083
+            ail = min(max(0.5 * e1 + 0.1 * i1 - 0.05 * p, -1.0), 1.0)
+            e2 = -hd
+            i2 += e2 * 0.0083
+            e3 = 0.01 * e2 + 0.002 * i2 - th
+            i3 += e3 * 0.0083
+            elev = min(max(-(0.8 * e3 + 0.2 * i3 - 0.1 * q + 0.05 * (nz - 1.0)), -1.0), 1.0)
+            rud = min(max(0.3 * b + 0.05 * yr + 0.1 * ail, -1.0), 1.0)
+            e4 = 164.0 - v
+            i4 += e4 * 0.0083
+            thr = min(max(0.6 + 0.01 * e4 + 0.001 * i4, 0.0), 1.0)
+            # the commands are written, scaled to nothing: the stock aircraft flies trimmed
+            w0(0.0 * ail)
+            w1(0.0 * elev)
+            w2(0.0 * rud)
+            w3(0.6 + 0.0 * thr)
+            run()
+        return time.perf_counter() - t0
+
+    def ours():
+        run = Aircraft("c172x", origin=origin, airspeed_mps=50.0,
+                       start_ned_m=(0.0, 0.0, -1000.0)).run_frame
+        t0 = time.perf_counter()
+        for _ in range(3000):
+            run()
+        return time.perf_counter() - t0
+
+    cases = {"bare c172x": bare, "Python skeleton": skeleton, "our XML autopilot": ours}
+    times = {name: [] for name in cases}
+    for _ in range(repeats):
+        for name, fn in cases.items():
+            times[name].append(fn())
+    print(f"autopilot: the stock c172x, 3000 frames at 120 Hz, medians of {repeats}")
+    for name, ts in times.items():
+        print(f"{name:18s} {np.median(ts) * 1e6 / 3000:6.2f} us/frame")
+    extra = {n: np.median(times[n]) - np.median(times["bare c172x"]) for n in cases}
+    print(f"python-skeleton/xml-autopilot (cost beyond bare): "
+          f"{extra['Python skeleton'] / extra['our XML autopilot']:.2f}")
 
 
 def _busy(n):
@@ -110,9 +320,13 @@ def bench_batch(kinematic_runs, jsbsim_runs, workers_list=(1, 2)):
         ("kinematic, IMM", "thesis-A", ["tracker.filter=imm"], kinematic_runs),
         ("JSBSim, MSC-EKF, one flight per run", "jsbsim-A", [draw, "duration_s=12"],
          jsbsim_runs),
+        ("JSBSim, IMM, one flight per run, 25 s", "jsbsim-A", [draw, "tracker.filter=imm"],
+         jsbsim_runs),
         ("JSBSim, MSC-EKF, shared flight", "jsbsim-A", [], kinematic_runs // 2),
     ]
-    print(f"batch: encounters per second, whole batches ({batch.CHUNK_RUNS} runs per chunk)")
+    print("batch: encounters per second, whole batches (chunks by batch.chunk_plan: "
+          f"{batch.CHUNK_RUNS} runs, or ceil(runs / {batch.TARGET_CHUNKS}) up to "
+          f"{batch.FLIGHT_CHUNK_RUNS} where each run flies its own flight)")
     print(f"{'case':38s} {'runs':>6s} " + " ".join(f"{f'{w} worker(s)':>12s}"
                                                  for w in workers_list) + "  efficiency")
     for label, name, sets, runs in cases:
@@ -161,13 +375,17 @@ def bench_logging(repeats):
 
 def main(argv=None):
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawTextHelpFormatter)
-    ap.add_argument("what", choices=["tracker", "batch", "logging"])
+    ap.add_argument("what", choices=["encounter", "autopilot", "tracker", "batch", "logging"])
     ap.add_argument("--repeats", type=int, default=5)
     ap.add_argument("--batch-runs", type=int, default=200)
     ap.add_argument("--kinematic-runs", type=int, default=4000)
     ap.add_argument("--jsbsim-runs", type=int, default=100)
     args = ap.parse_args(argv)
-    if args.what == "tracker":
+    if args.what == "encounter":
+        bench_encounter(args.repeats if args.repeats != 5 else 15)
+    elif args.what == "autopilot":
+        bench_autopilot(args.repeats if args.repeats != 5 else 7)
+    elif args.what == "tracker":
         bench_tracker(args.repeats, args.batch_runs)
     elif args.what == "batch":
         bench_batch(args.kinematic_runs, args.jsbsim_runs)
