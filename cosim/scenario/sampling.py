@@ -18,7 +18,7 @@ from __future__ import annotations
 
 import copy
 
-from .schema import SCHEMA, check_samples, validate
+from .schema import SCHEMA, check_combinations, check_samples, validate
 
 
 def _set(node, path, value):
@@ -40,4 +40,6 @@ def draw(scenario, samples, rng):
             value = float(rng.uniform(spec["low"], spec["high"]))
         _set(run, path, value)
         drawn[key] = value
-    return validate(run, SCHEMA), drawn
+    run = validate(run, SCHEMA)
+    check_combinations(run)
+    return run, drawn

@@ -22,6 +22,8 @@ BUILTIN_DIR = Path(__file__).parent / "builtin"
 # JSBSim models our autopilot has gains for (cosim.aircraft.AIRCRAFT_TYPES; kept literal here
 # so that reading a scenario does not import JSBSim)
 AIRCRAFT_MODELS = ("c172x", "t6texan2")
+# MIL-F-8785C turbulence intensities (cosim.truth.environment maps them to JSBSim's settings)
+TURBULENCE = ("none", "light", "moderate", "severe")
 
 
 class ScenarioError(ValueError):
@@ -35,6 +37,9 @@ DEFAULTS = {
     "duration_s": 25.0,
     "truth": "kinematic",
     "geometry": {
+        # "start": the thesis's start geometry below; "cpa": defined at the closest approach
+        # (t_cpa_s, hmd_m, vmd_m, relative_heading_deg; the start keys are then derived)
+        "kind": "start",
         "range_m": 3000.0,
         "az0_deg": 0.0,
         "el0_deg": 0.0,
@@ -47,6 +52,16 @@ DEFAULTS = {
         # Geodetic origin of the NED frame (JSBSim truth): Linkoping, the thesis's home
         "origin_lat_deg": 58.41,
         "origin_lon_deg": 15.62,
+        "t_cpa_s": 20.0,  # kind = "cpa": time of the horizontal closest approach
+        "hmd_m": 0.0,  # signed horizontal miss distance: positive = intruder on the UAV's right
+        "vmd_m": 0.0,  # vertical miss distance: positive = intruder above
+        "relative_heading_deg": 180.0,  # intruder heading minus UAV heading; 180 = head-on
+    },
+    # The air mass (JSBSim's atmosphere; kinematic truth: the steady wind only)
+    "environment": {
+        "wind_speed_mps": 0.0,
+        "wind_from_deg": 0.0,  # meteorological: the direction it blows from
+        "turbulence": "none",  # MIL-F-8785C Dryden intensity: none | light | moderate | severe
     },
     "uav": {
         "maneuvers": [
@@ -59,6 +74,9 @@ DEFAULTS = {
         "nav_pitch_bias_mrad": 0.0,
         "nav_yaw_bias_mrad": 0.0,
         "nav_attitude_noise_mrad": 0.0,
+        "nav_position_sigma_m": 0.0,  # white, per axis and sample
+        "nav_velocity_sigma_mps": 0.0,  # white, per axis and sample
+        "nav_position_bias_sigma_m": 0.0,  # a per-run constant, per axis
     },
     "target": {"maneuvers": [], "process_noise_mps2": 1e-4, "aircraft": "t6texan2"},
     "sensor": {
@@ -70,6 +88,11 @@ DEFAULTS = {
         "mount_roll_deg": 0.0,  # camera-to-body rotation; zero: along the body x-axis
         "mount_pitch_deg": 0.0,
         "mount_yaw_deg": 0.0,
+        "detection_range_m": 0.0,  # no bearing beyond it; 0 = unlimited
+        "detection_probability": 1.0,  # per frame within range and view
+        "timestamp_bias_s": 0.0,  # the bearing is taken at t + bias + jitter, stamped t
+        "timestamp_jitter_s": 0.0,  # standard deviation, drawn per frame
+        "misalignment_sigma_mrad": 0.0,  # per-run camera misalignment, per axis, unknown
     },
     "tracker": {
         "filter": "msc-ekf",
@@ -176,6 +199,7 @@ SCHEMA = {
     "duration_s": Num(0.0, 3600.0, lo_open=True),
     "truth": Choice(("kinematic", "jsbsim")),
     "geometry": {
+        "kind": Choice(("start", "cpa")),
         "range_m": Num(0.0, 1e6, lo_open=True),
         "az0_deg": Num(-180.0, 180.0),
         "el0_deg": Num(-90.0, 90.0, lo_open=True, hi_open=True),
@@ -187,13 +211,25 @@ SCHEMA = {
         "altitude_m": Num(0.0, 20000.0),
         "origin_lat_deg": Num(-89.0, 89.0),
         "origin_lon_deg": Num(-180.0, 180.0),
+        "t_cpa_s": Num(0.0, 3600.0, lo_open=True),
+        "hmd_m": Num(-1e5, 1e5),
+        "vmd_m": Num(-1e4, 1e4),
+        "relative_heading_deg": Num(-180.0, 180.0),
+    },
+    "environment": {
+        "wind_speed_mps": Num(0.0, 50.0),
+        "wind_from_deg": Num(0.0, 360.0, hi_open=True),
+        "turbulence": Choice(TURBULENCE),
     },
     "uav": {"maneuvers": "segments", "process_noise_mps2": Num(0.0, 100.0),
             "aircraft": Choice(AIRCRAFT_MODELS),
             "nav_roll_bias_mrad": Num(-1000.0, 1000.0),
             "nav_pitch_bias_mrad": Num(-1000.0, 1000.0),
             "nav_yaw_bias_mrad": Num(-1000.0, 1000.0),
-            "nav_attitude_noise_mrad": Num(0.0, 1000.0)},
+            "nav_attitude_noise_mrad": Num(0.0, 1000.0),
+            "nav_position_sigma_m": Num(0.0, 1000.0),
+            "nav_velocity_sigma_mps": Num(0.0, 100.0),
+            "nav_position_bias_sigma_m": Num(0.0, 1000.0)},
     "target": {"maneuvers": "segments", "process_noise_mps2": Num(0.0, 100.0),
                "aircraft": Choice(AIRCRAFT_MODELS)},
     "sensor": {
@@ -205,6 +241,11 @@ SCHEMA = {
         "mount_roll_deg": Num(-180.0, 180.0),
         "mount_pitch_deg": Num(-90.0, 90.0),
         "mount_yaw_deg": Num(-180.0, 180.0),
+        "detection_range_m": Num(0.0, 1e6),
+        "detection_probability": Num(0.0, 1.0, lo_open=True),
+        "timestamp_bias_s": Num(-1.0, 1.0),
+        "timestamp_jitter_s": Num(0.0, 1.0),
+        "misalignment_sigma_mrad": Num(0.0, 1000.0),
     },
     "tracker": {
         "filter": Choice(("msc-ekf", "imm")),
@@ -386,17 +427,36 @@ def resolve(name_or_file, overrides=()):
         apply_override(scenario, path, value)
     out = validate(scenario)
     check_samples(out, out["sample"])
-    rate = out["sensor"]["rate_hz"]
-    if out["truth"] == "jsbsim" and abs(120.0 / rate - round(120.0 / rate)) > 1e-9:
+    check_combinations(out)
+    return out
+
+
+def check_combinations(scenario):
+    """Rules between keys (also checked on every run's sampled scenario)."""
+    rate = scenario["sensor"]["rate_hz"]
+    if scenario["truth"] == "jsbsim" and abs(120.0 / rate - round(120.0 / rate)) > 1e-9:
         raise ScenarioError(f"sensor.rate_hz: got {rate:g}; allowed with truth = \"jsbsim\": a "
                             "divisor of the 120 Hz simulation rate (e.g. 10, 20, 30, 60, 120)")
-    return out
+    turb = scenario["environment"]["turbulence"]
+    if scenario["truth"] == "kinematic" and turb != "none":
+        raise ScenarioError(f"environment.turbulence: got {turb!r}; allowed with truth = "
+                            "\"kinematic\": 'none' (turbulence needs truth = \"jsbsim\")")
+    g = scenario["geometry"]
+    if g["kind"] == "cpa":
+        h = math.radians(g["relative_heading_deg"])
+        closing = math.hypot(g["target_speed_mps"] * math.cos(h) - g["uav_speed_mps"],
+                             g["target_speed_mps"] * math.sin(h))
+        if closing < 1e-6:
+            raise ScenarioError(
+                f"geometry.relative_heading_deg: got {g['relative_heading_deg']:g} with equal "
+                "speeds; allowed with kind = \"cpa\": a geometry with relative motion (the "
+                "aircraft never close)")
 
 
 # ---------------------------------------------------------------- sampled keys ([sample])
 
-SAMPLEABLE_PREFIXES = ("geometry.", "uav.", "target.", "sensor.fov_", "tracker.range_error_m",
-                       "tracker.speed_error_mps")
+SAMPLEABLE_PREFIXES = ("geometry.", "uav.", "target.", "sensor.fov_", "environment.wind_",
+                       "tracker.range_error_m", "tracker.speed_error_mps")
 DISTRIBUTIONS = {"normal": ("mean", "sigma"), "uniform": ("low", "high")}
 _PART = re.compile(r"^([A-Za-z_][\w-]*)((?:\[\d+\])*)$")
 

@@ -301,6 +301,11 @@ _SETUP_PROPERTIES = (
     "ic/p-rad_sec",
     "ic/q-rad_sec",
     "ic/r-rad_sec",
+    "ic/vw-mag-fps",
+    "ic/vw-dir-deg",
+    "ic/vn-fps",
+    "ic/ve-fps",
+    "ic/vd-fps",
     "propulsion/set-running",
     "ap/engage",
     "ap/altitude-hold-ft",
@@ -311,6 +316,7 @@ _SETUP_PROPERTIES = (
     "ap/trim/rudder-norm",
     "ap/trim/throttle-norm",
     "ap/trim/pitch-rad",
+    "ap/track-previous-rad",
     *GAIN_PROPERTIES.values(),
 )
 _GEAR_PROPERTIES = ("gear/gear-cmd-norm", "gear/gear-pos-norm")
@@ -350,6 +356,7 @@ class Aircraft:
         start_ned_m: Sequence[float] = (0.0, 0.0, 0.0),
         gains: AutopilotGains | None = None,
         flight_path_rad: float = 0.0,
+        wind_ned_mps: Sequence[float] = (0.0, 0.0, 0.0),
     ):
         if model not in AIRCRAFT_TYPES:
             raise ValueError(f"unknown aircraft {model!r}; known: {sorted(AIRCRAFT_TYPES)}")
@@ -367,6 +374,7 @@ class Aircraft:
             self.flight_path_rad = float(flight_path_rad)
             self.start = self._place(np.asarray(start_ned_m, float), airspeed_mps, heading_rad)
             self._trim(log, airspeed_mps)
+            self._add_wind(np.asarray(wind_ned_mps, float))
         self._engage()
 
     # ----- set-up -----
@@ -477,6 +485,43 @@ class Aircraft:
         trimmed_mps = self._nodes["vtrue"].get_double_value() * FT
         if abs(trimmed_mps - airspeed_mps) > 0.1:
             raise TrimError(f"{condition} trimmed at {trimmed_mps:.2f} m/s instead")
+
+    def _add_wind(self, wind_ned_mps: np.ndarray) -> None:
+        """Put the trimmed aircraft into a steady wind (NED m/s, the direction it blows to, in
+        the origin's frame), keeping its velocity through the air and its attitude: the ground
+        velocity becomes air velocity + wind. A uniform wind changes nothing else, so the calm
+        trim holds.
+
+        JSBSim's ``RunIC`` sets the atmosphere's wind to the initial condition's
+        ``airspeed vector - ground velocity``, while the flight model takes the airspeed as
+        ``ground velocity - wind``: the two conventions disagree (JSBSim 1.3.3), and an IC with
+        wind set through ``ic/vw-*`` before the trim flies a different airspeed than it was
+        trimmed for. So the wind is set after the trim, in two steps on the trimmed IC, each
+        keeping what the other set: the IC's wind (``ic/vw-*``, keeps the ground velocity) and
+        then the ground velocity (``ic/v*-fps``, keeps the IC's wind)."""
+        wind = _c_ned_ecef(self._fdm) @ self._c_ned0_ecef.T @ wind_ned_mps
+        speed = float(np.hypot(wind[0], wind[1]))
+        if speed == 0.0:
+            return
+        fdm = self._fdm
+        ground = np.array([fdm["velocities/v-north-fps"], fdm["velocities/v-east-fps"],
+                           fdm["velocities/v-down-fps"]]) + wind / FT
+        vtrue_fps = fdm["velocities/vtrue-fps"]
+        fdm["ic/vw-mag-fps"] = speed / FT
+        fdm["ic/vw-dir-deg"] = math.degrees(math.atan2(wind[1], wind[0]))
+        for name, v in zip(("ic/vn-fps", "ic/ve-fps", "ic/vd-fps"), ground, strict=True):
+            fdm[name] = float(v)
+        # RunIC runs the flight controls on a zero step: the autopilot's track-rate measure
+        # (the track differenced with the last frame's over a 1 ms floor) sees the jump from
+        # the calm track as a 155 rad/s turn, and the turn-rate integral, which integrates
+        # with its last input, would start at its limit. A second RunIC sees no jump.
+        for _ in range(2):
+            if not fdm.run_ic():
+                raise RuntimeError(f"{self.model}: JSBSim rejected the initial condition in "
+                                   "wind")
+        if abs(fdm["velocities/vtrue-fps"] - vtrue_fps) * FT > 1e-3:
+            raise TrimError(f"{self.model}: the wind changed the true airspeed from "
+                            f"{vtrue_fps * FT:.3f} to {fdm['velocities/vtrue-fps'] * FT:.3f} m/s")
 
     def _engage(self) -> None:
         fdm = self._fdm
