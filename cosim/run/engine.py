@@ -3,7 +3,9 @@
 Randomness: each run has its own ``SeedSequence`` (a batch spawns one child per run from its
 root seed; ``cosim run --seed S`` is run 0 of a batch with seed S). The run's sequence spawns
 independent streams for the UAV's process noise, the target's, the camera noise and the
-initial errors, so adding draws to one never shifts the others.
+initial errors, so adding draws to one never shifts the others. Streams added later come last
+in ``STREAMS`` (children are positional): JSBSim's turbulence seeds, the camera's detections,
+its time-stamp errors and misalignment, and the navigation position and velocity errors.
 """
 
 from __future__ import annotations
@@ -11,6 +13,8 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import numpy as np
+from scipy.interpolate import CubicHermiteSpline
+from scipy.spatial.transform import Rotation, Slerp
 
 from tracker import metrics
 from tracker.msc import cartesian_to_msc
@@ -18,13 +22,15 @@ from tracker.records import BearingRecord
 from tracker.track import TrackerConfig, TrackResult, track_batch
 
 from ..scenario.sampling import draw
-from ..sensing import navigation
+from ..sensing import camera, navigation
 from ..sensing.camera import camera_bearings
+from ..truth import cpa, environment
 from ..truth import jsbsim as jsbsim_truth
 from ..truth.kinematic import fly, target_start, unbanked_attitude
 from ..truth.maneuvers import schedule
 
-STREAMS = ("uav", "target", "sensor", "initial_errors", "sampling", "navigation")
+STREAMS = ("uav", "target", "sensor", "initial_errors", "sampling", "navigation",
+           "turbulence", "detection", "timing", "misalignment", "nav_position", "nav_velocity")
 
 
 def sample_times(scenario):
@@ -56,10 +62,21 @@ class Encounter:
     target_attitude: np.ndarray | None = None  # (K, 3), JSBSim truth only
     columns: dict | None = None  # extra per-sample columns (JSBSim: both aircraft's states)
     full_rate: dict | None = None  # JSBSim: both aircraft at 120 Hz
+    nav_position: np.ndarray | None = None  # (K, 3) what the tracker is told; None: the truth
+    nav_velocity: np.ndarray | None = None
+    draws: dict | None = None  # per-run draws of the realism models (misalignment, nav bias,
+    # turbulence seeds), by fact name
+
+    def navigation(self):
+        """Own-ship position and velocity (K, 3) as the tracker receives them."""
+        return (self.uav_position if self.nav_position is None else self.nav_position,
+                self.uav_velocity if self.nav_velocity is None else self.nav_velocity)
+
     def record(self) -> BearingRecord:
         """What the tracker is given: bearings and the own-ship's navigation."""
-        return BearingRecord(self.t, self.az, self.el, self.valid, self.uav_position,
-                             self.uav_velocity, self.nav_attitude, self.mounting)
+        pos, vel = self.navigation()
+        return BearingRecord(self.t, self.az, self.el, self.valid, pos, vel,
+                             self.nav_attitude, self.mounting)
 
 
 def simulate(scenario, seed_sequence) -> Encounter:
@@ -67,47 +84,138 @@ def simulate(scenario, seed_sequence) -> Encounter:
     rngs = dict(zip(STREAMS, (np.random.default_rng(s) for s in
                               seed_sequence.spawn(len(STREAMS))), strict=True))
     scenario, drawn = draw(scenario, scenario["sample"], rngs["sampling"])
+    scenario = cpa.with_start_geometry(scenario)
     sen, trk = scenario["sensor"], scenario["tracker"]
     t = sample_times(scenario)
-    extra = {}
+    extra, draws = {}, {}
     if scenario["truth"] == "jsbsim":
-        flight = jsbsim_truth.fly(scenario)
+        seeds = environment.turbulence_seeds(scenario["environment"], rngs["turbulence"])
+        if seeds is not None:
+            draws.update(turbulence_seed_uav=seeds[0], turbulence_seed_target=seeds[1])
+        flight = jsbsim_truth.fly(scenario, seeds)
         pu, vu, att = flight.uav_position, flight.uav_velocity, flight.uav_attitude
         pt, vt = flight.target_position, flight.target_velocity
         extra = dict(target_attitude=flight.target_attitude, columns=flight.columns,
                      full_rate=flight.full_rate)
+        truth_at = _jsbsim_truth_at(flight)
     else:
-        pu, vu, pt, vt = kinematic_truth(scenario, t, rngs)
-        att = unbanked_attitude(vu)
+        (pu, vu, pt, vt, vu_air), truth_at = kinematic_truth(scenario, t, rngs)
+        att = unbanked_attitude(vu_air)  # the body points through the air, crabbing in wind
     mounting = np.deg2rad([sen["mount_roll_deg"], sen["mount_pitch_deg"], sen["mount_yaw_deg"]])
+    # The image of frame k is taken at t_k + offset_k (within the flight), stamped t_k
+    offsets = camera.capture_offsets(len(t), sen["timestamp_bias_s"], sen["timestamp_jitter_s"],
+                                     rngs["timing"])
+    if sen["timestamp_bias_s"] or sen["timestamp_jitter_s"]:
+        rel_seen, att_seen = truth_at(np.clip(t + offsets, t[0], t[-1]))
+    else:
+        rel_seen, att_seen = pt - pu, att
+    unit_misalignment = camera.misalignment(1.0, rngs["misalignment"])
+    misalignment = None
+    if sen["misalignment_sigma_mrad"] > 0:
+        misalignment = unit_misalignment * sen["misalignment_sigma_mrad"] * 1e-3
+        draws.update({f"misalignment_{a}_mrad": float(m * 1e3)
+                      for a, m in zip(("roll", "pitch", "yaw"), misalignment, strict=True)})
     az, el, valid = camera_bearings(
-        pt - pu, att, mounting, sen["sigma_az_mrad"] * 1e-3, sen["sigma_el_mrad"] * 1e-3,
-        np.deg2rad(sen["fov_az_deg"]), np.deg2rad(sen["fov_el_deg"]), rngs["sensor"])
+        rel_seen, att_seen, mounting, sen["sigma_az_mrad"] * 1e-3, sen["sigma_el_mrad"] * 1e-3,
+        np.deg2rad(sen["fov_az_deg"]), np.deg2rad(sen["fov_el_deg"]), rngs["sensor"],
+        misalignment)
+    seen = camera.detected(np.linalg.norm(rel_seen, axis=1), sen["detection_range_m"],
+                           sen["detection_probability"], rngs["detection"])
+    if sen["detection_range_m"] > 0 or sen["detection_probability"] < 1:
+        valid = valid & seen
+        az, el = np.where(valid, az, np.nan), np.where(valid, el, np.nan)
     if trk["random_initial_errors"]:
         dr = float(rngs["initial_errors"].normal(0.0, trk["range_error_m"]))
         dv = float(rngs["initial_errors"].normal(0.0, trk["speed_error_mps"]))
     else:
         dr, dv = trk["range_error_m"], trk["speed_error_mps"]
     nav_attitude = navigation.navigation_attitude(scenario["uav"], att, rngs["navigation"])
+    nav_pos, nav_vel, bias = navigation.navigation_position_velocity(
+        scenario["uav"], pu, vu, rngs["nav_position"], rngs["nav_velocity"])
+    if bias is not None:
+        draws.update({f"nav_bias_{a}_m": float(b) for a, b in zip("ned", bias, strict=True)})
+    nav = {}
+    if any(scenario["uav"][k] > 0 for k in ("nav_position_sigma_m", "nav_velocity_sigma_mps",
+                                            "nav_position_bias_sigma_m")):
+        nav = dict(nav_position=nav_pos, nav_velocity=nav_vel)
     z_true = cartesian_to_msc(np.concatenate([pt - pu, vt - vu], axis=1))
     return Encounter(t, pu, vu, att, pt, vt, az, el, valid, z_true, dr, dv, scenario, drawn,
-                     mounting, nav_attitude, **extra)
+                     mounting, nav_attitude, **extra, **nav, draws=draws)
 
 
 def kinematic_truth(scenario, t, rngs):
-    """Both aircraft the thesis's way: CV/CT kinematics with white-acceleration noise."""
+    """Both aircraft the thesis's way: CV/CT kinematics through the air with white-acceleration
+    noise, carried by the steady wind. Returns (pu, vu, pt, vt, vu_air) on the grid (ground
+    positions and velocities, the UAV's air velocity) and ``truth_at(times)`` -> (relative
+    position, UAV attitude) at any times in the flight, exact for the flight through the air
+    and the wind, the process noise's (smooth) random walk interpolated."""
     g = scenario["geometry"]
     heading = np.deg2rad(g["uav_heading_deg"])
+    wind = environment.wind_ned(scenario["environment"])
     p_uav0 = np.array([0.0, 0.0, -g["altitude_m"]])
     v_uav0 = g["uav_speed_mps"] * np.array([np.cos(heading), np.sin(heading), 0.0])
     rel_p0, v_tgt0 = target_start(g["range_m"], np.deg2rad(g["az0_deg"]),
                                   np.deg2rad(g["el0_deg"]), np.deg2rad(g["alpha_deg"]),
                                   np.deg2rad(g["beta_deg"]), g["target_speed_mps"], heading)
-    pu, vu = fly(t, p_uav0, v_uav0, schedule(scenario["uav"]["maneuvers"]),
-                 scenario["uav"]["process_noise_mps2"], rngs["uav"])
-    pt, vt = fly(t, p_uav0 + rel_p0, v_tgt0, schedule(scenario["target"]["maneuvers"]),
-                 scenario["target"]["process_noise_mps2"], rngs["target"])
-    return pu, vu, pt, vt
+    sides = {"uav": (p_uav0, v_uav0), "target": (p_uav0 + rel_p0, v_tgt0)}
+    sched = {side: schedule(scenario[side]["maneuvers"]) for side in sides}
+    out, noise = {}, {}
+    for side, (p0, v0) in sides.items():
+        p, v = fly(t, p0, v0, sched[side], scenario[side]["process_noise_mps2"], rngs[side])
+        out[side] = (p + wind * t[:, None], v + wind, v)
+        if scenario[side]["process_noise_mps2"] > 0:
+            clean = fly(t, p0, v0, sched[side])
+            noise[side] = (p - clean[0], v - clean[1])
+
+    def truth_at(times):
+        q = np.concatenate([[t[0]], np.sort(times)])
+        order = np.argsort(times)
+        at = {}
+        for side, (p0, v0) in sides.items():
+            p, v = fly(q, p0, v0, sched[side])
+            p, v = p[1:], v[1:]
+            if side in noise:
+                p = p + np.column_stack([np.interp(q[1:], t, noise[side][0][:, j])
+                                         for j in range(3)])
+                v = v + np.column_stack([np.interp(q[1:], t, noise[side][1][:, j])
+                                         for j in range(3)])
+            back = np.empty_like(order)
+            back[order] = np.arange(len(order))
+            at[side] = (p[back] + wind * np.asarray(times)[:, None], v[back])
+        return at["target"][0] - at["uav"][0], unbanked_attitude(at["uav"][1])
+
+    (pu, vu, vu_air), (pt, vt, _) = out["uav"], out["target"]
+    return (pu, vu, pt, vt, vu_air), truth_at
+
+
+def _jsbsim_truth_at(flight):
+    """``truth_at(times)`` -> (relative position, UAV body attitude) between the 120 Hz frames
+    of a JSBSim flight: positions by cubic Hermite interpolation with the velocities, the
+    attitude by slerp of JSBSim's local-level attitude, turned into the origin's frame with the
+    (slowly changing) local-to-origin tilt of the nearest sample."""
+    fr = flight.full_rate
+    tf = fr["t"]
+
+    def spline(side):
+        pos = np.column_stack([fr[f"{side}_{k}_m"] for k in ("north", "east", "down")])
+        vel = np.column_stack([fr[f"{side}_v_{k}_mps"] for k in ("north", "east", "down")])
+        return CubicHermiteSpline(tf, pos, vel, axis=0)
+
+    uav, target = spline("uav"), spline("target")
+    local = Rotation.from_euler("ZYX", np.column_stack(
+        [fr["uav_yaw_rad"], fr["uav_pitch_rad"], fr["uav_roll_rad"]]))
+    slerp = Slerp(tf, local)
+    every = (len(tf) - 1) // max(len(flight.t) - 1, 1)  # frames per sample
+    at_samples = Rotation.from_euler("ZYX", flight.uav_attitude[:, ::-1])
+    tilt = at_samples * local[::every].inv()  # local level -> origin frame, per sample
+
+    def truth_at(times):
+        times = np.asarray(times, float)
+        k = np.clip(np.rint(times / tf[every]).astype(int), 0, len(flight.t) - 1)
+        att = (tilt[k] * slerp(times)).as_euler("ZYX")[:, ::-1]
+        return target(times) - uav(times), att
+
+    return truth_at
 
 
 def tracker_config(scenario) -> TrackerConfig:
@@ -155,8 +263,8 @@ def track(scenario, encounters) -> TrackResult:
             vc = g["target_speed_mps"]
         P0[i] = cfg.initial_covariance(g["range_m"] if at_truth else ranges[i], vc,
                                        g["target_speed_mps"])
-    pos = np.stack([e.uav_position for e in encounters])
-    vel = np.stack([e.uav_velocity for e in encounters])
+    pos = np.stack([e.navigation()[0] for e in encounters])  # with navigation errors
+    vel = np.stack([e.navigation()[1] for e in encounters])
     return track_batch(t, y, R, pos, vel, cfg, ranges, closing, P0)
 
 

@@ -2,6 +2,18 @@
 
 Noise is Gaussian in azimuth and elevation; the field of view (half-angles) is applied in the
 camera frame to the *true* bearing, and a sample out of view is reported invalid (NaN).
+
+What a DAA camera adds (all off by default, each drawn from its own stream of the run):
+
+- a detection range: no bearing beyond it (``sensor.detection_range_m``, 0 = unlimited);
+- a detection probability per frame within range and view (``sensor.detection_probability``),
+  one uniform draw per frame;
+- time-stamp errors: the image is taken at ``t + bias + jitter`` (jitter Gaussian, per frame)
+  and stamped ``t``, so the bearing is the line of sight of that instant, seen with the
+  camera's attitude of that instant (the truth supplies both; see ``cosim.run.engine``);
+- a misalignment: the true camera frame is the nominal mounting turned by small roll, pitch
+  and yaw angles drawn once per run from N(0, sigma), which the tracker does not know (it is
+  given the nominal mounting).
 """
 
 from __future__ import annotations
@@ -13,12 +25,16 @@ from tracker.msc import bearing_of
 
 
 def camera_bearings(relative_position, attitude, mounting, sigma_az, sigma_el, fov_az, fov_el,
-                    rng=None):
+                    rng=None, misalignment=None):
     """relative_position (K, 3) NED target minus own-ship; attitude (K, 3) roll, pitch, yaw;
-    mounting (3,) camera-to-body roll, pitch, yaw. Returns az, el (K,) and valid (K,)."""
+    mounting (3,) camera-to-body roll, pitch, yaw; misalignment (3,) roll, pitch, yaw of the
+    true camera frame in the nominal one (rad). Returns az, el (K,) and valid (K,)."""
     att = np.asarray(attitude, float)
     body_to_ned = Rotation.from_euler("ZYX", att[:, ::-1])
     cam_to_body = Rotation.from_euler("ZYX", np.asarray(mounting, float)[::-1])
+    if misalignment is not None:
+        cam_to_body = cam_to_body * Rotation.from_euler(
+            "ZYX", np.asarray(misalignment, float)[::-1])
     los_cam = (body_to_ned * cam_to_body).inv().apply(np.asarray(relative_position, float))
     az, el = bearing_of(los_cam)
     valid = (np.abs(az) < fov_az) & (np.abs(el) < fov_el)
@@ -28,3 +44,26 @@ def camera_bearings(relative_position, attitude, mounting, sigma_az, sigma_el, f
     az = np.where(valid, az, np.nan)
     el = np.where(valid, el, np.nan)
     return az, el, valid
+
+
+def detected(range_m, detection_range_m, detection_probability, rng):
+    """Frames (K,) on which the camera detects the intruder: within ``detection_range_m``
+    (0 = unlimited) and, independently per frame, with ``detection_probability``. The
+    uniform draws are made for every frame whatever the settings, so the stream's use does not
+    depend on them."""
+    range_m = np.asarray(range_m, float)
+    draws = rng.uniform(size=range_m.shape)
+    ok = draws < detection_probability
+    if detection_range_m > 0.0:
+        ok &= range_m <= detection_range_m
+    return ok
+
+
+def capture_offsets(n, bias_s, jitter_s, rng):
+    """The time (s) at which each of ``n`` frames is really taken, relative to its stamp."""
+    return bias_s + rng.normal(0.0, 1.0, n) * jitter_s
+
+
+def misalignment(sigma_rad, rng):
+    """This run's camera misalignment (3,): roll, pitch, yaw from N(0, sigma) each."""
+    return rng.normal(0.0, 1.0, 3) * sigma_rad

@@ -21,9 +21,10 @@ Turbulence
     it is the probability-of-exceedance curve of Fig. 7 (``severity``: 3 = 10^-2 light,
     4 = 10^-3 moderate, 6 = 10^-5 severe, the levels JSBSim's FGWinds documents), and
     in between JSBSim interpolates. At 1500 m (4921 ft) each component's sigma is then
-    2.19 (light), 3.18 (moderate) or 7.07 (severe) m/s. Each aircraft has its own generator (``atmosphere/randomseed``,
-    which replaces FGWinds' share of the FDM's generator, itself seeded with 0 by default),
-    seeded from the run's ``turbulence`` stream: the same run flies the same air, different
+    2.19 (light), 3.18 (moderate) or 7.07 (severe) m/s. Each aircraft has its own generator
+    (``atmosphere/randomseed``, which replaces FGWinds' share of the FDM's generator, itself
+    seeded with 0 by default), seeded from the run's ``turbulence`` stream: the same run flies
+    the same air, different
     runs different air. The numbers come from the wheel's C++ standard library
     (``std::default_random_engine`` and ``std::normal_distribution``): the same on every
     machine with the same JSBSim wheel. Turbulence is switched on after the trim (JSBSim would

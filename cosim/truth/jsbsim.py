@@ -8,9 +8,13 @@ targets (a finite roll rate makes a timed S-turn end off its heading, see
 ``cosim.aircraft.HeadingLegs``), rate tables as timed turn-rate commands. A climbing or
 descending target holds a ramped altitude with the climb rate fed forward.
 
-The flight does not depend on the run's seed (JSBSim is deterministic and has no noise here),
-so each process flies a scenario once and reuses it for every run of it (``fly`` is cached);
-the camera noise, the initial errors and the navigation errors are drawn per run.
+The air mass is JSBSim's (:mod:`cosim.truth.environment`): a steady wind the aircraft are
+trimmed in, and MIL-F-8785C turbulence seeded per run and aircraft. A calm flight does not depend
+on the run's seed (JSBSim is deterministic and has no noise then), so each process flies a calm
+scenario once and reuses it for every run of it (``fly`` is cached on everything that shapes
+the flight); a turbulent flight is the run's own and is flown for it, uncached, after a warm-up
+that makes its turbulence stationary at t = 0. The camera noise, the initial errors and the
+navigation errors are drawn per run.
 """
 
 from __future__ import annotations
@@ -23,6 +27,7 @@ from functools import lru_cache
 import numpy as np
 from scipy.spatial.transform import Rotation
 
+from . import environment
 from .aircraft import RATE_HZ, Aircraft, Geodetic
 from .guidance import HeadingLegs
 from .kinematic import target_start
@@ -91,22 +96,43 @@ class JsbsimFlight:
     full_rate: dict  # "t", "uav_*", "target_*" arrays at 120 Hz
 
 
-def _truth_key(scenario):
-    keep = {k: scenario[k] for k in ("duration_s", "geometry", "uav", "target")}
+def _truth_key(scenario, turbulence_seeds=None):
+    """Everything that shapes the flight: the grid, the geometry (start keys derived for
+    ``kind = "cpa"``), both aircraft and their maneuvers, the air mass and, when turbulent, the
+    run's turbulence seeds."""
+    keep = {k: scenario[k] for k in ("duration_s", "geometry", "uav", "target", "environment")}
     keep["rate_hz"] = scenario["sensor"]["rate_hz"]
     for side in ("uav", "target"):  # noise and navigation errors do not change the flight
         keep[side] = {k: v for k, v in keep[side].items() if not k.startswith("nav_")}
+    if environment.turbulent(scenario["environment"]):
+        if turbulence_seeds is None:
+            raise ValueError("a turbulent flight needs the run's turbulence seeds")
+        keep["turbulence_seeds"] = list(turbulence_seeds)
     return json.dumps(keep, sort_keys=True)
 
 
-def fly(scenario) -> JsbsimFlight:
-    return _fly_cached(_truth_key(scenario))
+def fly(scenario, turbulence_seeds=None) -> JsbsimFlight:
+    """Both aircraft's flight; ``turbulence_seeds`` (one per aircraft, from
+    ``environment.turbulence_seeds``) is needed when the scenario is turbulent. Calm flights are
+    cached per process; turbulent ones are the run's own and are not."""
+    key = _truth_key(scenario, turbulence_seeds)
+    if environment.turbulent(scenario["environment"]):
+        return _fly(key)
+    return _fly_cached(key)
 
 
 @lru_cache(maxsize=8)
 def _fly_cached(key) -> JsbsimFlight:
+    return _fly(key)
+
+
+def _fly(key) -> JsbsimFlight:
     sc = json.loads(key)
     g = sc["geometry"]
+    env = sc["environment"]
+    wind = environment.wind_ned(env)
+    warmup = environment.warmup_s(env)
+    first_frame = -int(round(warmup * RATE_HZ))
     every = steps_per_sample(sc["rate_hz"])
     n_samples = int(np.floor(sc["duration_s"] * sc["rate_hz"] + 1e-9)) + 1
     origin = Geodetic(math.radians(g["origin_lat_deg"]), math.radians(g["origin_lon_deg"]), 0.0)
@@ -117,13 +143,20 @@ def _fly_cached(key) -> JsbsimFlight:
     uav_start = np.array([0.0, 0.0, -g["altitude_m"]])
     tgt_speed = float(np.linalg.norm(v_tgt0))
     tgt_gamma = math.atan2(-v_tgt0[2], math.hypot(v_tgt0[0], v_tgt0[1]))
+    # A warm-up starts each aircraft back along its ground velocity, to be at its start at 0
+    v_uav0 = g["uav_speed_mps"] * np.array([math.cos(heading), math.sin(heading), 0.0])
     aircraft = {
         "uav": Aircraft(sc["uav"]["aircraft"], origin=origin, airspeed_mps=g["uav_speed_mps"],
-                        heading_rad=heading, start_ned_m=uav_start),
+                        heading_rad=heading, start_ned_m=uav_start - (v_uav0 + wind) * warmup,
+                        wind_ned_mps=wind),
         "target": Aircraft(sc["target"]["aircraft"], origin=origin, airspeed_mps=tgt_speed,
                            heading_rad=math.atan2(v_tgt0[1], v_tgt0[0]),
-                           start_ned_m=uav_start + rel_p0, flight_path_rad=tgt_gamma),
+                           start_ned_m=uav_start + rel_p0 - (v_tgt0 + wind) * warmup,
+                           flight_path_rad=tgt_gamma, wind_ned_mps=wind),
     }
+    seeds = sc.get("turbulence_seeds", (None, None))
+    for a, seed in zip(aircraft.values(), seeds, strict=True):
+        environment.set_turbulence(a, env, seed)
     commanders = {side: ManeuverCommander(sc[side]["maneuvers"]) for side in aircraft}
     climb = {"uav": 0.0, "target": -float(v_tgt0[2])}
     h0 = {side: a.state().altitude_m for side, a in aircraft.items()}
@@ -131,18 +164,20 @@ def _fly_cached(key) -> JsbsimFlight:
     rotations = {side: [] for side in aircraft}
     n_frames = (n_samples - 1) * every
     try:
-        for frame in range(n_frames + 1):
+        for frame in range(first_frame, n_frames + 1):
             t = frame / RATE_HZ
             for side, a in aircraft.items():
                 s = a.state()
-                full[side].append(s)
-                if frame % every == 0:
-                    rotations[side].append(a.body_to_ned())
+                if frame >= 0:
+                    full[side].append(s)
+                    if frame % every == 0:
+                        rotations[side].append(a.body_to_ned())
                 if frame == n_frames:
                     continue
                 a.set_turn_rate(commanders[side].turn_rate(t, s.track_rad))
                 if climb[side]:
-                    a.set_climb(h0[side] + climb[side] * (t + 1.0 / RATE_HZ), climb[side])
+                    a.set_climb(h0[side] + climb[side] * (t + warmup + 1.0 / RATE_HZ),
+                                climb[side])
             if frame < n_frames:
                 for a in aircraft.values():
                     a.step()
@@ -156,6 +191,7 @@ def _fly_cached(key) -> JsbsimFlight:
         rows = full[side]
         names = rows[0].as_dict().keys()
         arrays = {k: np.array([getattr(r, k) for r in rows]) for k in names}
+        arrays["t_s"] = arrays["t_s"] - warmup  # JSBSim's clock started with the warm-up
         for k, v in arrays.items():
             full_rate[f"{side}_{k}"] = v
         sel = slice(0, None, every)
