@@ -269,7 +269,9 @@ def track(scenario, encounters) -> TrackResult:
 
 
 def geometry_facts(enc: Encounter):
-    """Closest approach, miss vector in the UAV's heading frame, and view exits."""
+    """Closest approach, miss vector in the UAV's heading frame, the horizontal closest
+    approach flown (and designed, for ``geometry.kind = "cpa"``), view exits, and this run's
+    draws of the realism models."""
     rel = enc.target_position - enc.uav_position
     d = np.linalg.norm(rel, axis=1)
     k = int(np.argmin(d))
@@ -285,7 +287,20 @@ def geometry_facts(enc: Encounter):
         "miss_down_m": float(rel[k, 2]),
         "leaves_view_s": float(enc.t[exits[0]]) if exits.size else None,
         "bearings": int(enc.valid.sum()),
+        **_cpa_facts(enc),
+        **(enc.draws or {}),
     }
+
+
+def _cpa_facts(enc):
+    flown = cpa.achieved(enc.t, enc.uav_position, enc.uav_velocity, enc.target_position,
+                         enc.target_velocity)
+    out = {f"{k}": v for k, v in flown.items()}
+    g = enc.scenario["geometry"]
+    if g["kind"] == "cpa":
+        out.update(design_t_cpa_s=g["t_cpa_s"], design_hmd_m=g["hmd_m"],
+                   design_vmd_m=g["vmd_m"])
+    return out
 
 
 def run_table_columns(enc: Encounter, res: TrackResult, i: int, nees_row):
