@@ -220,9 +220,13 @@ def _jsbsim_truth_at(flight):
 
 def tracker_config(scenario) -> TrackerConfig:
     trk, sen = scenario["tracker"], scenario["sensor"]
+    # The filter's bearing noise: the camera's, or a larger one that covers the errors it is
+    # not told about (misalignment, time stamps, navigation)
+    sigma_az = trk["sigma_bearing_mrad"] or sen["sigma_az_mrad"]
+    sigma_el = trk["sigma_bearing_mrad"] or sen["sigma_el_mrad"]
     return TrackerConfig(
-        filter=trk["filter"], sigma_az_rad=sen["sigma_az_mrad"] * 1e-3,
-        sigma_el_rad=sen["sigma_el_mrad"] * 1e-3, sigma_q=trk["sigma_q_mps2"],
+        filter=trk["filter"], sigma_az_rad=sigma_az * 1e-3,
+        sigma_el_rad=sigma_el * 1e-3, sigma_q=trk["sigma_q_mps2"],
         p_init=trk["p_init"], sigma_range_m=trk["p1_sigma_range_m"],
         sigma_speed_mps=trk["p1_sigma_speed_mps"],
         sigma_direction_rad=float(np.deg2rad(trk["p1_sigma_direction_deg"])),

@@ -103,6 +103,8 @@ DEFAULTS = {
         "speed_error_mps": 10.0,
         "random_initial_errors": False,
         "sigma_q_mps2": 1e-4,
+        # the bearing noise the filter assumes, per angle; 0 = the camera's sigma_az/el_mrad
+        "sigma_bearing_mrad": 0.0,
         "joseph": False,
         "range_rule": "clip",
         "p1_geometry": "truth",
@@ -214,7 +216,7 @@ SCHEMA = {
         "t_cpa_s": Num(0.0, 3600.0, lo_open=True),
         "hmd_m": Num(-1e5, 1e5),
         "vmd_m": Num(-1e4, 1e4),
-        "relative_heading_deg": Num(-180.0, 180.0),
+        "relative_heading_deg": Num(-360.0, 360.0),
     },
     "environment": {
         "wind_speed_mps": Num(0.0, 50.0),
@@ -256,6 +258,7 @@ SCHEMA = {
         "speed_error_mps": Num(-1000.0, 1000.0),
         "random_initial_errors": Bool(),
         "sigma_q_mps2": Num(0.0, 100.0, lo_open=True),
+        "sigma_bearing_mrad": Num(0.0, 1000.0),
         "joseph": Bool(),
         "range_rule": Choice(("clip", "reflect")),
         "p1_geometry": Choice(("truth", "guess")),
