@@ -28,3 +28,97 @@ def test_noise_statistics_and_signs():
     assert np.isclose(az.mean(), np.arctan2(50, 1000), atol=3e-6)
     assert np.isclose(el.mean(), np.arctan2(30, np.hypot(1000, 50)), atol=5e-6)
     np.testing.assert_allclose([az.std(), el.std()], [1e-4, 2e-4], rtol=0.03)
+
+
+# ------------------------------------------------------------------ the DAA camera, end to end
+
+import pytest  # noqa: E402
+
+from cosim.run import batch, engine  # noqa: E402
+from cosim.scenario import resolve  # noqa: E402
+from cosim.sensing import camera  # noqa: E402
+from tracker.msc import bearing_of  # noqa: E402
+
+QUIET = ["sensor.sigma_az_mrad=0", "sensor.sigma_el_mrad=0"]
+
+
+def encounter(name, *overrides, run=0, seed=1):
+    return engine.simulate(resolve(name, list(overrides)), batch.run_seed(seed, run))
+
+
+def test_no_bearing_beyond_the_detection_range():
+    e = encounter("thesis-A", "sensor.detection_range_m=2000")
+    rng = np.linalg.norm(e.target_position - e.uav_position, axis=1)
+    assert not e.valid[rng > 2000.0].any() and np.isnan(e.az[rng > 2000.0]).all()
+    assert e.valid[(rng <= 2000.0) & (e.t < 18.0)].all()
+    free = encounter("thesis-A")
+    assert free.valid[rng > 2000.0].all()
+    # the noise of the frames that remain is the unlimited camera's (streams are separate)
+    np.testing.assert_array_equal(e.az[e.valid], free.az[e.valid])
+
+
+def test_the_detected_fraction_matches_the_detection_probability():
+    """Pd 0.8 per frame: over 20 runs' frames in view the detected fraction is 0.8 within
+    4 binomial sigmas, and misses are not bunched (runs of misses as for independent frames)."""
+    hits = []
+    for run in range(20):
+        e = encounter("thesis-C", "sensor.detection_probability=0.8", "uav.maneuvers=[]",
+                      run=run)
+        in_view = encounter("thesis-C", "uav.maneuvers=[]", run=run).valid
+        hits.append(e.valid[in_view])
+    hits = np.concatenate(hits)
+    n = hits.size
+    assert abs(hits.mean() - 0.8) < 4 * np.sqrt(0.8 * 0.2 / n)
+    both_missed = np.mean(~hits[1:] & ~hits[:-1])
+    assert both_missed == pytest.approx(0.04, abs=0.015)
+
+
+def test_detection_draws_are_made_for_every_frame():
+    rng1, rng2 = np.random.default_rng(4), np.random.default_rng(4)
+    a = camera.detected(np.full(100, 10.0), 0.0, 0.5, rng1)
+    b = camera.detected(np.full(100, 10.0), 5.0, 0.5, rng2)
+    assert not b.any() and a.any()
+    assert rng1.uniform() == rng2.uniform()  # the same number of draws
+
+
+@pytest.mark.parametrize("name", ["thesis-B", "jsbsim-B"])
+def test_a_time_stamp_bias_of_one_frame_reports_the_next_frames_line_of_sight(name):
+    """The image stamped t_k taken at t_k + 0.1 s sees what the camera sees at t_(k+1): the
+    bearings of a quiet camera are the next frame's, with the attitude of that instant (the UAV
+    banks through its S-turn). Half a frame falls between them."""
+    e0 = encounter(name, *QUIET)
+    e1 = encounter(name, *QUIET, "sensor.timestamp_bias_s=0.1")
+    ok = e0.valid[1:] & e1.valid[:-1]
+    np.testing.assert_allclose(e1.az[:-1][ok], e0.az[1:][ok], atol=1e-9)
+    np.testing.assert_allclose(e1.el[:-1][ok], e0.el[1:][ok], atol=1e-9)
+    half = encounter(name, *QUIET, "sensor.timestamp_bias_s=0.05")
+    ok = e0.valid[1:] & e0.valid[:-1] & half.valid[:-1]
+    mid, step = 0.5 * (e0.az[1:] + e0.az[:-1]), np.abs(np.diff(e0.az))
+    assert (np.abs(half.az[:-1] - mid)[ok] <= 0.5 * step[ok] + 5e-5).all()
+    assert np.abs(half.az[:-1][ok] - e0.az[:-1][ok]).max() > 1e-4
+
+
+def test_jitter_is_per_frame_and_has_its_sigma():
+    rng = np.random.default_rng(1)
+    off = camera.capture_offsets(20000, 0.001, 0.005, rng)
+    assert off.mean() == pytest.approx(0.001, abs=1e-4)
+    assert off.std() == pytest.approx(0.005, rel=0.03)
+
+
+def test_misalignment_turns_the_camera_and_is_unknown_to_the_tracker():
+    """A per-run misalignment: the bearings the tracker converts with the nominal mounting are
+    off the true line of sight by the drawn angles (yaw -> azimuth, straight and level), the
+    same for every frame of a run, different between runs; the draws are in the run's facts."""
+    offsets = []
+    for run in range(2):
+        e = encounter("thesis-A", *QUIET, "sensor.misalignment_sigma_mrad=1.0",
+                      "uav.maneuvers=[]", run=run)
+        y, _ = e.record().level_bearings(1e-4, 1e-4)
+        az, _ = bearing_of(e.target_position - e.uav_position)
+        err = (y[e.valid, 0] - az[e.valid]) * 1e3
+        f = engine.geometry_facts(e)
+        assert err.std() < 0.05 * max(1.0, abs(err.mean()))
+        # the true camera is turned by +yaw: a fixed target appears yaw to the left
+        assert err.mean() == pytest.approx(-f["misalignment_yaw_mrad"], abs=0.1)
+        offsets.append(err.mean())
+    assert offsets[0] != pytest.approx(offsets[1], abs=0.05)
