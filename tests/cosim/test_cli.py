@@ -118,3 +118,43 @@ def test_bad_input_one_line_exit_2_nothing_written(tmp_path, capsys, args, key):
     err = capsys.readouterr().err.strip()
     assert len(err.splitlines()) == 1 and key in err and "allowed" in err
     assert not out.exists()
+
+
+@pytest.mark.parametrize("setting, key", [
+    ("environment.wind_speed_mps=51", "environment.wind_speed_mps"),
+    ("environment.wind_from_deg=360", "environment.wind_from_deg"),
+    ("environment.turbulence=\"strong\"", "environment.turbulence"),
+    ("environment.turbulence=\"light\"", "environment.turbulence"),  # kinematic truth
+    ("sensor.detection_range_m=-1", "sensor.detection_range_m"),
+    ("sensor.detection_probability=0", "sensor.detection_probability"),
+    ("sensor.detection_probability=1.5", "sensor.detection_probability"),
+    ("sensor.timestamp_bias_s=2", "sensor.timestamp_bias_s"),
+    ("sensor.timestamp_jitter_s=-0.1", "sensor.timestamp_jitter_s"),
+    ("sensor.misalignment_sigma_mrad=-1", "sensor.misalignment_sigma_mrad"),
+    ("uav.nav_position_sigma_m=-1", "uav.nav_position_sigma_m"),
+    ("uav.nav_velocity_sigma_mps=101", "uav.nav_velocity_sigma_mps"),
+    ("uav.nav_position_bias_sigma_m=-2", "uav.nav_position_bias_sigma_m"),
+    ("geometry.kind=\"end\"", "geometry.kind"),
+    ("geometry.t_cpa_s=0", "geometry.t_cpa_s"),
+    ("geometry.hmd_m=2e5", "geometry.hmd_m"),
+    ("geometry.vmd_m=\"up\"", "geometry.vmd_m"),
+    ("geometry.relative_heading_deg=400", "geometry.relative_heading_deg"),
+    ("tracker.sigma_bearing_mrad=-1", "tracker.sigma_bearing_mrad"),
+])
+def test_new_keys_out_of_range_one_line_exit_2_nothing_written(tmp_path, capsys, setting, key):
+    out = tmp_path / "never"
+    assert main(["batch", "thesis-A", "--runs", "2", "--seed", "1", "--out", str(out),
+                 "--set", setting]) == 2
+    err = capsys.readouterr().err.strip()
+    assert len(err.splitlines()) == 1 and key in err and "allowed" in err
+    assert not out.exists()
+
+
+def test_a_cpa_geometry_without_relative_motion_is_bad_input(tmp_path, capsys):
+    out = tmp_path / "never"
+    assert main(["run", "thesis-A", "--out", str(out), "--set", "geometry.kind=\"cpa\"",
+                 "--set", "geometry.relative_heading_deg=0",
+                 "--set", "geometry.target_speed_mps=50"]) == 2
+    err = capsys.readouterr().err.strip()
+    assert len(err.splitlines()) == 1 and "geometry.relative_heading_deg" in err
+    assert not out.exists()
