@@ -1,12 +1,18 @@
 """The effect of each realism error source alone on the tracker (docs/realism.md).
 
     python scripts/realism_table.py [--scenario jsbsim-A] [--runs 200] [--seed 1] [--workers 2]
+    python scripts/realism_table.py --autopilot [--runs 10]
 
 Runs the scenario as it is ("calm, perfect") and with one error source at a time, each a
 seeded batch of the same runs, and prints a Markdown table: the relative range error's RMSE at
 10 and 15 s, the ANEES (time mean over the steps with tracks, and at 10 and 15 s) and the share
 of steps whose ANEES lies inside its 95 % band. ``--set KEY=VALUE`` applies to every row (e.g.
 tracker settings); ``--rows`` picks rows by name.
+
+``--autopilot`` instead flies the scenario straight and level (no maneuvers) in each
+turbulence intensity and prints how the UAV's autopilot holds altitude and airspeed: rms and
+largest errors over the 25 s, the largest bank, the share of frames with the throttle at a
+stop, and the largest aileron, elevator and rudder commands (1 = full travel).
 """
 
 from __future__ import annotations
@@ -66,6 +72,35 @@ def measure(scenario_name, overrides, runs, seed, workers):
     }
 
 
+def autopilot_table(scenario_name, runs, seed):
+    from cosim.run import batch, engine
+
+    print(f"{scenario_name} without maneuvers, {runs} runs of seed {seed}, the UAV "
+          "(mean over runs; max: the largest of all runs)\n")
+    print("| turbulence | altitude error rms / max [m] | airspeed error rms / max [m/s] | "
+          "max bank [deg] | throttle at a stop | max aileron / elevator / rudder |")
+    print("|---|---|---|---|---|---|")
+    for level in ("none", "light", "moderate", "severe"):
+        sc = resolve(scenario_name, ["uav.maneuvers=[]", f'environment.turbulence="{level}"'])
+        rows = []
+        for r in range(runs):
+            fr = engine.simulate(sc, batch.run_seed(seed, r)).full_rate
+            alt = fr["uav_altitude_m"] - sc["geometry"]["altitude_m"]
+            vt = fr["uav_airspeed_mps"] - sc["geometry"]["uav_speed_mps"]
+            thr = fr["uav_throttle_cmd_norm"]
+            rows.append([np.sqrt(np.mean(alt ** 2)), np.abs(alt).max(),
+                         np.sqrt(np.mean(vt ** 2)), np.abs(vt).max(),
+                         np.degrees(np.abs(fr["uav_roll_rad"]).max()),
+                         np.mean((thr >= 0.999) | (thr <= 0.001)),
+                         *(np.abs(fr[f"uav_{k}_cmd_norm"]).max()
+                           for k in ("aileron", "elevator", "rudder"))])
+        a = np.array(rows)
+        mean, mx = a.mean(axis=0), a.max(axis=0)
+        print(f"| {level} | {mean[0]:.2f} / {mx[1]:.1f} | {mean[2]:.2f} / {mx[3]:.1f} | "
+              f"{mx[4]:.1f} | {100 * mean[5]:.0f} % (worst run {100 * mx[5]:.0f} %) | "
+              f"{mx[6]:.2f} / {mx[7]:.2f} / {mx[8]:.2f} |", flush=True)
+
+
 def fmt(v, spec):
     return "n/a" if v is None or (isinstance(v, float) and not np.isfinite(v)) else format(v, spec)
 
@@ -78,7 +113,11 @@ def main(argv=None):
     ap.add_argument("--workers", type=int, default=2)
     ap.add_argument("--set", action="append", default=[], metavar="KEY=VALUE")
     ap.add_argument("--rows", nargs="*", default=list(ROWS), metavar="NAME")
+    ap.add_argument("--autopilot", action="store_true")
     args = ap.parse_args(argv)
+    if args.autopilot:
+        autopilot_table(args.scenario, args.runs, args.seed)
+        return 0
     print(f"{args.scenario}, {args.runs} runs, seed {args.seed}"
           + (f", with {' '.join(args.set)}" if args.set else ""))
     print()
