@@ -96,7 +96,7 @@ def autopilot_table(scenario_name, runs, seed):
                            for k in ("aileron", "elevator", "rudder"))])
         a = np.array(rows)
         mean, mx = a.mean(axis=0), a.max(axis=0)
-        print(f"| {level} | {mean[0]:.2f} / {mx[1]:.1f} | {mean[2]:.2f} / {mx[3]:.1f} | "
+        print(f"| {level} | {mean[0]:.2f} / {mx[1]:.2f} | {mean[2]:.2f} / {mx[3]:.2f} | "
               f"{mx[4]:.1f} | {100 * mean[5]:.0f} % (worst run {100 * mx[5]:.0f} %) | "
               f"{mx[6]:.2f} / {mx[7]:.2f} / {mx[8]:.2f} |", flush=True)
 

@@ -96,7 +96,9 @@ def test_jsbsim_gusts_have_the_milspec_intensity_and_follow_the_seed():
 
     runs = [gusts(seed, 60.0) for seed in (11, 12, 13, 14)]
     sigma = np.sqrt(np.mean(np.concatenate(runs)[:, :] ** 2))
-    assert sigma == pytest.approx(environment.dryden_sigmas(env, 1500.0)[0], rel=0.25)
+    # 3.18 m/s: MIL-F-8785C Fig. 7, curve 10^-3, at 4921 ft (10.6 ft/s at 3750 ft, 10.1 at
+    # 7500 ft, interpolated), by hand
+    assert sigma == pytest.approx(10.44 * FT, rel=0.25)
     np.testing.assert_array_equal(gusts(11, 2.0), runs[0][:240])
     assert not np.allclose(runs[0][:240], runs[1][:240])
 
