@@ -169,7 +169,7 @@ def test_list_names_every_builtin_with_its_description():
     for name, truth, description in builtin_descriptions():
         assert any(line.startswith(name) and truth in line and description in line
                    for line in lines), name
-    assert len(builtin_names()) == 8
+    assert len(builtin_names()) == 12
 
 
 def test_version():
