@@ -4,9 +4,12 @@ from cosim.scenario import DEFAULTS, ScenarioError, builtin_names, parse_overrid
 
 
 def test_builtins_resolve_with_the_thesis_defaults():
-    assert builtin_names() == ["jsbsim-A", "jsbsim-B", "jsbsim-C", "jsbsim-D", "thesis-A",
+    assert builtin_names() == ["daa-crossing", "daa-head-on", "daa-overtake", "daa-random",
+                               "jsbsim-A", "jsbsim-B", "jsbsim-C", "jsbsim-D", "thesis-A",
                                "thesis-B", "thesis-C", "thesis-D"]
     for name in builtin_names():
+        if name.startswith("daa-"):
+            continue  # the DAA world: test_daa_builtins_are_the_documented_world
         sc = resolve(name)
         assert sc["name"] == name
         assert sc["duration_s"] == 25.0
@@ -20,6 +23,25 @@ def test_builtins_resolve_with_the_thesis_defaults():
     for name in ("thesis-B", "jsbsim-B"):
         g = resolve(name)["geometry"]
         assert (g["az0_deg"], g["el0_deg"], g["alpha_deg"], g["beta_deg"]) == (-30, 0, 5, 0)
+
+
+def test_daa_builtins_are_the_documented_world():
+    """JSBSim truth in moderate turbulence and a 5-10 m/s wind, the SC-228 camera (1 mrad at
+    10 Hz, 2.5 NM), a good GNSS/INS, CPA geometry, and their measured tracker settings."""
+    for name in ("daa-head-on", "daa-crossing", "daa-overtake", "daa-random"):
+        sc = resolve(name)
+        assert sc["name"] == name and sc["truth"] == "jsbsim"
+        assert sc["geometry"]["kind"] == "cpa"
+        assert sc["environment"]["turbulence"] == "moderate"
+        assert 5.0 <= sc["environment"]["wind_speed_mps"] <= 10.0 or "sample" in sc and \
+            "environment.wind_speed_mps" in sc["sample"]
+        s = sc["sensor"]
+        assert (s["rate_hz"], s["sigma_az_mrad"], s["sigma_el_mrad"], s["detection_range_m"]) \
+            == (10.0, 1.0, 1.0, 4630.0)
+        assert sc["uav"]["nav_position_bias_sigma_m"] > 0 and sc["tracker"]["p_init"] == "P1"
+    assert set(resolve("daa-random")["sample"]) >= {
+        "geometry.t_cpa_s", "geometry.hmd_m", "geometry.vmd_m", "geometry.relative_heading_deg",
+        "geometry.target_speed_mps", "environment.wind_speed_mps", "environment.wind_from_deg"}
 
 
 def test_overrides():

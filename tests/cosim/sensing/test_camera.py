@@ -122,3 +122,15 @@ def test_misalignment_turns_the_camera_and_is_unknown_to_the_tracker():
         assert err.mean() == pytest.approx(-f["misalignment_yaw_mrad"], abs=0.1)
         offsets.append(err.mean())
     assert offsets[0] != pytest.approx(offsets[1], abs=0.05)
+
+
+def test_per_frame_draws_are_in_the_run_table():
+    e = encounter("thesis-A", "sensor.detection_probability=0.7", "sensor.timestamp_jitter_s=0.01")
+    sc = e.scenario
+    res = engine.track(sc, [e])
+    cols = engine.run_table_columns(e, res, 0, np.zeros(len(e.t)))
+    assert cols["capture_offset_s"].std() == pytest.approx(0.01, rel=0.3)
+    assert (cols["in_view"] <= cols["in_fov"]).all() and (cols["in_view"] != cols["in_fov"]).any()
+    plain = encounter("thesis-A")
+    cols = engine.run_table_columns(plain, engine.track(sc, [plain]), 0, np.zeros(len(e.t)))
+    assert "capture_offset_s" not in cols and "in_fov" not in cols

@@ -95,3 +95,23 @@ def test_a_geometry_without_relative_motion_is_refused():
     with pytest.raises(ScenarioError, match="geometry.relative_heading_deg"):
         resolve("thesis-A", ['geometry.kind="cpa"', "geometry.relative_heading_deg=0",
                              "geometry.target_speed_mps=50"])
+
+
+def test_daa_random_runs_fly_their_drawn_geometry(tmp_path):
+    """Two runs of the sampled DAA set: each run's designed CPA is its draw, its intruder flies
+    at its drawn speed, and the flown CPA is near the design (the UAV's S-turn and the
+    turbulence move it by tens of metres)."""
+    from cosim.cli import main
+
+    assert main(["batch", "daa-random", "--runs", "2", "--seed", "3", "--out", str(tmp_path),
+                 "--workers", "1"]) == 0
+    import pyarrow.parquet as pq
+
+    f = pq.read_table(tmp_path / "run_facts.parquet").to_pylist()
+    assert len(f) == 2 and f[0]["drawn:geometry.hmd_m"] != f[1]["drawn:geometry.hmd_m"]
+    for row in f:
+        for k in ("t_cpa_s", "hmd_m", "vmd_m"):
+            assert row[f"design_{k}"] == row[f"drawn:geometry.{k}"]
+        assert abs(row["t_cpa_s"] - row["design_t_cpa_s"]) < 3.0
+        assert abs(row["hmd_m"] - row["design_hmd_m"]) < 250.0
+        assert abs(row["vmd_m"] - row["design_vmd_m"]) < 30.0
