@@ -98,7 +98,7 @@ def simulate(scenario, seed_sequence) -> Encounter:
         pt, vt = flight.target_position, flight.target_velocity
         extra = dict(target_attitude=flight.target_attitude, columns=flight.columns,
                      full_rate=flight.full_rate)
-        truth_at = _jsbsim_truth_at(flight)
+        truth_at = _jsbsim_truth_at(flight)  # built only when called
     else:
         (pu, vu, pt, vt, vu_air), truth_at = kinematic_truth(scenario, t, rngs)
         att = unbanked_attitude(vu_air)  # the body points through the air, crabbing in wind
@@ -165,13 +165,10 @@ def kinematic_truth(scenario, t, rngs):
                                   np.deg2rad(g["beta_deg"]), g["target_speed_mps"], heading)
     sides = {"uav": (p_uav0, v_uav0), "target": (p_uav0 + rel_p0, v_tgt0)}
     sched = {side: schedule(scenario[side]["maneuvers"]) for side in sides}
-    out, noise = {}, {}
+    out = {}
     for side, (p0, v0) in sides.items():
         p, v = fly(t, p0, v0, sched[side], scenario[side]["process_noise_mps2"], rngs[side])
         out[side] = (p + wind * t[:, None], v + wind, v)
-        if scenario[side]["process_noise_mps2"] > 0:
-            clean = fly(t, p0, v0, sched[side])
-            noise[side] = (p - clean[0], v - clean[1])
 
     def truth_at(times):
         q = np.concatenate([[t[0]], np.sort(times)])
@@ -180,10 +177,12 @@ def kinematic_truth(scenario, t, rngs):
         for side, (p0, v0) in sides.items():
             p, v = fly(q, p0, v0, sched[side])
             p, v = p[1:], v[1:]
-            if side in noise:
-                p = p + np.column_stack([np.interp(q[1:], t, noise[side][0][:, j])
+            if scenario[side]["process_noise_mps2"] > 0:  # the noise's walk, interpolated
+                clean_p, clean_v = fly(t, p0, v0, sched[side])
+                noisy_p, noisy_v = out[side][0] - wind * t[:, None], out[side][2]
+                p = p + np.column_stack([np.interp(q[1:], t, (noisy_p - clean_p)[:, j])
                                          for j in range(3)])
-                v = v + np.column_stack([np.interp(q[1:], t, noise[side][1][:, j])
+                v = v + np.column_stack([np.interp(q[1:], t, (noisy_v - clean_v)[:, j])
                                          for j in range(3)])
             back = np.empty_like(order)
             back[order] = np.arange(len(order))
@@ -199,27 +198,25 @@ def _jsbsim_truth_at(flight):
     of a JSBSim flight: positions by cubic Hermite interpolation with the velocities, the
     attitude by slerp of JSBSim's local-level attitude, turned into the origin's frame with the
     (slowly changing) local-to-origin tilt of the nearest sample."""
-    fr = flight.full_rate
-    tf = fr["t"]
-
-    def spline(side):
-        pos = np.column_stack([fr[f"{side}_{k}_m"] for k in ("north", "east", "down")])
-        vel = np.column_stack([fr[f"{side}_v_{k}_mps"] for k in ("north", "east", "down")])
-        return CubicHermiteSpline(tf, pos, vel, axis=0)
-
-    uav, target = spline("uav"), spline("target")
-    local = Rotation.from_euler("ZYX", np.column_stack(
-        [fr["uav_yaw_rad"], fr["uav_pitch_rad"], fr["uav_roll_rad"]]))
-    slerp = Slerp(tf, local)
-    every = (len(tf) - 1) // max(len(flight.t) - 1, 1)  # frames per sample
-    at_samples = Rotation.from_euler("ZYX", flight.uav_attitude[:, ::-1])
-    tilt = at_samples * local[::every].inv()  # local level -> origin frame, per sample
 
     def truth_at(times):
+        fr = flight.full_rate
+        tf = fr["t"]
+
+        def spline(side):
+            pos = np.column_stack([fr[f"{side}_{k}_m"] for k in ("north", "east", "down")])
+            vel = np.column_stack([fr[f"{side}_v_{k}_mps"] for k in ("north", "east", "down")])
+            return CubicHermiteSpline(tf, pos, vel, axis=0)
+
+        local = Rotation.from_euler("ZYX", np.column_stack(
+            [fr["uav_yaw_rad"], fr["uav_pitch_rad"], fr["uav_roll_rad"]]))
+        every = (len(tf) - 1) // max(len(flight.t) - 1, 1)  # frames per sample
+        at_samples = Rotation.from_euler("ZYX", flight.uav_attitude[:, ::-1])
+        tilt = at_samples * local[::every].inv()  # local level -> origin frame, per sample
         times = np.asarray(times, float)
         k = np.clip(np.rint(times / tf[every]).astype(int), 0, len(flight.t) - 1)
-        att = (tilt[k] * slerp(times)).as_euler("ZYX")[:, ::-1]
-        return target(times) - uav(times), att
+        att = (tilt[k] * Slerp(tf, local)(times)).as_euler("ZYX")[:, ::-1]
+        return spline("target")(times) - spline("uav")(times), att
 
     return truth_at
 
@@ -305,7 +302,7 @@ def geometry_facts(enc: Encounter):
 def _cpa_facts(enc):
     flown = cpa.achieved(enc.t, enc.uav_position, enc.uav_velocity, enc.target_position,
                          enc.target_velocity)
-    out = {f"{k}": v for k, v in flown.items()}
+    out = dict(flown)
     g = enc.scenario["geometry"]
     if g["kind"] == "cpa":
         out.update(design_t_cpa_s=g["t_cpa_s"], design_hmd_m=g["hmd_m"],
