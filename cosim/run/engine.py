@@ -66,7 +66,8 @@ class Encounter:
     nav_velocity: np.ndarray | None = None
     draws: dict | None = None  # per-run draws of the realism models (misalignment, nav bias,
     # turbulence seeds), by fact name
-    camera_columns: dict | None = None  # per-frame draws of the DAA camera models, when on
+    realism_columns: dict | None = None  # per-sample values of the camera and navigation
+    # error models that are on (capture offsets, in_fov, the navigation the tracker is given)
 
     def navigation(self):
         """Own-ship position and velocity (K, 3) as the tracker receives them."""
@@ -122,11 +123,11 @@ def simulate(scenario, seed_sequence) -> Encounter:
         misalignment)
     seen = camera.detected(np.linalg.norm(rel_seen, axis=1), sen["detection_range_m"],
                            sen["detection_probability"], rngs["detection"])
-    camera_columns = {}
+    realism = {}
     if sen["timestamp_bias_s"] or sen["timestamp_jitter_s"]:
-        camera_columns["capture_offset_s"] = offsets
+        realism["capture_offset_s"] = offsets
     if sen["detection_range_m"] > 0 or sen["detection_probability"] < 1:
-        camera_columns["in_fov"] = valid  # in the field of view; in_view: and detected
+        realism["in_fov"] = valid  # in the field of view; in_view: and detected
         valid = valid & seen
         az, el = np.where(valid, az, np.nan), np.where(valid, el, np.nan)
     if trk["random_initial_errors"]:
@@ -143,10 +144,14 @@ def simulate(scenario, seed_sequence) -> Encounter:
     if any(scenario["uav"][k] > 0 for k in ("nav_position_sigma_m", "nav_velocity_sigma_mps",
                                             "nav_position_bias_sigma_m")):
         nav = dict(nav_position=nav_pos, nav_velocity=nav_vel)
+        for j, axis in enumerate(("north", "east", "down")):
+            realism[f"nav_{axis}_m"] = nav_pos[:, j]
+        for j, axis in enumerate(("north", "east", "down")):
+            realism[f"nav_v_{axis}_mps"] = nav_vel[:, j]
     z_true = cartesian_to_msc(np.concatenate([pt - pu, vt - vu], axis=1))
     return Encounter(t, pu, vu, att, pt, vt, az, el, valid, z_true, dr, dv, scenario, drawn,
                      mounting, nav_attitude, **extra, **nav, draws=draws,
-                     camera_columns=camera_columns or None)
+                     realism_columns=realism or None)
 
 
 def kinematic_truth(scenario, t, rngs):
@@ -321,8 +326,8 @@ def run_table_columns(enc: Encounter, res: TrackResult, i: int, nees_row):
     if not enc.columns:  # JSBSim truth brings its own attitude columns
         cols["uav_yaw_rad"] = enc.uav_attitude[:, 2]
     cols["az_cam_rad"], cols["el_cam_rad"], cols["in_view"] = enc.az, enc.el, enc.valid
-    if enc.camera_columns:
-        cols.update(enc.camera_columns)
+    if enc.realism_columns:
+        cols.update(enc.realism_columns)
     cols["live"], cols["updated"] = res.live[i], res.updated[i]
     for j in range(6):
         cols[f"est_z{j + 1}"] = res.z[i, :, j]
