@@ -8,9 +8,13 @@ targets (a finite roll rate makes a timed S-turn end off its heading, see
 ``cosim.aircraft.HeadingLegs``), rate tables as timed turn-rate commands. A climbing or
 descending target holds a ramped altitude with the climb rate fed forward.
 
-The flight does not depend on the run's seed (JSBSim is deterministic and has no noise here),
-so each process flies a scenario once and reuses it for every run of it (``fly`` is cached);
-the camera noise, the initial errors and the navigation errors are drawn per run.
+The air mass is JSBSim's (:mod:`cosim.truth.environment`): a steady wind the aircraft are
+trimmed in, and MIL-F-8785C turbulence seeded per run and aircraft. A calm flight does not depend
+on the run's seed (JSBSim is deterministic and has no noise then), so each process flies a calm
+scenario once and reuses it for every run of it (``fly`` is cached on everything that shapes
+the flight); a turbulent flight is the run's own and is flown for it, uncached, after a warm-up
+that makes its turbulence stationary at t = 0. The camera noise, the initial errors and the
+navigation errors are drawn per run.
 
 Speed: the flight costs about 1.5 times what JSBSim itself costs for the two stock models
 (``scripts/bench.py encounter``). The aircraft do not interact, so each flies its whole flight
@@ -35,6 +39,7 @@ from functools import lru_cache
 import numpy as np
 from scipy.spatial.transform import Rotation
 
+from . import environment
 from .aircraft import FT, RATE_HZ, STATE_PROPERTIES, Aircraft, Geodetic
 from .guidance import HeadingLegs, wrap_pi
 from .kinematic import target_start
@@ -129,26 +134,48 @@ class JsbsimFlight:
     target_velocity: np.ndarray
     target_attitude: np.ndarray
     columns: dict  # per-sample extra columns: uav_*/target_* of SAMPLE_FIELDS
-    full_rate: dict  # 120 Hz poses: "t", "<side>_north_m", _east_m, _down_m, _roll_rad,
-    # _pitch_rad, _yaw_rad (JSBSim's local-level Euler angles) for side "uav" and "target"
+    full_rate: dict  # 120 Hz poses: "t", "<side>_north_m", _east_m, _down_m, _v_north_mps,
+    # _v_east_mps, _v_down_mps, _roll_rad, _pitch_rad, _yaw_rad (JSBSim's local-level Euler
+    # angles) for side "uav" and "target"
 
 
-def _truth_key(scenario):
-    keep = {k: scenario[k] for k in ("duration_s", "geometry", "uav", "target")}
+def _truth_key(scenario, turbulence_seeds=None):
+    """Everything that shapes the flight: the grid, the geometry (start keys derived for
+    ``kind = "cpa"``), both aircraft and their maneuvers, the air mass and, when turbulent, the
+    run's turbulence seeds."""
+    keep = {k: scenario[k] for k in ("duration_s", "geometry", "uav", "target", "environment")}
     keep["rate_hz"] = scenario["sensor"]["rate_hz"]
     for side in ("uav", "target"):  # noise and navigation errors do not change the flight
         keep[side] = {k: v for k, v in keep[side].items() if not k.startswith("nav_")}
+    if environment.turbulent(scenario["environment"]):
+        if turbulence_seeds is None:
+            raise ValueError("a turbulent flight needs the run's turbulence seeds")
+        keep["turbulence_seeds"] = list(turbulence_seeds)
     return json.dumps(keep, sort_keys=True)
 
 
-def fly(scenario) -> JsbsimFlight:
-    return _fly_cached(_truth_key(scenario))
+def fly(scenario, turbulence_seeds=None) -> JsbsimFlight:
+    """Both aircraft's flight; ``turbulence_seeds`` (one per aircraft, from
+    ``environment.turbulence_seeds``) is needed when the scenario is turbulent. Calm flights are
+    cached per process; turbulent ones are the run's own and are not."""
+    key = _truth_key(scenario, turbulence_seeds)
+    if environment.turbulent(scenario["environment"]):
+        return _fly(key)
+    return _fly_cached(key)
 
 
 @lru_cache(maxsize=8)
 def _fly_cached(key) -> JsbsimFlight:
+    return _fly(key)
+
+
+def _fly(key) -> JsbsimFlight:
     sc = json.loads(key)
     g = sc["geometry"]
+    env = sc["environment"]
+    wind = environment.wind_ned(env)
+    warmup = environment.warmup_s(env)
+    warm_frames = int(round(warmup * RATE_HZ))
     every = steps_per_sample(sc["rate_hz"])
     n_samples = int(np.floor(sc["duration_s"] * sc["rate_hz"] + 1e-9)) + 1
     origin = Geodetic(math.radians(g["origin_lat_deg"]), math.radians(g["origin_lon_deg"]), 0.0)
@@ -159,20 +186,28 @@ def _fly_cached(key) -> JsbsimFlight:
     uav_start = np.array([0.0, 0.0, -g["altitude_m"]])
     tgt_speed = float(np.linalg.norm(v_tgt0))
     tgt_gamma = math.atan2(-v_tgt0[2], math.hypot(v_tgt0[0], v_tgt0[1]))
+    # A warm-up (turbulence) starts each aircraft back along its ground velocity, to be at its
+    # start at 0
+    v_uav0 = g["uav_speed_mps"] * np.array([math.cos(heading), math.sin(heading), 0.0])
     aircraft = {}
     try:
         aircraft["uav"] = Aircraft(sc["uav"]["aircraft"], origin=origin,
                                    airspeed_mps=g["uav_speed_mps"], heading_rad=heading,
-                                   start_ned_m=uav_start)
+                                   start_ned_m=uav_start - (v_uav0 + wind) * warmup,
+                                   wind_ned_mps=wind)
         aircraft["target"] = Aircraft(sc["target"]["aircraft"], origin=origin,
                                       airspeed_mps=tgt_speed,
                                       heading_rad=math.atan2(v_tgt0[1], v_tgt0[0]),
-                                      start_ned_m=uav_start + rel_p0, flight_path_rad=tgt_gamma)
+                                      start_ned_m=uav_start + rel_p0 - (v_tgt0 + wind) * warmup,
+                                      flight_path_rad=tgt_gamma, wind_ned_mps=wind)
+        seeds = sc.get("turbulence_seeds", (None, None))
+        for a, seed in zip(aircraft.values(), seeds, strict=True):
+            environment.set_turbulence(a, env, seed)
         climb = {"uav": 0.0, "target": -float(v_tgt0[2])}
         flown = {side: _Recorder(a, ManeuverCommander(sc[side]["maneuvers"]), climb[side])
                  for side, a in aircraft.items()}
         n_frames = (n_samples - 1) * every
-        _fly_frames([flown["uav"], flown["target"]], n_frames, every)
+        _fly_frames([flown["uav"], flown["target"]], n_frames, every, warm_frames)
     finally:
         for a in aircraft.values():
             a.close()
@@ -181,8 +216,10 @@ def _fly_cached(key) -> JsbsimFlight:
     for side, rec in flown.items():
         pose, samples = rec.arrays()
         ned = _ned_rows(rec.c_ned0_ecef, pose[:, :3] - rec.ecef0_ft)
-        for j, axis in enumerate(("north_m", "east_m", "down_m")):
-            full_rate[f"{side}_{axis}"] = ned[:, j]
+        vel = _ned_rows(rec.c_ned0_ecef, pose[:, 6:9])
+        for j, axis in enumerate(("north", "east", "down")):
+            full_rate[f"{side}_{axis}_m"] = ned[:, j]
+            full_rate[f"{side}_v_{axis}_mps"] = vel[:, j]
         for j, name in enumerate(("roll_rad", "pitch_rad", "yaw_rad")):
             full_rate[f"{side}_{name}"] = pose[:, 3 + j]
         out[f"{side}_position"] = ned[::every]
@@ -202,10 +239,11 @@ def _fly_cached(key) -> JsbsimFlight:
 
 
 # What the flight reads, and when. Every frame: the pose for the recording's 120 Hz poses
-# (ECEF position, JSBSim's Euler angles). Every sample: the ECEF velocity, then SAMPLE_FIELDS
+# (ECEF position, JSBSim's Euler angles) and the velocity (the camera's time-stamp errors
+# interpolate between frames with it). Every sample: the ECEF velocity, then SAMPLE_FIELDS
 # (as AircraftState names, from the properties below), and the body attitude matrix. The track
 # angle only while a heading-target maneuver flies.
-_POSE = ("ecef_x", "ecef_y", "ecef_z", "phi", "theta", "psi")
+_POSE = ("ecef_x", "ecef_y", "ecef_z", "phi", "theta", "psi", "vecef_x", "vecef_y", "vecef_z")
 _SAMPLE_KEYS = ("vecef_x", "vecef_y", "vecef_z", "phi", "theta", "psi", "beta", "track_rate",
                 "turn_rate_cmd", "bank_cmd", "aileron_cmd", "elevator_cmd", "rudder_cmd",
                 "throttle_cmd", "vtrue", "h_sl")
@@ -248,20 +286,22 @@ class _Recorder:
                 np.array(self.samples).reshape(-1, len(_SAMPLE_KEYS)))
 
 
-def _fly_frames(flown, n_frames, every):
+def _fly_frames(flown, n_frames, every, warm_frames=0):
     """Record, command and step every aircraft for ``n_frames`` frames of 1/120 s (reading
-    frame 0 to ``n_frames``). The aircraft do not interact, so each flies its whole flight in
+    frame 0 to ``n_frames``), after ``warm_frames`` frames flown straight and not recorded (the
+    turbulence's warm-up). The aircraft do not interact, so each flies its whole flight in
     turn, on the same frames, in a loop of local names: the same reads, commands and order per
     frame as ``Aircraft.state()``, ``set_turn_rate``, ``set_climb`` and ``step``."""
     with warnings.catch_warnings():  # numpy.matrix from get_Tec2b: see aircraft._matrix
         warnings.simplefilter("ignore", PendingDeprecationWarning)
         for f in flown:
-            _fly_one(f, n_frames, every)
+            _fly_one(f, n_frames, every, warm_frames)
 
 
-def _fly_one(f, n_frames, every):
+def _fly_one(f, n_frames, every, warm_frames=0):
     plan = f.commander.plan(n_frames)
-    read_x, read_y, read_z, read_phi, read_theta, read_psi = f.read_pose
+    read_x, read_y, read_z, read_phi, read_theta, read_psi, read_vx, read_vy, read_vz = \
+        f.read_pose
     read_sample, get_tec2b, read_track = f.read_sample, f.get_tec2b, f.read_track
     add_pose, add_sample, add_tec2b = f.pose.extend, f.samples.extend, f.ecef_to_body.append
     set_turn_rate, run, copysign = f.set_turn_rate, f.run, math.copysign
@@ -269,11 +309,21 @@ def _fly_one(f, n_frames, every):
     climb_mps, h0_m = f.climb_mps, f.h0_m
     if climb_mps:  # the ramped altitude to hold in each frame; its rate is fed forward
         dt = 1.0 / RATE_HZ
-        hold_ft = [(h0_m + climb_mps * (frame / RATE_HZ + dt)) / FT for frame in range(n_frames)]
+        hold_ft = [(h0_m + climb_mps * ((frame + warm_frames) / RATE_HZ + dt)) / FT
+                   for frame in range(-warm_frames, n_frames)]
         f.set_climb_ff_fps(climb_mps / FT)  # the same every frame: the property keeps it
     sent = f.turn_rate_sent
+    if warm_frames:  # the warm-up: straight (no maneuver starts before 0), not recorded
+        set_turn_rate(0.0)
+        sent = 0.0
+    for frame in range(-warm_frames, 0):
+        if climb_mps:
+            set_altitude_hold_ft(hold_ft[frame + warm_frames])
+        if not run():
+            raise RuntimeError(f"{f.aircraft.model}: JSBSim stopped in the warm-up")
     for frame in range(n_frames + 1):
-        add_pose((read_x(), read_y(), read_z(), read_phi(), read_theta(), read_psi()))
+        add_pose((read_x(), read_y(), read_z(), read_phi(), read_theta(), read_psi(), read_vx(),
+                  read_vy(), read_vz()))
         if frame % every == 0:
             add_sample([read() for read in read_sample])
             add_tec2b(get_tec2b())
@@ -289,7 +339,7 @@ def _fly_one(f, n_frames, every):
             set_turn_rate(rate)
         sent = rate
         if climb_mps:
-            set_altitude_hold_ft(hold_ft[frame])
+            set_altitude_hold_ft(hold_ft[frame + warm_frames])
         if not run():
             raise RuntimeError(f"{f.aircraft.model}: JSBSim stopped at t = "
                                f"{f.aircraft.time_s:.3f} s")
