@@ -13,6 +13,7 @@ and only ratios measured in the same run are meant to be compared.
 from __future__ import annotations
 
 import argparse
+import functools
 import sys
 import time
 from pathlib import Path
@@ -25,6 +26,18 @@ from tests.tracker.encounters import encounter, level_bearings  # noqa: E402
 from tracker.initialisation import initial_state  # noqa: E402
 from tracker.reference import FilterpyImm, FilterpyMscEkf  # noqa: E402
 from tracker.track import TrackerConfig, track_batch  # noqa: E402
+
+
+@functools.lru_cache(maxsize=1)
+def _scratch_dir():
+    """A folder for what stock JSBSim models write (removed when the benchmark exits)."""
+    import atexit
+    import shutil
+    import tempfile
+
+    path = tempfile.mkdtemp(prefix="cosim-bench-")
+    atexit.register(shutil.rmtree, path, True)
+    return path
 
 
 def best_of(fn, repeats):
@@ -112,8 +125,9 @@ def bare_jsbsim(scenario):
         for model, speed, psi, gamma, north, east, alt in conditions:
             fdm = jsbsim.FGFDMExec(None)
             fdm.set_debug_level(0)
+            fdm.set_output_path(_scratch_dir())  # the stock c172x opens a CSV log at load
             fdm.load_model(model)
-            fdm.disable_output()  # the stock c172x writes a CSV log otherwise
+            fdm.disable_output()
             fdm.set_dt(1.0 / RATE_HZ)
             fdm["ic/lat-geod-rad"] = lat0 + north / 6.371e6
             fdm["ic/long-gc-rad"] = lon0 + east / (6.371e6 * math.cos(lat0))
@@ -212,6 +226,7 @@ def bench_autopilot(repeats):
         with jsbsim_log_captured():
             fdm = jsbsim.FGFDMExec(None)
             fdm.set_debug_level(0)
+            fdm.set_output_path(_scratch_dir())  # the stock c172x opens a CSV log at load
             fdm.load_model("c172x")
             fdm.disable_output()
             fdm.set_dt(1.0 / 120)
