@@ -257,12 +257,14 @@ def process_noise(scenario):
     """The filter's white-acceleration sigma (m/s^2): ``tracker.sigma_q_mps2``, or with
     "auto" the world's own: kinematic truth, the target's process noise (the own-ship's motion
     is the filter's known input, its noise included); JSBSim truth, the value measured for
-    aircraft flown over a round earth (``tracker.track.DEFAULT_SIGMA_Q_MPS2``)."""
+    aircraft flown over a round earth (``tracker.track.DEFAULT_SIGMA_Q_MPS2``) in calm air, in
+    turbulence the value measured for its level (``environment.TURBULENT_SIGMA_Q_MPS2``)."""
     q = scenario["tracker"]["sigma_q_mps2"]
     if q != "auto":
         return q
     if scenario["truth"] == "jsbsim":
-        return DEFAULT_SIGMA_Q_MPS2
+        level = scenario["environment"]["turbulence"]
+        return environment.TURBULENT_SIGMA_Q_MPS2.get(level, DEFAULT_SIGMA_Q_MPS2)
     return max(scenario["target"]["process_noise_mps2"], MIN_SIGMA_Q_MPS2)
 
 

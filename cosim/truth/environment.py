@@ -51,6 +51,13 @@ TURBULENCE_LEVELS = {
     "severe": (6, 45.0 * KT),
 }
 TURB_TYPE_TUSTIN = 4
+# The filter's white-acceleration sigma (m/s^2) for a JSBSim-flown target in each turbulence,
+# measured on jsbsim-A (100 runs, the MSC-EKF's time-mean ANEES near 6: light 7.6 at 0.3, 5.2
+# at 0.5; moderate 7.0 at 0.5, 4.7 at 1.0; docs/realism.md). Calm air is the tracker's own
+# default for aircraft (tracker.track.DEFAULT_SIGMA_Q_MPS2). In severe turbulence no white
+# acceleration keeps the filter consistent (ANEES 82 at 4, 156 at 8: the gusts are coloured
+# and the autopilots saturate); 4 is the least inconsistent measured.
+TURBULENT_SIGMA_Q_MPS2 = {"light": 0.4, "moderate": 0.7, "severe": 4.0}
 WARMUP_S = 20.0
 
 
