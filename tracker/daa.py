@@ -1,0 +1,539 @@
+"""From track to decision: predicted closest approach, NMAC and well-clear probabilities, alerts.
+
+Everything here needs only a track's estimate (and, for the scores, the truth), batch-first:
+``z`` (N, K, 6) and ``P`` (N, K, 6, 6) in modified spherical coordinates, the relative state
+target minus own-ship in a local-level NED frame (the own-ship's velocity is already in the
+relative velocity). Relative motion is predicted on a straight line over a look-ahead.
+
+**Volumes.** A well-clear volume is DAIDALUS's ``WCV_TAUMOD`` with TCOA = 0 (RTCA DO-365): with
+horizontal relative position s and velocity v, tau_mod = (DTHR^2 - s.s) / (s.v) for s.v < 0;
+the horizontal volume is violated when |s| <= DTHR, or when the horizontal miss distance on the
+line is <= DTHR and 0 <= tau_mod <= TTHR; the vertical one when |dh| <= ZTHR; well clear is lost
+when both hold. NMAC is the cylinder 500 ft / 100 ft (TTHR 0). ``VOLUMES`` has the presets.
+
+**Exact in time.** On a straight line the horizontal violation is one interval of time,
+[t* - (TTHR + sqrt(TTHR^2 + 4 D^2)) / 2, t* + D] with t* the horizontal CPA and D the half-width
+of the disc crossing (DAIDALUS's ``horizontal_WCV_interval``), and the vertical one another;
+"loss within the look-ahead" is their intersection with [0, T], with no time grid.
+
+**Probabilities.** ``p_lowc`` is the probability of the indicator "well clear is lost within
+the look-ahead" under the track's MSC Gaussian. An indicator's probability is not a moment, so
+sigma points (which carry a mean and covariance through a map) cannot give it; sampling from
+the Gaussian can. The samples are made cheap and exact in the weakly observable direction:
+
+- Every MSC sample is a unit-range trajectory ``a(t) = u + w t`` (line of sight u, relative
+  velocity over range w, both from z2..z6) scaled by the range r = 1/z1. Each condition of a
+  volume at a time t reads "r <= a threshold", so a sample of z2..z6 violates the volume within
+  [0, T] exactly when z1 >= G*, G* = min over t in [0, T] of max(g_h(t), g_v(t)) (``_g_star``,
+  closed form: the minimum sits at an end, a piece boundary or a crossing of g_h and g_v).
+- z1 given z2..z6 is Gaussian (a Cholesky factor with z1 ordered last gives its conditional
+  mean and sigma), so the 1/r direction is integrated exactly: P = mean_j Phi((mu_j - G*_j) /
+  sigma_j) over a fixed set of samples of z2..z6. Samples with z1 <= 0 (the Gaussian's mass
+  "beyond infinite range") count as no conflict, which is the limit z1 -> 0+.
+- The samples are fixed standard-normal points (Sobol points under one constant digital
+  shift), so results depend on nothing but the state: not on the run, the chunk or the worker.
+  Half of them are used first; the other half only where the first half leaves the answer
+  between ``DECIDED`` and 1 - ``DECIDED`` (most states of an encounter are decided).
+
+The predicted CPA (horizontal time of closest approach within [0, T], horizontal and signed
+vertical miss, positive = intruder above) is reported at the mean, with its 16th and 84th
+percentiles over the samples as the spread: with z1 Gaussian, 1/z1 has no mean, so the miss
+distances have no standard deviation to report (another reason sigma points do not fit).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+from scipy.special import ndtr, ndtri
+
+from .msc import msc_to_cartesian
+
+FT = 0.3048  # m
+
+
+@dataclass(frozen=True)
+class Volume:
+    """A DAIDALUS WCV_TAUMOD volume with TCOA = 0 (a cylinder when tthr_s = 0)."""
+
+    name: str
+    dthr_m: float
+    zthr_m: float
+    tthr_s: float = 0.0
+
+
+VOLUMES = {
+    # DO-365A/B non-cooperative (DAIDALUS DWC_Non_Coop): 2200 ft, 450 ft, TTHR 0.
+    "do365-noncoop": Volume("do365-noncoop", 2200 * FT, 450 * FT, 0.0),
+    # DO-365 Phase I cooperative: DMOD = HMD* 4000 ft, modified tau 35 s, 450 ft.
+    "do365": Volume("do365", 4000 * FT, 450 * FT, 35.0),
+    # Small UAS (ASTM F3442): a 2000 ft / 250 ft cylinder.
+    "suas": Volume("suas", 2000 * FT, 250 * FT, 0.0),
+    "nmac": Volume("nmac", 500 * FT, 100 * FT, 0.0),
+}
+NMAC = VOLUMES["nmac"]
+SPREAD_PERCENTILES = (16.0, 84.0)
+RELIABILITY_BINS = 10
+DEFAULT_SAMPLES = 32
+# A probability within DECIDED of 0 or 1 on the first half of the samples is not refined.
+DECIDED = 1e-6
+
+
+@dataclass(frozen=True)
+class DaaConfig:
+    well_clear: str = "do365-noncoop"
+    lookahead_s: float = 60.0
+    alert_probability: float = 0.5
+    alert_confirm_steps: int = 3
+    samples: int = DEFAULT_SAMPLES
+
+    def __post_init__(self):
+        if self.well_clear not in VOLUMES:
+            raise ValueError(f"well_clear must be one of {tuple(VOLUMES)}, not "
+                             f"{self.well_clear!r}")
+        if not self.lookahead_s > 0:
+            raise ValueError(f"lookahead_s must be positive, not {self.lookahead_s!r}")
+        if not 0.0 <= self.alert_probability <= 1.0:
+            raise ValueError("alert_probability must lie in [0, 1]")
+        if self.alert_confirm_steps < 1 or self.samples < 2:
+            raise ValueError("alert_confirm_steps must be >= 1 and samples >= 2")
+
+    @property
+    def volume(self) -> Volume:
+        return VOLUMES[self.well_clear]
+
+
+@dataclass
+class DaaResult:
+    """Per-step DAA outputs, runs first (N, K); NaN (False for ``alert``) where not live."""
+
+    t_cpa: np.ndarray  # s from now, in [0, lookahead], at the mean estimate
+    hmd: np.ndarray  # m
+    vmd: np.ndarray  # m, positive = intruder above
+    t_cpa_lo: np.ndarray  # 16th / 84th percentiles over the track's distribution
+    t_cpa_hi: np.ndarray
+    hmd_lo: np.ndarray
+    hmd_hi: np.ndarray
+    vmd_lo: np.ndarray
+    vmd_hi: np.ndarray
+    p_nmac: np.ndarray
+    p_lowc: np.ndarray
+    alert: np.ndarray  # (N, K) bool: p_lowc confirmed at or above the alert probability
+    alert_time: np.ndarray  # (N,) first alert, NaN if none
+    config: DaaConfig = field(default_factory=DaaConfig)
+
+
+# ------------------------------------------------------------------ deterministic geometry
+
+
+def _split(x):
+    """Cartesian relative states (..., 6) NED -> horizontal s, v (..., 2), height h, rate hz
+    (positive up)."""
+    x = np.asarray(x, float)
+    return x[..., 0:2], x[..., 3:5], -x[..., 2], -x[..., 5]
+
+
+def _t_star(s, v):
+    """Unclamped horizontal time of closest approach -s.v/|v|^2 (0 without horizontal motion),
+    |v|^2 and the squared miss distance of the line."""
+    vv = np.sum(v * v, axis=-1)
+    sv = np.sum(s * v, axis=-1)
+    moving = vv > 0.0
+    ts = np.where(moving, -sv / np.where(moving, vv, 1.0), 0.0)
+    m2 = np.maximum(np.sum(s * s, axis=-1) + sv * ts, 0.0)  # |s|^2 - (s.v)^2 / |v|^2
+    return ts, vv, m2
+
+
+def closest_approach(x, lookahead_s):
+    """Predicted CPA of Cartesian relative states (..., 6) on a straight line: the horizontal
+    time of closest approach clamped to [0, lookahead] (s), the horizontal miss distance there
+    and the vertical miss (m, positive = intruder above)."""
+    s, v, h, hz = _split(x)
+    ts, _, _ = _t_star(s, v)
+    tc = np.clip(ts, 0.0, lookahead_s)
+    hmd = np.linalg.norm(s + v * tc[..., None], axis=-1)
+    return tc, hmd, h + hz * tc
+
+
+def loss_interval(x, volume: Volume, horizon_s):
+    """When a straight-line relative state (..., 6) violates ``volume`` within [0, horizon]:
+    (t_in, t_out), NaN where it does not. Exact: DAIDALUS's intervals, no time grid."""
+    s, v, h, hz = _split(x)
+    D, Z, TT = volume.dthr_m, volume.zthr_m, volume.tthr_s
+    ts, vv, m2 = _t_star(s, v)
+    with np.errstate(invalid="ignore", divide="ignore"):
+        half = np.sqrt(np.maximum(D * D - m2, 0.0) / np.where(vv > 0, vv, 1.0))
+        h_in = ts - 0.5 * (TT + np.sqrt(TT * TT + 4.0 * half * half))
+        h_out = ts + half
+        crosses = m2 <= D * D
+        still = vv == 0.0  # no horizontal motion: inside the disc always or never
+        h_in = np.where(still, -np.inf, h_in)
+        h_out = np.where(still, np.inf, h_out)
+        h_ok = np.where(still, np.sum(s * s, axis=-1) <= D * D, crosses)
+        moving_v = hz != 0.0
+        a = np.where(moving_v, (-Z - h) / np.where(moving_v, hz, 1.0), -np.inf)
+        b = np.where(moving_v, (Z - h) / np.where(moving_v, hz, 1.0), np.inf)
+        v_in, v_out = np.minimum(a, b), np.maximum(a, b)
+        v_ok = moving_v | (np.abs(h) <= Z)
+        lo = np.maximum(np.maximum(h_in, v_in), 0.0)
+        hi = np.minimum(np.minimum(h_out, v_out), horizon_s)
+        ok = h_ok & v_ok & (lo <= hi)
+    return np.where(ok, lo, np.nan), np.where(ok, hi, np.nan)
+
+
+# ------------------------------------------------------------------ the probability kernel
+
+
+def _quadratic_roots(c2, c1, c0):
+    """Both real roots of c2 t^2 + c1 t + c0 (the stable form; a root at infinity or a complex
+    pair gives NaN or inf there)."""
+    with np.errstate(invalid="ignore", divide="ignore"):
+        disc = c1 * c1 - 4.0 * c2 * c0
+        q = -0.5 * (c1 + np.copysign(np.sqrt(disc), c1))
+        return q / c2, c0 / q
+
+
+def _g_star(ts, bb, m2, q0, wq, volume: Volume, horizon_s):
+    """G* per unit-range trajectory: the smallest 1/r at which the trajectory r (p0 + b t,
+    q0 + wq t) (horizontal, vertical; given by its horizontal CPA time ts, |b|^2 = bb and squared
+    line miss m2) violates ``volume`` within [0, horizon].
+
+    With tau = ts - t, the horizontal condition at range r reads r g_h(t) <= 1 with
+    g_h^2 D^2 = m2 + bb phi(tau), phi = tau^2 (tau <= 0), 0 (0 <= tau <= TTHR),
+    tau (tau - TTHR) (tau >= TTHR): DAIDALUS's disc and modified-tau conditions in one. The
+    vertical one is r g_v(t) <= 1, g_v = |q0 + wq t| / Z. g_h falls to a floor and rises, g_v
+    is a V, so the minimum of max(g_h, g_v) over [0, T] lies at an end, a piece boundary, a
+    minimum of either, or where they cross; F is evaluated exactly at each candidate, so a
+    spurious candidate can only raise the minimum it is compared with, never lower it.
+    """
+    D, Z, TT, T = volume.dthr_m, volume.zthr_m, volume.tthr_s, horizon_s
+    iD2, iZ2 = 1.0 / (D * D), 1.0 / (Z * Z)
+    m2d = m2 * iD2
+    bbd = bb * iD2
+
+    def f2(t):
+        tau = ts - t
+        if TT > 0.0:
+            phi = np.where(tau <= 0.0, tau * tau,
+                           np.where(tau >= TT, tau * (tau - TT), 0.0))
+        else:
+            phi = tau * tau
+        qv = q0 + wq * t
+        return np.maximum(m2d + bbd * phi, qv * qv * iZ2)
+
+    nz = wq != 0.0
+    inv_wq = 1.0 / np.where(nz, wq, 1.0)
+    cands = [ts, np.where(nz, -q0 * inv_wq, 0.0)]
+    # Crossings on the rising piece (tau <= 0) and, with a tau threshold, the falling one.
+    c2 = bbd - wq * wq * iZ2
+    for tt in ((0.0, TT) if TT > 0.0 else (0.0,)):
+        c1 = -bbd * (2.0 * ts - tt) - 2.0 * iZ2 * q0 * wq
+        c0 = bbd * ts * (ts - tt) + m2d - iZ2 * q0 * q0
+        cands.extend(_quadratic_roots(c2, c1, c0))
+    if TT > 0.0:
+        cands.append(ts - TT)
+        level = Z * np.sqrt(m2d)  # g_v = the floor of g_h
+        cands.extend((np.where(nz, (level - q0) * inv_wq, 0.0),
+                      np.where(nz, (-level - q0) * inv_wq, 0.0)))
+    best = np.minimum(np.maximum(m2d + bbd * ts * ts, q0 * q0 * iZ2), f2(T))  # t = 0, T
+    for c in cands:
+        # fmin/fmax drop NaN (no root): the candidate becomes T, which is harmless
+        best = np.minimum(best, f2(np.fmax(np.fmin(c, T), 0.0)))
+    return np.sqrt(best)
+
+
+# Sobol direction numbers for dimensions 2..6 (Joe and Kuo, new-joe-kuo-6.21201): (a, m_1..m_s).
+_SOBOL_DIRECTIONS = ((0, (1,)), (1, (1, 3)), (1, (1, 3, 1)), (2, (1, 1, 1)), (1, (1, 1, 3, 3)))
+_SOBOL_BITS = 30
+_SOBOL_SHIFT_SEED = 20070101  # the one constant behind the sample set
+
+
+def sobol_integers(n, dims=6):
+    """The first n points of the (unscrambled) Sobol sequence in ``dims`` <= 6 dimensions, as
+    integers of ``_SOBOL_BITS`` bits, in Gray-code order (scipy.stats.qmc.Sobol's points)."""
+    bits = _SOBOL_BITS
+    V = np.zeros((dims, bits), dtype=np.int64)
+    V[0] = [1 << (bits - 1 - i) for i in range(bits)]
+    for d in range(1, dims):
+        a, m = _SOBOL_DIRECTIONS[d - 1]
+        s = len(m)
+        v = [m[i] << (bits - 1 - i) for i in range(s)]
+        for i in range(s, bits):
+            x = v[i - s] ^ (v[i - s] >> s)
+            for k in range(1, s):
+                if (a >> (s - 1 - k)) & 1:
+                    x ^= v[i - k]
+            v.append(x)
+        V[d] = v
+    X = np.zeros((n, dims), dtype=np.int64)
+    for i in range(1, n):
+        c = (~(i - 1) & i).bit_length() - 1  # the lowest zero bit of i - 1
+        X[i] = X[i - 1] ^ V[:, c]
+    return X
+
+
+_POINTS = {}
+
+
+def standard_normal_points(m):
+    """The fixed (m, 6) standard-normal sample set: Sobol points with one constant digital
+    shift (an XOR, which keeps their net structure and moves no point onto 0), through the
+    normal quantile. Columns 0..4 drive az, el, z4, z5, z6 and column 5 drives z1."""
+    if m not in _POINTS:
+        shift = np.random.default_rng(_SOBOL_SHIFT_SEED).integers(0, 1 << _SOBOL_BITS, 6)
+        u = ((sobol_integers(m) ^ shift) + 0.5) / float(1 << _SOBOL_BITS)
+        _POINTS[m] = ndtri(u)
+    return _POINTS[m]
+
+
+# MSC order with z1 last: a Cholesky factor of P in this order gives z1's conditional law.
+_ORDER = np.array([1, 2, 3, 4, 5, 0])
+
+
+def _conditional_factor(P):
+    """Lower Cholesky factor (S, 6, 6) of P in ``_ORDER``; matrices that are not numerically
+    positive definite get their eigenvalues floored (rare: the filter symmetrises P)."""
+    Pp = P[:, _ORDER][:, :, _ORDER]
+    Pp = 0.5 * (Pp + np.swapaxes(Pp, -1, -2))
+    d = np.sqrt(np.maximum(np.diagonal(Pp, axis1=-2, axis2=-1), 1e-300))
+    C = Pp / (d[:, :, None] * d[:, None, :])
+    try:
+        Lc = np.linalg.cholesky(C)
+    except np.linalg.LinAlgError:
+        w, V = np.linalg.eigh(C)
+        w = np.maximum(w, 1e-12 * np.maximum(w[:, -1:], 1e-300))
+        Lc = np.linalg.cholesky((V * w[:, None, :]) @ np.swapaxes(V, -1, -2)
+                                + 1e-15 * np.eye(6))
+    return d[:, :, None] * Lc
+
+
+def _unit_trajectories(zr):
+    """Samples of (az, el, z4, z5, z6) (5, ...) -> unit-range trajectories, by component:
+    horizontal line of sight (px, py) and rate (bx, by), vertical q0, wq (positive up)."""
+    az, el, z4, z5, z6 = zr
+    # Single-precision trig (vectorised where double is not): angle errors of 1e-7 rad, well
+    # below any bearing's noise; everything after it is double.
+    az32, el32 = az.astype(np.float32), el.astype(np.float32)
+    ca, sa = np.cos(az32).astype(float), np.sin(az32).astype(float)
+    ce, se = np.cos(el32).astype(float), np.sin(el32).astype(float)
+    px, py = ce * ca, ce * sa
+    # w = z4 u + z5 e_az + z6 e_el (tracker.msc's line-of-sight basis), by component
+    bx = z4 * px - z5 * sa - z6 * se * ca
+    by = z4 * py + z5 * ca - z6 * se * sa
+    return px, py, bx, by, se, z4 * se + z6 * ce
+
+
+def _percentiles(x, q):
+    # Order statistics (no interpolation), so infinite misses (z1 <= 0) stay well defined.
+    return np.quantile(x, np.asarray(q) / 100.0, axis=-1, method="inverted_cdf")
+
+
+def _assess_block(z, P, cfg: DaaConfig, xi):
+    """DAA outputs for S live states z (S, 6), P (S, 6, 6)."""
+    T = cfg.lookahead_s
+    L = _conditional_factor(P)
+    mu = z[:, _ORDER]
+    # Samples in _ORDER, (6, S, M): rows 0..4 are az, el, z4, z5, z6; row 5 is z1.
+    dev = np.matmul(L, xi.T).transpose(1, 0, 2)
+    zs = mu.T[:, :, None] + dev
+    cond_mu = zs[5] - L[:, 5, 5, None] * xi[None, :, 5]
+    cond_sd = L[:, 5, 5, None]
+    px, py, bx, by, q0, wq = _unit_trajectories(zs[:5])
+    bb = bx * bx + by * by
+    pb = px * bx + py * by
+    moving = bb > 0.0
+    ts = np.where(moving, -pb / np.where(moving, bb, 1.0), 0.0)
+    m2 = np.maximum(px * px + py * py + pb * ts, 0.0)
+    half = xi.shape[0] // 2
+    with np.errstate(invalid="ignore", divide="ignore", over="ignore"):
+        def prob(volume, rows, cols):
+            def part(a):
+                return a[rows, cols] if isinstance(rows, slice) else a[rows][:, cols]
+            g = _g_star(part(ts), part(bb), part(m2), part(q0), part(wq), volume, T)
+            mu_r, sd_r = part(cond_mu), cond_sd[rows]
+            arg = np.where(sd_r > 0, (mu_r - g) / sd_r, np.where(mu_r >= g, np.inf, -np.inf))
+            return ndtr(arg).mean(axis=1)
+
+        def refined(volume, rows):
+            """The first half of the sample set everywhere; the second half too where the
+            first leaves the answer open (decided states cost half)."""
+            p = prob(volume, rows, slice(0, half))
+            open_ = np.flatnonzero((p > DECIDED) & (p < 1.0 - DECIDED))
+            if open_.size:
+                sub = open_ if isinstance(rows, slice) else rows[open_]
+                p[open_] = 0.5 * (p[open_] + prob(volume, sub, slice(half, None)))
+            return p
+
+        p_lowc = refined(cfg.volume, slice(None))
+        if cfg.volume == NMAC:
+            p_nmac = p_lowc
+        else:
+            # Every preset contains the NMAC cylinder, so p_nmac <= p_lowc sample by sample:
+            # where p_lowc is below DECIDED, p_nmac is taken as 0.
+            p_nmac = np.zeros_like(p_lowc)
+            rows = np.flatnonzero(p_lowc > DECIDED)
+            if rows.size:
+                p_nmac[rows] = refined(NMAC, rows)
+        tc = np.clip(ts, 0.0, T)
+        z1 = zs[5]
+        r = np.where(z1 > 0, 1.0 / z1, np.inf)
+        hmd = r * np.hypot(px + bx * tc, py + by * tc)
+        qv = q0 + wq * tc
+        vmd = np.where(z1 > 0, qv * r, np.copysign(np.inf, qv))
+    tc0, hmd0, vmd0 = closest_approach(msc_to_cartesian(z), T)
+    q = SPREAD_PERCENTILES
+    return (tc0, hmd0, vmd0, *_percentiles(tc, q), *_percentiles(hmd, q),
+            *_percentiles(vmd, q), p_nmac, p_lowc)
+
+
+BLOCK_SAMPLES = 8192  # state-samples per kernel call: keeps the temporaries in cache (measured)
+
+
+def assess(t, z, P, live, config: DaaConfig = DaaConfig()) -> DaaResult:
+    """Predicted CPA with spreads, p_nmac, p_lowc and alerts for every live step.
+
+    t (K,), z (N, K, 6), P (N, K, 6, 6), live (N, K) bool; ``config.lookahead_s`` is the
+    straight-line look-ahead.
+    """
+    z = np.asarray(z, float)
+    P = np.asarray(P, float)
+    live = np.asarray(live, bool)
+    n, k = live.shape
+    ok = live & np.all(np.isfinite(z), axis=-1) & np.all(np.isfinite(P), axis=(-1, -2)) \
+        & (z[..., 0] > 0)
+    idx = np.flatnonzero(ok.ravel())
+    zf, Pf = z.reshape(-1, 6)[idx], P.reshape(-1, 6, 6)[idx]
+    xi = standard_normal_points(config.samples)
+    cols = [np.full(n * k, np.nan) for _ in range(11)]
+    block = max(1, BLOCK_SAMPLES // config.samples)
+    for a in range(0, idx.size, block):
+        sl = slice(a, a + block)
+        for col, vals in zip(cols, _assess_block(zf[sl], Pf[sl], config, xi), strict=True):
+            col[idx[sl]] = vals
+    cols = [c.reshape(n, k) for c in cols]
+    alert = alerts(cols[10], config.alert_probability, config.alert_confirm_steps)
+    return DaaResult(*cols, alert=alert, alert_time=first_time(alert, t), config=config)
+
+
+# ------------------------------------------------------------------ alerting
+
+
+def alerts(p_lowc, threshold, confirm_steps):
+    """(N, K) bool: p_lowc has been at or above ``threshold`` for the last ``confirm_steps``
+    steps (a step without an estimate, NaN, breaks the run)."""
+    hit = np.nan_to_num(np.asarray(p_lowc, float), nan=-1.0) >= threshold
+    run = np.zeros(hit.shape, int)
+    count = np.zeros(hit.shape[0], int)
+    for j in range(hit.shape[1]):
+        count = np.where(hit[:, j], count + 1, 0)
+        run[:, j] = count
+    return run >= confirm_steps
+
+
+def first_time(flags, t):
+    """(N,) time of the first true flag per run, NaN where none."""
+    flags = np.asarray(flags, bool)
+    first = np.argmax(flags, axis=1)
+    return np.where(flags.any(axis=1), np.asarray(t, float)[first], np.nan)
+
+
+# ------------------------------------------------------------------ truth and scores
+
+
+def truth_losses(x_true, t, volume: Volume):
+    """Loss of ``volume`` along true trajectories sampled on a grid: x_true (N, K, 6) Cartesian
+    relative states at times t (K,). Between samples the true relative motion is taken as the
+    straight line from the earlier sample (exact to 0.5 a dt^2: millimetres at 10 Hz), so a
+    loss that begins and ends between two samples is still found.
+
+    Returns ``in_loss`` (N, K) (a violation within [t_k, t_k+1]; the last sample: at t_K) and
+    ``start`` (N, K) its absolute start time, NaN where none.
+    """
+    t = np.asarray(t, float)
+    dt = np.append(np.diff(t), 0.0)
+    t_in, _ = loss_interval(x_true, volume, dt)
+    in_loss = np.isfinite(t_in)
+    return in_loss, np.where(in_loss, t + np.nan_to_num(t_in), np.nan)
+
+
+def loss_ahead(start, t, lookahead_s):
+    """(N, K) bool: the truth loses the volume within [t_k, t_k + lookahead] (``start`` from
+    ``truth_losses``); the run's end truncates the window."""
+    nxt = np.where(np.isfinite(start), start, np.inf)
+    nxt = np.minimum.accumulate(nxt[:, ::-1], axis=1)[:, ::-1]
+    return nxt <= np.asarray(t, float) + lookahead_s
+
+
+class DaaSums:
+    """Per-chunk sums for the batch's scores, added in chunk order like ``MetricSums``:
+    reliability bins of p_lowc over all live steps, and the Brier score per step."""
+
+    FIELDS = ("rel_n", "rel_p", "rel_o", "brier_sq", "brier_n")
+
+    def __init__(self, arrays):
+        self.arrays = arrays
+
+    @classmethod
+    def from_arrays(cls, p_lowc, outcome):
+        p = np.asarray(p_lowc, float)
+        o = np.asarray(outcome, float)
+        ok = np.isfinite(p)
+        bins = np.minimum((np.where(ok, p, 0.0) * RELIABILITY_BINS).astype(int),
+                          RELIABILITY_BINS - 1)
+        a = {}
+        for name, w in (("rel_n", ok.astype(float)), ("rel_p", np.where(ok, p, 0.0)),
+                        ("rel_o", np.where(ok, o, 0.0))):
+            a[name] = np.bincount(bins[ok], weights=w[ok], minlength=RELIABILITY_BINS)
+        a["brier_sq"] = np.where(ok, (p - o) ** 2, 0.0).sum(axis=0)
+        a["brier_n"] = ok.sum(axis=0).astype(float)
+        return cls(a)
+
+    def __add__(self, other):
+        return DaaSums({f: self.arrays[f] + other.arrays[f] for f in self.FIELDS})
+
+    def save(self, path):
+        np.savez(path, **self.arrays)
+
+    @classmethod
+    def load(cls, path):
+        with np.load(path) as f:
+            return cls({k: f[k] for k in cls.FIELDS})
+
+    def finish(self):
+        a = self.arrays
+        with np.errstate(invalid="ignore", divide="ignore"):
+            n = a["rel_n"]
+            return {
+                "brier": np.where(a["brier_n"] > 0, a["brier_sq"] / a["brier_n"], np.nan),
+                "brier_n": a["brier_n"].astype(int),
+                "brier_all_steps": a["brier_sq"].sum() / a["brier_n"].sum()
+                if a["brier_n"].sum() > 0 else np.nan,
+                "reliability": {
+                    "bin_edges": np.linspace(0.0, 1.0, RELIABILITY_BINS + 1),
+                    "count": n.astype(int),
+                    "mean_predicted": np.where(n > 0, a["rel_p"] / n, np.nan),
+                    "observed_frequency": np.where(n > 0, a["rel_o"] / n, np.nan),
+                },
+            }
+
+
+def alerting_figures(lowc, lowc_start, alert_time):
+    """Per-batch alerting counts from per-run truth (lowc, its start) and alert times (NaN if
+    none): a loss is missed when it was never alerted or alerted after it began; an alert is
+    false when the run never lost well clear."""
+    lowc = np.asarray(lowc, bool)
+    start = np.asarray(lowc_start, float)
+    at = np.asarray(alert_time, float)
+    alerted = np.isfinite(at)
+    lead = start - at
+    in_time = lowc & alerted & (lead >= 0)
+    leads = lead[in_time]
+    return {
+        "runs": int(lowc.size),
+        "lowc_runs": int(lowc.sum()),
+        "alerted_runs": int(alerted.sum()),
+        "missed_alerts": int((lowc & ~in_time).sum()),
+        "false_alerts": int((alerted & ~lowc).sum()),
+        "median_alert_lead_s": float(np.median(leads)) if leads.size else None,
+    }
