@@ -113,8 +113,9 @@ def at_times(t, series, times=REPORT_TIMES_S):
     return out
 
 
-def metrics_document(sums, t, failed, scenario, seed, runs_requested, runs_ok):
-    """metrics.json: the contract the team's checks read (see the README)."""
+def metrics_document(sums, t, failed, scenario, seed, runs_requested, runs_ok, daa_doc=None):
+    """metrics.json: the contract the team's checks read (see the README); ``daa_doc`` is its
+    detect-and-avoid section (cosim.run.risk.metrics_section)."""
     if sums is not None:
         s = sums.finish()
     else:
@@ -149,6 +150,8 @@ def metrics_document(sums, t, failed, scenario, seed, runs_requested, runs_ok):
     mu = s["model_probabilities"]
     if mu.shape[1] == len(MODEL_NAMES):
         doc["model_probabilities"] = {n: mu[:, j] for j, n in enumerate(MODEL_NAMES)}
+    if daa_doc is not None:
+        doc["daa"] = daa_doc
     return doc
 
 
@@ -167,13 +170,13 @@ def runs_columns(runs, columns):
 
 
 def write_batch_summary(out_dir, sums, t, facts, failed, scenario, seed, runs_requested,
-                        runs_ok):
+                        runs_ok, daa_doc=None):
     """Everything of a batch beside runs.parquet; returns the metrics document."""
     out = Path(out_dir)
     if facts:  # one row per run: closest approach, view exit, end of track, draws
         keys = list(dict.fromkeys(k for f in facts for k in f))
         write_table(out / "run_facts.parquet", {k: [f.get(k) for f in facts] for k in keys})
-    doc = metrics_document(sums, t, failed, scenario, seed, runs_requested, runs_ok)
+    doc = metrics_document(sums, t, failed, scenario, seed, runs_requested, runs_ok, daa_doc)
     write_json(out / "metrics.json", doc)
     write_text(out / "scenario.toml", to_toml(scenario))
     write_json(out / "versions.json", versions())
@@ -198,6 +201,24 @@ def summary_table(doc, times=("5", "10", "15")):
     if live.any():
         lines.append(f"ANEES (6 dof): time mean {np.nanmean(anees):.2f}; inside its 95 % band "
                      f"at {100 * inside.mean():.0f} % of {int(live.sum())} steps")
+    lines.extend(daa_summary_lines(doc.get("daa"), times))
+    return lines
+
+
+def daa_summary_lines(d, times):
+    """The DAA part of the batch summary: alerting against the truth, then Brier scores."""
+    if not d:
+        return []
+    lead = d["median_alert_lead_s"]
+    lines = [f"DAA {d['well_clear']} (alert: p_lowc >= {d['alert_probability']:g} for "
+             f"{d['alert_confirm_steps']} steps): runs {d['runs']}, lowc_runs {d['lowc_runs']}, "
+             f"alerted_runs {d['alerted_runs']}, missed_alerts {d['missed_alerts']}, "
+             f"false_alerts {d['false_alerts']}, median_alert_lead_s "
+             f"{'n/a' if lead is None else format(lead, '.1f')}"]
+    if "brier_at_s" in d:
+        vals = [d["brier_at_s"].get(t) for t in times]
+        lines.append(f"{'Brier p_lowc':14s}" + "".join(
+            f"{'n/a' if v is None else format(v, '.4f'):>10s}" for v in vals))
     return lines
 
 

@@ -35,10 +35,10 @@ import numpy as np
 import pyarrow as pa
 import pyarrow.parquet as pq
 
-from tracker import metrics
+from tracker import daa, metrics
 
 from ..io import outputs
-from . import engine
+from . import engine, risk
 
 CHUNK_RUNS = 50
 BACKENDS = ("processes", "dask", "ray")
@@ -69,6 +69,7 @@ class ChunkResult:
     failed: dict = field(default_factory=dict)  # run -> reason
     sums: metrics.MetricSums | None = None  # None when no run succeeded
     arrays: dict | None = None  # z, P, live, updated, nis, mu, z_true (in-memory batches)
+    daa_sums: object = None  # tracker.daa.DaaSums of the chunk (None when DAA is off)
 
 
 @dataclass(frozen=True)
@@ -127,10 +128,16 @@ def run_chunk(scenario, seed, runs, index=0, keep_arrays=False, record=None) -> 
     sums = metrics.MetricSums.from_result(view, z_true)
     err = metrics.state_error(cat["z"], z_true)
     nees = metrics.nees(np.where(cat["live"][..., None], err, np.nan), cat["P"])
+    daa_cfg = risk.config(scenario)
+    chunk_daa = None if daa_cfg is None else risk.ChunkDaa(
+        daa_cfg, t, cat["z"], cat["P"], cat["live"], risk.truth_states(keep_encs))
     columns, facts = [], []
     for i, enc in enumerate(keep_encs):
         columns.append(engine.run_table_columns(enc, view, i, nees[i]))
         f = engine.geometry_facts(enc)
+        if chunk_daa is not None:
+            columns[-1].update(chunk_daa.columns(i))
+            f.update(chunk_daa.facts(i))
         live_nees = nees[i][cat["live"][i] & np.isfinite(nees[i])]
         f.update(track_end=end_reason[i] or None,
                  track_end_s=None if np.isnan(end_time[i]) else float(end_time[i]),
@@ -145,7 +152,7 @@ def run_chunk(scenario, seed, runs, index=0, keep_arrays=False, record=None) -> 
         facts.append(f)
     arrays = dict(cat, z_true=z_true, mu=cat["model_probabilities"]) if keep_arrays else None
     return ChunkResult(index, keep_runs, t, columns, facts, dict(sorted(failed.items())), sums,
-                       arrays)
+                       arrays, None if chunk_daa is None else chunk_daa.sums)
 
 
 def _record(spec, scenario, seed, run, enc, view, i):
@@ -337,6 +344,10 @@ def _part_paths(out, index):
     return base.with_suffix(".parquet"), base.with_suffix(".json"), base.with_suffix(".npz")
 
 
+def _daa_sums_path(out, index):
+    return Path(out) / "parts" / f"chunk-{index:06d}.daa.npz"
+
+
 def write_part(out, chunk: ChunkResult):
     """A finished chunk's rows, facts and sums; the .json is written last and marks it done."""
     table_path, meta_path, sums_path = _part_paths(out, chunk.index)
@@ -344,6 +355,9 @@ def write_part(out, chunk: ChunkResult):
     if chunk.runs:
         outputs.write_table(table_path, outputs.runs_columns(chunk.runs, chunk.columns))
         outputs.atomic_write(sums_path, lambda tmp: chunk.sums.save(tmp), suffix=".npz")
+        if chunk.daa_sums is not None:
+            outputs.atomic_write(_daa_sums_path(out, chunk.index),
+                                 lambda tmp: chunk.daa_sums.save(tmp), suffix=".npz")
     outputs.write_json(meta_path, {"index": chunk.index, "runs": chunk.runs,
                                    "facts": chunk.facts,
                                    "failed": {str(k): v for k, v in chunk.failed.items()}})
@@ -412,7 +426,7 @@ def merge_parts(out, scenario, runs, seed):
     missing = sorted(set(range(n_chunks)) - finished_parts(out))
     if missing:
         raise BatchError(f"{out}: chunks {missing[:5]} not finished")
-    sums, facts, ok_runs, failed = None, [], [], {}
+    sums, facts, ok_runs, failed, daa_sums = None, [], [], {}, None
     writer = None
     tmp_runs = out / ".runs.parquet.partial"
     try:
@@ -430,6 +444,9 @@ def merge_parts(out, scenario, runs, seed):
             writer.write_table(table)
             s = metrics.MetricSums.load(sums_path)
             sums = s if sums is None else sums + s
+            if _daa_sums_path(out, i).exists():
+                d = daa.DaaSums.load(_daa_sums_path(out, i))
+                daa_sums = d if daa_sums is None else daa_sums + d
         if writer is None:
             pq.write_table(pa.table({"run": pa.array([], pa.int64())}), tmp_runs)
         else:
@@ -438,9 +455,11 @@ def merge_parts(out, scenario, runs, seed):
     finally:
         if tmp_runs.exists():
             tmp_runs.unlink()
-    doc = outputs.write_batch_summary(out, sums, engine.sample_times(scenario), facts,
-                                      dict(sorted(failed.items())), scenario, seed, runs,
-                                      len(ok_runs))
+    t = engine.sample_times(scenario)
+    daa_doc = None if not scenario["daa"]["enabled"] else risk.metrics_section(
+        scenario["daa"], facts, daa_sums, t, outputs.REPORT_TIMES_S)
+    doc = outputs.write_batch_summary(out, sums, t, facts, dict(sorted(failed.items())),
+                                      scenario, seed, runs, len(ok_runs), daa_doc)
     shutil.rmtree(out / "parts", ignore_errors=True)
     return doc
 

@@ -18,6 +18,8 @@ import tomllib
 from dataclasses import dataclass
 from pathlib import Path
 
+from tracker.daa import VOLUMES
+
 BUILTIN_DIR = Path(__file__).parent / "builtin"
 # JSBSim models our autopilot has gains for (cosim.aircraft.AIRCRAFT_TYPES; kept literal here
 # so that reading a scenario does not import JSBSim)
@@ -89,6 +91,16 @@ DEFAULTS = {
         "p1_sigma_direction_deg": 2.2918,  # 0.04 rad
     },
     "sample": {},  # per-run distributions of keys: see cosim/sampling.py
+    # Detect and avoid (tracker/daa.py): predicted CPA, NMAC and well-clear probabilities,
+    # alerts. A camera-only intruder is non-cooperative: DO-365's non-cooperative volume.
+    "daa": {
+        "enabled": True,
+        "well_clear": "do365-noncoop",
+        "lookahead_s": 60.0,
+        "alert_probability": 0.5,
+        "alert_confirm_steps": 3,
+        "samples": 32,
+    },
 }
 
 
@@ -224,6 +236,14 @@ SCHEMA = {
         "p1_sigma_direction_deg": Num(0.0, 180.0, lo_open=True),
     },
     "sample": "samples",
+    "daa": {
+        "enabled": Bool(),
+        "well_clear": Choice(tuple(VOLUMES)),
+        "lookahead_s": Num(0.0, 600.0, lo_open=True),
+        "alert_probability": Num(0.0, 1.0),
+        "alert_confirm_steps": Num(1, 1000, integer=True),
+        "samples": Num(2, 65536, integer=True),
+    },
 }
 
 
