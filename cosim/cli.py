@@ -79,6 +79,8 @@ def cmd_run(args):
     print(f"{sc['name']} seed {args.seed}: {summary['bearings']} bearings, closest approach "
           f"{summary['miss_distance_m']:.0f} m at {summary['closest_approach_s']:.1f} s; "
           f"rrel at 10 s {_fmt(rr.get('10'))}, at 20 s {_fmt(rr.get('20'))}")
+    if outputs.daa_run_line(summary):
+        print(outputs.daa_run_line(summary))
     print(f"wrote {out / 'run.parquet'} and {out / 'summary.json'}")
     return 0
 

@@ -222,6 +222,23 @@ def daa_summary_lines(d, times):
     return lines
 
 
+def daa_run_line(summary):
+    """One line on a run's DAA outcome (``cosim run``), or None without DAA."""
+    if "alert_time_s" not in summary:
+        return None
+    at = summary["alert_time_s"]
+    line = f"DAA: {'no alert' if at is None else f'alert at {at:.1f} s'}"
+    if "lowc" in summary:
+        start = summary["lowc_start_s"]
+        line += ("; truth: well clear kept" if start is None
+                 else f"; truth: loss of well clear at {start:.1f} s")
+        if summary["alert_lead_s"] is not None:
+            line += f" (lead {summary['alert_lead_s']:.1f} s)"
+        if summary["nmac"]:
+            line += f", NMAC at {summary['nmac_start_s']:.1f} s"
+    return line
+
+
 def run_summary(batch, scenario, seed):
     """summary.json of one run."""
     c, f = batch.columns[0], batch.facts[0]

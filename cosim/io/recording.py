@@ -137,6 +137,9 @@ def write_run_recording(path, enc, res, i=0, *, recording_id, properties=None, n
         rec.send_recording_name(str(name))
         rec.send_property("run", rr.AnyValues(**props))
         entities = log_run(rec, enc, res, i)
+        from .risk_recording import log_daa  # DAA outputs, where the run has them
+
+        entities += log_daa(rec, enc, getattr(res, "daa", None), i)
         rec.send_blueprint(default_blueprint(enc, res), make_active=True, make_default=True)
         data = memory.drain_as_bytes()
     finally:
@@ -610,6 +613,10 @@ def default_blueprint(enc, res):
     ]
     if res.model_probabilities.shape[2] > 1:
         plots.append(plot("model_probability", "IMM model probabilities", (0.0, 1.0)))
+    if getattr(res, "daa", None) is not None:
+        plots += [plot("daa/probability", "DAA: p_lowc, p_nmac", (0.0, 1.0), left_top),
+                  plot("daa/miss", "DAA: predicted miss (m)", None, left_top),
+                  rrb.TextLogView(origin="events", name="DAA events")]
     if enc.columns:
         plots += [plot("autopilot/uav", "UAV autopilot (deg/s, deg)"),
                   plot("autopilot/target", "Intruder autopilot (deg/s, deg)", None,

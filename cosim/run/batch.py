@@ -131,6 +131,7 @@ def run_chunk(scenario, seed, runs, index=0, keep_arrays=False, record=None) -> 
     daa_cfg = risk.config(scenario)
     chunk_daa = None if daa_cfg is None else risk.ChunkDaa(
         daa_cfg, t, cat["z"], cat["P"], cat["live"], risk.truth_states(keep_encs))
+    view.daa = chunk_daa  # recordings draw it
     columns, facts = [], []
     for i, enc in enumerate(keep_encs):
         columns.append(engine.run_table_columns(enc, view, i, nees[i]))

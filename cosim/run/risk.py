@@ -36,6 +36,7 @@ class ChunkDaa:
     def __init__(self, cfg: daa.DaaConfig, t, z, P, live, x_true=None):
         self.cfg = cfg
         self.t = np.asarray(t, float)
+        self.z = z
         self.est = daa.assess(t, z, P, live, cfg)
         self.truth = None
         if x_true is not None:
