@@ -159,9 +159,41 @@ def bench_logging(repeats):
         print(f"{name:10s} {t_run:9.3f} {t_rec:14.3f} {100 * t_rec / t_run:15.0f} %")
 
 
+def bench_daa(repeats, runs=50):
+    """DAA per step (tracker/daa.py: predicted CPA, p_nmac, p_lowc, alerts) against tracking
+    the same chunk (a batch's unit: 50 runs of 251 steps), side by side."""
+    from cosim.run import batch, engine
+    from cosim.scenario import resolve
+    from tracker import daa
+
+    print(f"daa: cost per live run-step, one chunk of {runs} runs, best of {repeats}")
+    print(f"{'scenario':10s} {'DAA set-up':34s} {'us/step':>8s} {'tracker us/step':>16s} "
+          f"{'DAA / tracker':>14s}")
+    for name in ("thesis-A", "thesis-C"):
+        sc = resolve(name)
+        encs = [engine.simulate(sc, batch.run_seed(1, r)) for r in range(runs)]
+        holder = {}
+
+        def track(sc=sc, encs=encs, holder=holder):
+            holder["res"] = engine.track(sc, encs)
+
+        t_track = best_of(track, repeats)
+        res = holder["res"]
+        steps = int(res.live.sum())
+        for wc, m in (("do365-noncoop", daa.DEFAULT_SAMPLES), ("do365", daa.DEFAULT_SAMPLES),
+                      ("do365-noncoop", 2 * daa.DEFAULT_SAMPLES)):
+            cfg = daa.DaaConfig(well_clear=wc, samples=m)
+            t_daa = best_of(lambda cfg=cfg, res=res: daa.assess(res.t, res.z, res.P, res.live,
+                                                                cfg), repeats)
+            label = f"{wc}, {m} samples" + (" (default)" if wc == "do365-noncoop"
+                                             and m == daa.DEFAULT_SAMPLES else "")
+            print(f"{name:10s} {label:34s} {t_daa / steps * 1e6:8.2f} "
+                  f"{t_track / steps * 1e6:16.2f} {t_daa / t_track:13.2f}x")
+
+
 def main(argv=None):
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawTextHelpFormatter)
-    ap.add_argument("what", choices=["tracker", "batch", "logging"])
+    ap.add_argument("what", choices=["tracker", "batch", "logging", "daa"])
     ap.add_argument("--repeats", type=int, default=5)
     ap.add_argument("--batch-runs", type=int, default=200)
     ap.add_argument("--kinematic-runs", type=int, default=4000)
@@ -173,6 +205,8 @@ def main(argv=None):
         bench_batch(args.kinematic_runs, args.jsbsim_runs)
     elif args.what == "logging":
         bench_logging(args.repeats)
+    elif args.what == "daa":
+        bench_daa(args.repeats)
 
 
 if __name__ == "__main__":

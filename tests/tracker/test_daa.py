@@ -315,3 +315,36 @@ def test_daa_sums_add_up_and_score():
     in_bin = ok & (p >= 0.3) & (p < 0.4)
     assert rel["observed_frequency"][3] == pytest.approx(o[in_bin].mean())
     assert rel["mean_predicted"][3] == pytest.approx(p[in_bin].mean())
+
+
+def test_unit_trajectories_are_the_cartesian_state_over_range():
+    rng = np.random.default_rng(8)
+    z = np.column_stack([rng.uniform(1e-4, 1e-3, 200), rng.uniform(-3, 3, 200),
+                         rng.uniform(-1.2, 1.2, 200), rng.normal(0, 0.05, 200),
+                         rng.normal(0, 0.02, 200), rng.normal(0, 0.02, 200)])
+    px, py, bx, by, q0, wq = daa._unit_trajectories(z[:, 1:].T)
+    x = msc_samples_to_cartesian(z) * z[:, :1]
+    np.testing.assert_allclose(np.column_stack([px, py, bx, by, q0, wq]),
+                               x[:, [0, 1, 3, 4, 2, 5]] * [1, 1, 1, 1, -1, -1], atol=2e-7)
+
+
+def test_second_half_of_the_samples_refines_open_states(track_states):
+    """Where the first half leaves p open, the answer is the mean over the whole sample set,
+    written out here from the kernel's pieces (no early exit)."""
+    z = np.stack([s[1] for s in track_states])
+    P = np.stack([s[2] for s in track_states])
+    fast = daa.assess(np.zeros(len(z)), z[None], P[None], np.ones((1, len(z)), bool))
+    xi = daa.standard_normal_points(daa.DEFAULT_SAMPLES)
+    L = daa._conditional_factor(P)
+    zs = z[:, daa._ORDER].T[:, :, None] + np.matmul(L, xi.T).transpose(1, 0, 2)
+    mu = zs[5] - L[:, 5, 5, None] * xi[None, :, 5]
+    px, py, bx, by, q0, wq = daa._unit_trajectories(zs[:5])
+    ts, bb, m2 = daa._t_star(np.stack([px, py], -1), np.stack([bx, by], -1))
+    g = daa._g_star(ts, bb, m2, q0, wq, daa.VOLUMES["do365-noncoop"], 60.0)
+    from scipy.special import ndtr
+
+    full = ndtr((mu - g) / L[:, 5, 5, None]).mean(axis=1)
+    open_ = (full > 1e-3) & (full < 1 - 1e-3)
+    assert open_.sum() >= 3
+    np.testing.assert_allclose(fast.p_lowc[0, open_], full[open_], rtol=0, atol=1e-12)
+    np.testing.assert_allclose(fast.p_lowc[0], full, atol=1e-5)
