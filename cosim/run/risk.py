@@ -38,7 +38,7 @@ class ChunkDaa:
         self.t = np.asarray(t, float)
         self.z = z
         self.est = daa.assess(t, z, P, live, cfg)
-        self.truth = None
+        self.truth = self.sums = None
         if x_true is not None:
             lowc, lowc_start = daa.truth_losses(x_true, t, cfg.volume)
             nmac, nmac_start = daa.truth_losses(x_true, t, daa.NMAC)
