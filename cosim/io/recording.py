@@ -968,7 +968,8 @@ def default_blueprint(enc, res, i=0):
         plots.append(plot("range_models", "IMM per-model range (m)", (0.0, 1.5 * scale)))
     if getattr(res, "daa", None) is not None:  # its events go to the events view
         plots += [plot("daa/probability", "DAA: p_lowc, p_nmac", (0.0, 1.0), left_top),
-                  plot("daa/miss", "DAA: predicted miss (m)", None, left_top)]
+                  plot("daa/miss", "DAA: predicted miss (m)", (-0.2 * scale, 0.8 * scale),
+                       left_top)]
     if enc.columns:
         plots += [plot("autopilot/uav", "UAV autopilot (deg/s, deg)"),
                   plot("autopilot/target", "Intruder autopilot (deg/s, deg)", None,
