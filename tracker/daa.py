@@ -325,8 +325,13 @@ def _unit_trajectories(zr):
 
 
 def _percentiles(x, q):
-    # Order statistics (no interpolation), so infinite misses (z1 <= 0) stay well defined.
-    return np.quantile(x, np.asarray(q) / 100.0, axis=-1, method="inverted_cdf")
+    """Percentiles along the last axis as order statistics (numpy's "inverted_cdf": no
+    interpolation, so infinite misses (z1 <= 0) stay well defined), for stacked quantities
+    (..., M) in one partition."""
+    m = x.shape[-1]
+    ks = [max(int(np.ceil(p / 100.0 * m)) - 1, 0) for p in q]
+    part = np.partition(x, ks, axis=-1)
+    return [part[..., k] for k in ks]
 
 
 def _assess_block(z, P, cfg: DaaConfig, xi):
@@ -335,6 +340,8 @@ def _assess_block(z, P, cfg: DaaConfig, xi):
     L = _conditional_factor(P)
     mu = z[:, _ORDER]
     # Samples in _ORDER, (6, S, M): rows 0..4 are az, el, z4, z5, z6; row 5 is z1.
+    # One small product per state (not one big GEMM, whose blocking could depend on S): a
+    # state's samples do not depend on which states share its block.
     dev = np.matmul(L, xi.T).transpose(1, 0, 2)
     zs = mu.T[:, :, None] + dev
     cond_mu = zs[5] - L[:, 5, 5, None] * xi[None, :, 5]
@@ -382,9 +389,9 @@ def _assess_block(z, P, cfg: DaaConfig, xi):
         qv = q0 + wq * tc
         vmd = np.where(z1 > 0, qv * r, np.copysign(np.inf, qv))
     tc0, hmd0, vmd0 = closest_approach(msc_to_cartesian(z), T)
-    q = SPREAD_PERCENTILES
-    return (tc0, hmd0, vmd0, *_percentiles(tc, q), *_percentiles(hmd, q),
-            *_percentiles(vmd, q), p_nmac, p_lowc)
+    (tc_lo, hmd_lo, vmd_lo), (tc_hi, hmd_hi, vmd_hi) = _percentiles(
+        np.stack([tc, hmd, vmd]), SPREAD_PERCENTILES)
+    return (tc0, hmd0, vmd0, tc_lo, tc_hi, hmd_lo, hmd_hi, vmd_lo, vmd_hi, p_nmac, p_lowc)
 
 
 BLOCK_SAMPLES = 8192  # state-samples per kernel call: keeps the temporaries in cache (measured)
