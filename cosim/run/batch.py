@@ -1,8 +1,14 @@
 """Seeded runs on local processes or a cluster, streamed to disk and merged canonically.
 
-Runs are cut into fixed chunks of ``CHUNK_RUNS`` consecutive indices, whatever the number of
-workers or the backend, and each chunk is tracked as one array batch (tracker/ steps many runs
-at once). Each run draws only from its own ``SeedSequence(seed, spawn_key=(run,))``, the run-th
+Runs are cut into chunks of consecutive indices by ``chunk_plan(scenario, runs)``, a pure
+function of the scenario and the run count (never of the workers or the backend), and each chunk
+is tracked as one array batch (tracker/ steps many runs at once). Chunks are sized by cost:
+``CHUNK_RUNS`` runs where runs are cheap (kinematic truth, or one JSBSim flight shared by every
+run in a process); where every run flies its own JSBSim flight (a sampled geometry or aircraft
+setting: the flight is then most of the cost), few enough runs that the batch has about
+``TARGET_CHUNKS`` chunks, so that a batch of any size keeps every worker busy.
+
+Each run draws only from its own ``SeedSequence(seed, spawn_key=(run,))``, the run-th
 child of the batch's root. So a run's numbers do not depend on how the batch was split, and the
 merged tables, sorted by run and time, are the same bytes with any ``--workers`` or backend.
 
@@ -40,7 +46,13 @@ from tracker import daa, metrics
 from ..io import outputs
 from . import engine, risk
 
-CHUNK_RUNS = 50
+CHUNK_RUNS = 50  # the most runs in a chunk
+FLIGHT_CHUNK_RUNS = 8  # the most where every run flies its own JSBSim flight (1-3 s of work)
+TARGET_CHUNKS = 32  # where runs fly their own flights: about this many chunks (at least half
+# as many, when there are the runs), more than there are workers so that uneven runs even out
+# Sampled keys that leave the JSBSim flight unchanged (see jsbsim._truth_key): the camera's
+# field of view, navigation errors, tracker settings; any other gives every run its own flight.
+_FLIGHT_NEUTRAL = ("tracker.", "sensor.fov_", "uav.nav_", "target.nav_")
 BACKENDS = ("processes", "dask", "ray")
 BATCH_FORMAT = 1
 
@@ -69,6 +81,7 @@ class ChunkResult:
     failed: dict = field(default_factory=dict)  # run -> reason
     sums: metrics.MetricSums | None = None  # None when no run succeeded
     arrays: dict | None = None  # z, P, live, updated, nis, mu, z_true (in-memory batches)
+    pid: int = field(default_factory=os.getpid)  # the process that ran it (never written)
     daa_sums: object = None  # tracker.daa.DaaSums of the chunk (None when DAA is off)
 
 
@@ -84,16 +97,19 @@ class RecordSpec:
         return Path(self.folder) / f"run-{run:06d}.rrd"
 
 
-def failure_reasons(t, end_reason, end_time, usable, nees_row):
-    """Why a run's track failed, as short phrases ([] if it did not): it diverged; it ended
-    while bearings still came (the track was lost, not the target); or its NEES left the
-    95 % band of the per-run test ``tracker.metrics.run_nees_test``."""
+def failure_reasons(t, tracks, usable, nees_row):
+    """Why a run's tracking failed, as short phrases ([] if it did not): a track diverged; a
+    track ended, not for want of bearings, while bearings still came (the track was lost, not
+    the target); or its NEES left the 95 % band of the per-run test
+    ``tracker.metrics.run_nees_test``."""
     out = []
-    if end_reason == "diverged":
-        out.append(f"track diverged at {end_time:.1f} s")
-    elif end_reason and np.any(usable & (t > end_time)):
-        out.append(f"track ended early ({end_reason}) at {end_time:.1f} s while bearings "
-                   "still came")
+    for tr in tracks:
+        why, end = tr["end_reason"], tr["end_s"]
+        if why == "diverged":
+            out.append(f"track {tr['track_id']} diverged at {end:.1f} s")
+        elif why and why != "no-measurement" and np.any(usable & (t > end)):
+            out.append(f"track {tr['track_id']} ended early ({why}) at {end:.1f} s while "
+                       "bearings still came")
     bad = metrics.run_nees_test(nees_row)
     if bad is not None:
         k, v, lo, hi = bad
@@ -112,7 +128,8 @@ def run_chunk(scenario, seed, runs, index=0, keep_arrays=False, record=None) -> 
     for r in runs:
         try:
             enc = engine.simulate(scenario, run_seed(seed, r))
-            engine.initial_guess(enc)
+            if enc.scenario["tracker"]["initial_guess"] == "thesis":
+                engine.initial_guess(enc)  # refuses a guess that is not a range
             encs.append(enc)
             ok.append(r)
         except Exception as exc:  # noqa: BLE001 - a run's failure is data, not a crash
@@ -132,15 +149,13 @@ def run_chunk(scenario, seed, runs, index=0, keep_arrays=False, record=None) -> 
     keep_runs = [r for rs, _, _ in pairs for r in rs]
     keep_encs = [e for _, es, _ in pairs for e in es]
     cat = {k: np.concatenate([getattr(res, k) for _, _, res in pairs]) for k in
-           ("z", "P", "live", "updated", "nis", "model_probabilities")}
-    for k in OPTIONAL_RESULT_FIELDS:  # where the tracker gives them
-        if all(getattr(res, k, None) is not None for _, _, res in pairs):
-            cat[k] = np.concatenate([getattr(res, k) for _, _, res in pairs])
+           ("z", "P", "live", "updated", "nis", "model_probabilities", "track_id", "model_z")}
     end_reason = [r for _, _, res in pairs for r in res.end_reason]
     end_time = np.concatenate([res.end_time for _, _, res in pairs])
+    tracks = [tr for _, _, res in pairs for tr in res.tracks]
     z_true = np.stack([e.z_true for e in keep_encs])
     view = _ResultView(t, cat)
-    view.end_reason, view.end_time = end_reason, end_time
+    view.end_reason, view.end_time, view.tracks = end_reason, end_time, tracks
     sums = metrics.MetricSums.from_result(view, z_true)
     err = metrics.state_error(cat["z"], z_true)
     nees = metrics.nees(np.where(cat["live"][..., None], err, np.nan), cat["P"])
@@ -158,6 +173,9 @@ def run_chunk(scenario, seed, runs, index=0, keep_arrays=False, record=None) -> 
         live_nees = nees[i][cat["live"][i] & np.isfinite(nees[i])]
         f.update(track_end=end_reason[i] or None,
                  track_end_s=None if np.isnan(end_time[i]) else float(end_time[i]),
+                 tracks=len(tracks[i]),
+                 diverged_tracks=sum(x["end_reason"] == "diverged" for x in tracks[i]),
+                 track_list=tracks[i],
                  range_error_m=enc.range_error_m, speed_error_mps=enc.speed_error_mps,
                  mean_nees=float(live_nees.mean()) if live_nees.size else None,
                  nees_steps=int(live_nees.size),
@@ -165,15 +183,15 @@ def run_chunk(scenario, seed, runs, index=0, keep_arrays=False, record=None) -> 
         if record is not None:
             why = ["chosen (--rrd-runs)"] if keep_runs[i] in record.runs else []
             if record.failed:
-                why += failure_reasons(t, end_reason[i], end_time[i],
-                                       np.asarray(enc.valid, bool), nees[i])
+                why += failure_reasons(t, tracks[i], np.asarray(enc.valid, bool), nees[i])
+            f["recording"] = f["recorded_because"] = None
             if why:
                 f["recording"] = _record(record, scenario, seed, keep_runs[i], enc, view, i)
                 f["recorded_because"] = "; ".join(why)
         facts.append(f)
     arrays = dict(cat, z_true=z_true, mu=cat["model_probabilities"]) if keep_arrays else None
     return ChunkResult(index, keep_runs, t, columns, facts, dict(sorted(failed.items())), sums,
-                       arrays, None if chunk_daa is None else chunk_daa.sums)
+                       arrays, daa_sums=None if chunk_daa is None else chunk_daa.sums)
 
 
 def _record(spec, scenario, seed, run, enc, view, i):
@@ -189,11 +207,6 @@ def _record(spec, scenario, seed, run, enc, view, i):
         return f"error: {exc}"
 
 
-# TrackResult fields that not every tracker version has: per-step track ids (N, K), the IMM's
-# per-model estimates (N, K, M, 6). Carried to the recordings where present.
-OPTIONAL_RESULT_FIELDS = ("track_id", "model_z")
-
-
 class _ResultView:
     """The fields of a TrackResult that the run table, the metric sums and the recordings
     read."""
@@ -203,12 +216,34 @@ class _ResultView:
         self.z, self.P, self.live = cat["z"], cat["P"], cat["live"]
         self.updated, self.nis = cat["updated"], cat["nis"]
         self.model_probabilities = cat["model_probabilities"]
-        for k in OPTIONAL_RESULT_FIELDS:
-            setattr(self, k, cat.get(k))
+        self.track_id = cat.get("track_id")
+        self.model_z = cat.get("model_z")
 
 
 def chunks(runs, size=CHUNK_RUNS):
     return [list(range(a, min(a + size, runs))) for a in range(0, runs, size)]
+
+
+def flies_per_run(scenario):
+    """Whether every run of a JSBSim scenario flies its own flight (a sampled key that the
+    flight depends on); otherwise a process flies it once for all its runs."""
+    if scenario["truth"] != "jsbsim":
+        return False
+    return any(not key.startswith(_FLIGHT_NEUTRAL) for key in scenario.get("sample", {}))
+
+
+def chunk_size(scenario, runs):
+    """Runs per chunk: ``CHUNK_RUNS``, or for runs that each fly their own JSBSim flight
+    ``ceil(runs / TARGET_CHUNKS)``, at most ``FLIGHT_CHUNK_RUNS`` (40 runs: 20 chunks of 2).
+    A pure function of (scenario, runs): resume and merge recompute the same plan."""
+    if not flies_per_run(scenario):
+        return CHUNK_RUNS
+    return max(1, min(FLIGHT_CHUNK_RUNS, -(-runs // TARGET_CHUNKS)))
+
+
+def chunk_plan(scenario, runs):
+    """The batch's chunks: lists of consecutive run indices, in order."""
+    return chunks(runs, chunk_size(scenario, runs))
 
 
 def default_workers():
@@ -227,7 +262,7 @@ def _run_chunk_task(args):
     if out is None:
         return chunk
     write_part(out, chunk)
-    return ChunkResult(index, chunk.runs, chunk.t, [], [], chunk.failed)
+    return ChunkResult(index, chunk.runs, chunk.t, [], [], chunk.failed, pid=chunk.pid)
 
 
 def iter_chunks(scenario, seed, work, workers, backend="processes", scheduler=None,
@@ -331,19 +366,21 @@ class BatchResult:
     columns: list
     facts: list
     failed: dict
+    track_id: np.ndarray | None = None  # (N, K)
 
     def track_view(self):
         """The batch as the TrackResult-like view that ``tracker.metrics`` reads."""
         return _ResultView(self.t, {"z": self.z, "P": self.P, "live": self.live,
                                     "updated": self.updated, "nis": self.nis,
-                                    "model_probabilities": self.mu})
+                                    "model_probabilities": self.mu,
+                                    "track_id": self.track_id})
 
 
 def run_batch(scenario, runs, seed, workers=None, backend="processes", scheduler=None,
               record=None):
     """A batch in memory: every run's arrays, merged by run."""
     workers = workers or default_workers()
-    work = list(enumerate(chunks(runs)))
+    work = list(enumerate(chunk_plan(scenario, runs)))
     results = sorted(iter_chunks(scenario, seed, work, workers, backend, scheduler,
                                  keep_arrays=True, record=record), key=lambda c: c.index)
     ok = [r for r in results if r.runs]
@@ -360,7 +397,7 @@ def run_batch(scenario, runs, seed, workers=None, backend="processes", scheduler
         cat("updated", np.empty((0, k), bool)), cat("nis", np.empty((0, k))),
         cat("mu", np.empty((0, k, 1))), cat("z_true", np.empty((0, k, 6))),
         [c for r in ok for c in r.columns], [f for r in ok for f in r.facts],
-        dict(sorted(failed.items())),
+        dict(sorted(failed.items())), cat("track_id", np.empty((0, k), np.int64)),
     )
 
 
@@ -404,7 +441,7 @@ def finished_parts(out):
 
 def _batch_meta(scenario, runs, seed):
     return {"format": BATCH_FORMAT, "scenario": scenario, "runs": runs, "seed": seed,
-            "chunk_runs": CHUNK_RUNS}
+            "chunk_runs": chunk_size(scenario, runs)}
 
 
 def read_batch_meta(out):
@@ -433,9 +470,10 @@ def run_batch_to_dir(scenario, runs, seed, out, workers=None, backend="processes
             shutil.rmtree(out / "parts")
         outputs.write_json(out / "batch.json", meta)
     done = finished_parts(out) if resume else set()
-    work = [(i, c) for i, c in enumerate(chunks(runs)) if i not in done]
+    plan = chunk_plan(scenario, runs)
+    work = [(i, c) for i, c in enumerate(plan) if i not in done]
     if progress is not None:
-        progress.start(runs, sum(len(c) for i, c in enumerate(chunks(runs)) if i in done))
+        progress.start(runs, sum(len(c) for i, c in enumerate(plan) if i in done))
     if record is not None:
         Path(record.folder).mkdir(parents=True, exist_ok=True)
     for chunk in iter_chunks(scenario, seed, work, workers, backend, scheduler, out=out,
@@ -450,7 +488,7 @@ def run_batch_to_dir(scenario, runs, seed, out, workers=None, backend="processes
 def merge_parts(out, scenario, runs, seed):
     """The final files from the parts, in chunk order; then the parts go."""
     out = Path(out)
-    n_chunks = len(chunks(runs))
+    n_chunks = len(chunk_plan(scenario, runs))
     missing = sorted(set(range(n_chunks)) - finished_parts(out))
     if missing:
         raise BatchError(f"{out}: chunks {missing[:5]} not finished")

@@ -98,14 +98,18 @@ def write_and_read(tmp_path, name, overrides=(), seed=1, run=0):
     return enc, res, Rec(path), rid
 
 
+# P2 (the thesis's wide prior) so that the early ellipsoids are clipped for display.
+WIDE_PRIOR = ['tracker.p_init="P2"', 'tracker.initial_guess="thesis"', "tracker.health=false"]
+
+
 @pytest.fixture(scope="module")
 def kinematic(tmp_path_factory):
-    return write_and_read(tmp_path_factory.mktemp("kin"), "thesis-A")
+    return write_and_read(tmp_path_factory.mktemp("kin"), "thesis-A", WIDE_PRIOR)
 
 
 @pytest.fixture(scope="module")
 def jsbsim(tmp_path_factory):
-    return write_and_read(tmp_path_factory.mktemp("jsb"), "jsbsim-A")
+    return write_and_read(tmp_path_factory.mktemp("jsb"), "jsbsim-A", WIDE_PRIOR)
 
 
 @pytest.fixture(scope="module")
@@ -145,7 +149,8 @@ def test_entity_paths(kinematic, jsbsim, imm):
     assert kinematic[2].entities == WORLD_ENTITIES | PLOT_ENTITIES | VIEWS | props
     assert jsbsim[2].entities == WORLD_ENTITIES | PLOT_ENTITIES | AUTOPILOT | VIEWS | props
     assert imm[2].entities == (WORLD_ENTITIES | PLOT_ENTITIES | VIEWS | props
-                               | {"/plots/model_probability"})
+                               | {"/plots/model_probability", "/plots/range_models",
+                                  "/world/estimate/models"})
 
 
 def test_one_row_per_sample_on_a_nanosecond_duration_timeline(run):
@@ -310,8 +315,10 @@ def test_imm_model_probabilities(imm):
     np.testing.assert_array_equal(rec.times("/plots/model_probability"), ns(enc.t[live]))
     np.testing.assert_allclose(mu, res.model_probabilities[0][live])
     np.testing.assert_allclose(mu.sum(axis=1), 1.0)
-    assert rec.static["/plots/model_probability"]["SeriesLines:names"] == list(
-        recording.MODEL_NAMES)
+    rates = enc.scenario["tracker"]["imm_models"]
+    assert rec.static["/plots/model_probability"]["SeriesLines:names"] == [
+        "CV" if w == 0 else f"CT {w:+g} deg/s" for w in rates]
+    assert len(rates) == mu.shape[1] > 3
 
 
 def test_properties_name_and_ids(run):
@@ -394,7 +401,7 @@ def test_events(run):
     assert ev["UAV maneuver: s-turn right 4 deg/s (5-9 s)"] == ns(5.0)
     assert ev["UAV maneuver ends: s-turn right 4 deg/s"] == ns(9.0)
     assert ev["target left the view"] == ns(enc.t[np.flatnonzero(~enc.valid)[0]])
-    assert ev["track ended: no-measurement"] == ns(res.end_time[0])
+    assert ev["track 0 ended: no-measurement"] == ns(res.end_time[0])
     d = np.linalg.norm(enc.target_position - enc.uav_position, axis=1)
     assert ev[f"closest approach: {d.min():.0f} m"] == ns(enc.t[np.argmin(d)])
     assert ev["track 0 started"] == 0
@@ -420,31 +427,22 @@ def test_recording_ids_carry_the_scenario():
     assert a == recording.recording_id(resolve("thesis-A"), 1, 3)
 
 
-def test_imm_per_model_estimates(tmp_path, imm):
-    """The tracker's per-model estimates (TrackResult.model_z), where it gives them, as one
-    point per model and a range series per model."""
-    enc, res, _, _ = imm
+def test_imm_per_model_estimates(imm):
+    """The IMM's per-model estimates (TrackResult.model_z) as one point per model."""
+    enc, res, rec, _ = imm
     m = res.model_probabilities.shape[2]
-    shift = np.array([0.9, 1.0, 1.1])[:m, None] * np.array([1, 0, 0, 0, 0, 0])
-    res.model_z = res.z[:, :, None, :] * (1 - np.array([1, 0, 0, 0, 0, 0])) + (
-        res.z[:, :, None, :] * shift)
-    try:
-        path = tmp_path / "models.rrd"
-        write_run_recording(path, enc, res, 0, recording_id="models")
-        rec = Rec(path)
-    finally:
-        del res.model_z
     live = res.live[0]
     pts = rec.column("/world/estimate/models", "Points3D:positions")
     np.testing.assert_array_equal([len(p) for p in pts], live.astype(int) * m)
     k = int(np.flatnonzero(live)[-1])
+    spread = np.ptp(1.0 / res.model_z[0, live, :, 0], axis=1)
+    assert np.max(spread) > 1.0  # the models' ranges differ: the points are the models' own
     for j in range(m):
-        zj = res.z[0, k] * np.where(np.arange(6) == 0, shift[j, 0], 1.0)
-        np.testing.assert_allclose(pts[k][j], enc.uav_position[k] + msc_to_cartesian(zj)[:3],
-                                   **F32)
+        np.testing.assert_allclose(
+            pts[k][j], enc.uav_position[k] + msc_to_cartesian(res.model_z[0, k, j])[:3], **F32)
     rng = scalars(rec, "/plots/range_models")
     np.testing.assert_allclose(rng[np.flatnonzero(live).size - 1],
-                               1.0 / (res.z[0, k, 0] * shift[:, 0]), rtol=1e-9)
+                               1.0 / res.model_z[0, k, :, 0], rtol=1e-9)
 
 
 # ----------------------------------------------------------------------------------------------
