@@ -255,8 +255,9 @@ def daa_summary_lines(d, times):
              f"{'n/a' if lead is None else format(lead, '.1f')}"]
     if "brier_at_s" in d:
         vals = [d["brier_at_s"].get(t) for t in times]
-        lines.append(f"{'Brier p_lowc':14s}" + "".join(
-            f"{'n/a' if v is None else format(v, '.4f'):>10s}" for v in vals))
+        lines.append(f"{'Brier p_lowc':14s}" + "".join(  # n/a: no live track then
+            f"{'n/a' if v is None or not np.isfinite(v) else format(v, '.4f'):>10s}"
+            for v in vals))
     return lines
 
 

@@ -161,3 +161,12 @@ def test_volumes_are_the_references():
         (1219.2, 137.16, 35.0))
     assert (v["suas"].dthr_m, v["suas"].zthr_m) == pytest.approx((609.6, 76.2))
     assert (v["nmac"].dthr_m, v["nmac"].zthr_m) == pytest.approx((152.4, 30.48))
+
+
+def test_summary_says_n_a_where_no_track_was_live():
+    d = {"well_clear": "suas", "alert_probability": 0.5, "alert_confirm_steps": 3, "runs": 3,
+         "lowc_runs": 0, "alerted_runs": 0, "missed_alerts": 0, "false_alerts": 0,
+         "median_alert_lead_s": None, "brier_at_s": {"5": 0.01, "10": float("nan")}}
+    lines = outputs.daa_summary_lines(d, ("5", "10", "15"))
+    assert lines[0].endswith("median_alert_lead_s n/a")
+    assert lines[1].split()[2:] == ["0.0100", "n/a", "n/a"]
