@@ -119,6 +119,8 @@ def cmd_run(args):
     say(f"{sc['name']} seed {args.seed}: {summary['bearings']} bearings, closest approach "
         f"{summary['miss_distance_m']:.0f} m at {summary['closest_approach_s']:.1f} s; "
         f"rrel at 10 s {_fmt(rr.get('10'))}, at 20 s {_fmt(rr.get('20'))}")
+    if outputs.daa_run_line(summary):
+        say(outputs.daa_run_line(summary))
     say(f"wrote {out / 'run.parquet'} and {out / 'summary.json'}")
     return 0
 
@@ -251,6 +253,7 @@ def cmd_track(args):
         first = str(exc).strip().splitlines()[0] if str(exc).strip() else type(exc).__name__
         raise UsageError(f"{args.file}: {first}") from None
     res = tracking.track_file_record(record, sc, args.init_range_m, args.init_closing_speed_mps)
+    res.daa = tracking.track_daa(record, res, sc)  # columns, summary and recording show it
     init = {"init_range_m": args.init_range_m,
             "init_closing_speed_mps": args.init_closing_speed_mps}
     summary = tracking.track_summary(record, res, sc, init, args.file)
@@ -281,6 +284,10 @@ def cmd_track(args):
             f"{last['range_rate_mps']:.1f} m/s, time to go {last['ttg_s']:.1f} s; mean NIS "
             f"{summary['mean_nis']:.2f} (95 % band {summary['nis_band_95'][0]:.2f}-"
             f"{summary['nis_band_95'][1]:.2f})")
+    if "daa" in summary:
+        d = summary["daa"]
+        say(f"DAA ({d['well_clear']}): " + ("no alert" if d["alert_time_s"] is None
+                                            else f"alert at {d['alert_time_s']:.1f} s"))
     say(f"wrote {out / 'track.parquet'} and {out / 'summary.json'}")
     return 0
 

@@ -18,11 +18,11 @@ from tracker.msc import msc_to_cartesian
 from tracker.track import TrackResult, track_record
 
 from ..scenario import ScenarioError, resolve_table
-from . import engine
+from . import engine, risk
 
 # The scenario keys a record's tracking reads; the others describe a simulation.
 TRACK_KEYS = ("tracker.", "sensor.sigma_az_mrad", "sensor.sigma_el_mrad", "sensor.fov_az_deg",
-              "sensor.fov_el_deg")
+              "sensor.fov_el_deg", "daa.")
 
 
 def tracking_scenario(overrides=()):
@@ -33,7 +33,7 @@ def tracking_scenario(overrides=()):
         if not key.startswith(TRACK_KEYS):
             raise ScenarioError(f"--set {key}: not a tracking key; allowed with cosim track: "
                                 "tracker.KEY, sensor.sigma_az_mrad, sensor.sigma_el_mrad, "
-                                "sensor.fov_az_deg, sensor.fov_el_deg")
+                                "sensor.fov_az_deg, sensor.fov_el_deg, daa.KEY")
     return resolve_table({"name": "track"}, overrides)
 
 
@@ -46,6 +46,13 @@ def track_file_record(record, scenario, init_range_m, init_closing_speed_mps) ->
     cfg = engine.tracker_config(scenario)
     start = "thesis" if scenario["tracker"]["initial_guess"] == "thesis" else "head-on"
     return track_record(record, cfg, init_range_m, init_closing_speed_mps, start=start)
+
+
+def track_daa(record, res, scenario):
+    """The DAA outputs of a tracked record (``cosim.run.risk.ChunkDaa`` without truth), or
+    None with ``daa.enabled = false``."""
+    cfg = risk.config(scenario)
+    return None if cfg is None else risk.ChunkDaa(cfg, record.t, res.z, res.P, res.live)
 
 
 def track_columns(record, res, i=0):
@@ -69,6 +76,8 @@ def track_columns(record, res, i=0):
     cols["nis"] = res.nis[i]
     for j in range(res.model_probabilities.shape[2]):
         cols[f"mu{j + 1}"] = res.model_probabilities[i, :, j]
+    if getattr(res, "daa", None) is not None:  # track_daa's outputs, set by the caller
+        cols.update(res.daa.columns(i))
     return cols
 
 
@@ -103,4 +112,11 @@ def track_summary(record, res, scenario, init, source, i=0):
     if last is not None:
         out["last"] = {k: float(cols[k][last]) for k in
                        ("t_s", "range_m", "sigma_range_m", "range_rate_mps", "ttg_s")}
+    if getattr(res, "daa", None) is not None:
+        d = res.daa
+        out["daa"] = {"well_clear": d.cfg.well_clear, "lookahead_s": d.cfg.lookahead_s,
+                      "alert_probability": d.cfg.alert_probability,
+                      "alert_confirm_steps": d.cfg.alert_confirm_steps, **d.facts(i),
+                      "max_p_lowc": float(np.nanmax(d.est.p_lowc[i])) if live.any() else None,
+                      "max_p_nmac": float(np.nanmax(d.est.p_nmac[i])) if live.any() else None}
     return out
