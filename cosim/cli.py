@@ -8,7 +8,6 @@ and nothing written.
 from __future__ import annotations
 
 import argparse
-import os
 import sys
 import time
 from pathlib import Path
@@ -31,6 +30,11 @@ class UsageError(Exception):
     pass
 
 
+# A batch streams its runs to disk chunk by chunk, so its size is bounded by the disk, not the
+# memory; this bound keeps run indices, progress and the merged tables' row counts sane.
+MAX_RUNS = 10_000_000
+
+
 def _scenario(args):
     return resolve(args.scenario, args.set or [])
 
@@ -47,40 +51,52 @@ def cmd_show(args):
     return 0
 
 
+def _rrd_target(text):
+    """--rrd FILE, checked before the run: a .rrd name, not a folder, in a folder that exists
+    and takes new files."""
+    rrd = Path(text)
+    if rrd.suffix != ".rrd":
+        raise UsageError(f"--rrd {text}: allowed: a file name ending in .rrd")
+    if rrd.is_dir():
+        raise UsageError(f"--rrd {text}: is a directory; allowed: a file name ending in .rrd")
+    if not rrd.parent.is_dir():
+        raise UsageError(f"--rrd {text}: the folder {rrd.parent} does not exist")
+    outputs.ensure_folder(rrd.parent, "--rrd", label=f"--rrd {text}")
+    return rrd
+
+
 def cmd_run(args):
     sc = _scenario(args)
     if args.seed < 0:
         raise UsageError("--seed: allowed: an integer >= 0")
     out = _out_dir(args.out)
-    record = None
-    if args.rrd:
-        rrd = Path(args.rrd)
-        if rrd.suffix != ".rrd":
-            raise UsageError(f"--rrd {args.rrd}: allowed: a file name ending in .rrd")
-        if not rrd.parent.is_dir():
-            raise UsageError(f"--rrd {args.rrd}: the folder {rrd.parent} does not exist")
-        record = batch_mod.RecordSpec(str(rrd.parent), frozenset([0]))
-    result = batch_mod.run_batch(sc, runs=1, seed=args.seed, workers=1, record=record)
+    rrd = _rrd_target(args.rrd) if args.rrd else None
+    outputs.ensure_folder(out, "--out")
+    result = batch_mod.run_chunk(sc, args.seed, [0], keep_arrays=True,
+                                 keep_encounters=rrd is not None)
     if result.failed:
         print(f"cosim run: the run failed: {result.failed[0]}", file=sys.stderr)
         return 1
-    if record is not None:
-        written = result.facts[0].get("recording", "")
-        if written.startswith("error: "):
-            print(f"cosim run: {written[len('error: '):]}", file=sys.stderr)
-            return 1
-        os.replace(written, args.rrd)
-        print(f"wrote {args.rrd} (open it with: rerun {args.rrd})")
-    out.mkdir(parents=True, exist_ok=True)
     outputs.write_table(out / "run.parquet", result.columns[0])
     summary = outputs.run_summary(result, sc, args.seed)
+    status = 0
+    if rrd is not None:  # after the run's table: a recording that fails loses nothing else
+        spec = batch_mod.RecordSpec(str(rrd.parent), frozenset([0]), targets=((0, str(rrd)),))
+        written = batch_mod.record_run(spec, sc, args.seed, 0, result.encounters[0],
+                                       result.view, 0)
+        summary["recording"] = written
+        if written.startswith("error: "):
+            print(f"cosim run: {written[len('error: '):]}", file=sys.stderr)
+            status = 1
+        else:
+            print(f"wrote {written} (open it with: rerun {written})")
     outputs.write_json(out / "summary.json", summary)
     rr = summary["rrel_at_s"]
     print(f"{sc['name']} seed {args.seed}: {summary['bearings']} bearings, closest approach "
           f"{summary['miss_distance_m']:.0f} m at {summary['closest_approach_s']:.1f} s; "
           f"rrel at 10 s {_fmt(rr.get('10'))}, at 20 s {_fmt(rr.get('20'))}")
     print(f"wrote {out / 'run.parquet'} and {out / 'summary.json'}")
-    return 0
+    return status
 
 
 def cmd_batch(args):
@@ -94,6 +110,9 @@ def cmd_batch(args):
         if args.scenario or args.set:
             raise UsageError("--resume: takes the scenario from the batch folder; allowed: "
                              "no NAME|FILE and no --set with --resume")
+        if args.out is not None or args.overwrite:
+            raise UsageError("--resume: finishes the batch in its own folder; allowed: no "
+                             "--out and no --overwrite with --resume")
         out = Path(args.resume)
     else:
         if not args.scenario:
@@ -104,8 +123,8 @@ def cmd_batch(args):
                 raise UsageError(f"{flag}: missing; allowed: see cosim batch --help")
         sc = _scenario(args)
         runs, seed = args.runs, args.seed
-        if runs < 1:
-            raise UsageError("--runs: allowed: an integer >= 1")
+        if runs < 1 or runs > MAX_RUNS:
+            raise UsageError(f"--runs: got {runs}; allowed: an integer in [1, {MAX_RUNS}]")
         if seed < 0:
             raise UsageError("--seed: allowed: an integer >= 0")
         out = _out_dir(args.out)
@@ -114,9 +133,16 @@ def cmd_batch(args):
     workers = args.workers or batch_mod.default_workers()
     record = _record_spec(args, runs)
     t0 = time.perf_counter()
-    doc = batch_mod.run_batch_to_dir(sc, runs, seed, out, workers, args.backend,
-                                     args.scheduler, resume=bool(args.resume),
-                                     progress=batch_mod.Progress(), record=record)
+    try:
+        doc = batch_mod.run_batch_to_dir(sc, runs, seed, out, workers, args.backend,
+                                         args.scheduler, resume=bool(args.resume),
+                                         progress=batch_mod.Progress(), record=record,
+                                         overwrite=args.overwrite)
+    except outputs.UnusableFolder:
+        raise
+    except outputs.OutputError as exc:  # during the batch: what finished is kept
+        raise outputs.OutputError(exc.path, f"{exc.cause}; the finished chunks are kept: "
+                                  f"resume with: cosim batch --resume {out}") from None
     wall = time.perf_counter() - t0
     for line in outputs.summary_table(doc):
         print(line)
@@ -125,7 +151,7 @@ def cmd_batch(args):
     if record is not None:
         _report_recordings(out)
     print(f"{wall:.1f} s on {workers} workers ({args.backend}); wrote {out}/metrics.json, "
-          "runs.parquet, run_facts.parquet, scenario.toml, versions.json")
+          "runs.parquet, run_facts.parquet, scenario.toml, versions.json, chunks.json")
     return 0 if doc["runs_ok"] else 1
 
 
@@ -260,6 +286,9 @@ def build_parser():
                          "one)")
     sp.add_argument("--resume", metavar="DIR", default=None,
                     help="finish the batch in DIR without redoing its finished runs")
+    sp.add_argument("--overwrite", action="store_true",
+                    help="replace the batch files already in --out DIR (otherwise a folder "
+                         "that holds a batch is refused)")
     sp.add_argument("--rrd-dir", metavar="DIR", help="write Rerun recordings of chosen runs "
                     "here (run-NNNNNN.rrd)")
     sp.add_argument("--rrd-runs", metavar="LIST", help="runs to record, e.g. 0,5,7")
@@ -287,13 +316,26 @@ def build_parser():
 
 
 def main(argv=None):
+    """Exit status: 0 done; 1 the work failed (a run, a chunk that could not be finished, a
+    write during the work, a regression); 2 bad input (a scenario key, a flag, a file or
+    folder that cannot be used, checked before the work starts); 128 + N stopped by signal N
+    (130 SIGINT, 143 SIGTERM), the batch folder resumable."""
     parser = build_parser()
     args = parser.parse_args(argv)
     try:
         return args.func(args)
-    except (ScenarioError, UsageError, batch_mod.BatchError) as exc:
+    except (ScenarioError, UsageError, batch_mod.BatchError, outputs.UnusableFolder) as exc:
         print(f"cosim {args.command}: error: {exc}", file=sys.stderr)
         return 2
+    except (batch_mod.BatchIncomplete, outputs.OutputError) as exc:
+        print(f"cosim {args.command}: error: {exc}", file=sys.stderr)
+        return 1
+    except batch_mod.BatchInterrupted as exc:
+        print(f"cosim {args.command}: {exc}", file=sys.stderr)
+        return 128 + exc.signum
+    except KeyboardInterrupt:
+        print(f"cosim {args.command}: interrupted", file=sys.stderr)
+        return 130
 
 
 if __name__ == "__main__":

@@ -3,15 +3,22 @@
 Every file is written to a temporary name beside its target and renamed into place, so a
 reader never sees half a file. Tables are Parquet with no wall-clock metadata: the same data
 gives the same bytes.
+
+A temporary is named ``.<target>.<host>-<pid>-<random>.tmp``: its writer can be told from its
+name, so the next write into the folder removes the temporaries of writers on this host that
+are no longer alive (a writer killed mid-write leaves one behind; nothing else would remove
+it). Every failure to write raises ``OutputError`` naming the target and the cause.
 """
 
 from __future__ import annotations
 
+import hashlib
 import json
 import math
 import os
 import platform
-import tempfile
+import re
+import socket
 from importlib import metadata
 from pathlib import Path
 
@@ -37,26 +44,126 @@ REPORT_TIMES_S = (2.0, 5.0, 8.0, 10.0, 12.0, 15.0, 20.0)
 COMPRESSION = "lz4"
 
 
-def _umask():
-    mask = os.umask(0)
-    os.umask(mask)
-    return mask
+class OutputError(Exception):
+    """A file or folder that cannot be written; the message names the path and the cause."""
+
+    def __init__(self, path, cause):
+        self.path = str(path)
+        self.cause = str(cause)
+        super().__init__(f"cannot write {self.path}: {self.cause}")
+
+    def __reduce__(self):  # raised in a worker process, reported by its parent
+        return (OutputError, (self.path, self.cause))
+
+
+def os_cause(exc):
+    """An OSError's cause in words ("No space left on device"), without the temporary's path
+    (pyarrow's errors carry the errno only in their text)."""
+    if isinstance(exc, OSError) and exc.errno:
+        return os.strerror(exc.errno)
+    m = re.search(r"errno (\d+)", str(exc))
+    return os.strerror(int(m.group(1))) if m else str(exc)
+
+
+_HOST = hashlib.sha1(socket.gethostname().encode()).hexdigest()[:6]
+_TEMP = re.compile(r"^\..+\.([0-9a-f]{6})-(\d+)-[0-9a-f]{8}\.tmp(\.\w+)?$")
+
+
+def temp_path(path, suffix=""):
+    """A fresh temporary name beside ``path`` that names its writer (host and pid); ``suffix``
+    for writers that insist on one (numpy's savez appends .npz)."""
+    path = Path(path)
+    return path.with_name(f".{path.name}.{_HOST}-{os.getpid()}-{os.urandom(4).hex()}.tmp"
+                          f"{suffix}")
+
+
+def _alive(pid):
+    try:
+        os.kill(pid, 0)
+    except ProcessLookupError:
+        return False
+    except PermissionError:  # alive, someone else's
+        return True
+    return True
+
+
+def remove_stale_temporaries(folder):
+    """Remove the temporaries in ``folder`` whose writers (on this host) are dead; returns
+    their names."""
+    removed = []
+    try:
+        names = os.listdir(folder)
+    except OSError:
+        return removed
+    for name in names:
+        m = _TEMP.match(name)
+        if m and m.group(1) == _HOST and int(m.group(2)) != os.getpid() \
+                and not _alive(int(m.group(2))):
+            try:
+                os.unlink(os.path.join(folder, name))
+                removed.append(name)
+            except OSError:
+                pass
+    return removed
 
 
 def atomic_write(path: Path, write, suffix=""):
     """Write through ``write(tmp)`` to a temporary file beside ``path``, then rename it into
-    place: a reader never sees half a file, and a failed write leaves none."""
+    place: a reader never sees half a file, and a failed write leaves none. Raises
+    ``OutputError`` naming ``path``."""
     path = Path(path)
-    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=suffix, dir=path.parent)
-    os.close(fd)
+    remove_stale_temporaries(path.parent)
+    tmp = temp_path(path, suffix)
     try:
-        write(tmp)
-        os.chmod(tmp, 0o666 & ~_umask())  # mkstemp makes 0600; give the usual mode
+        fd = os.open(tmp, os.O_WRONLY | os.O_CREAT | os.O_EXCL, 0o666)
+        os.close(fd)
+        write(str(tmp))
         os.replace(tmp, path)
+    except OSError as exc:
+        _unlink(tmp)
+        raise OutputError(path, os_cause(exc)) from None
     except BaseException:
-        if os.path.exists(tmp):
-            os.unlink(tmp)
+        _unlink(tmp)
         raise
+
+
+def _unlink(p):
+    try:
+        os.unlink(p)
+    except OSError:
+        pass
+
+
+class UnusableFolder(OutputError):
+    """An output folder found unusable before any work started (exit status 2)."""
+
+    def __reduce__(self):
+        return (UnusableFolder, (self.path, self.cause))
+
+
+def ensure_folder(path, flag, label=None):
+    """Create ``path`` if needed and prove that files can be made there, before any work
+    starts. Raises UnusableFolder naming ``flag`` and the path (or ``label``)."""
+    path = Path(path)
+    label = label or (f"{flag} {path}" if flag else str(path))
+    for parent in [path, *path.parents]:
+        if parent.exists():
+            if not parent.is_dir():
+                where = "" if parent == path else f" ({parent} is a file)"
+                raise UnusableFolder(label, f"not a directory{where}")
+            break
+    try:
+        path.mkdir(parents=True, exist_ok=True)
+        probe = temp_path(path / "probe")
+        fd = os.open(probe, os.O_WRONLY | os.O_CREAT | os.O_EXCL, 0o600)
+        try:
+            os.write(fd, b"x")
+        finally:
+            os.close(fd)
+            _unlink(probe)
+    except OSError as exc:
+        raise UnusableFolder(label, os_cause(exc)) from None
+    return path
 
 
 def write_text(path, text):

@@ -21,13 +21,23 @@ on; a chunk whose worker died is recorded as failed runs with the worker's error
 
 from __future__ import annotations
 
+import contextlib
+import ctypes
+import fcntl
+import hashlib
 import json
 import multiprocessing as mp
 import os
+import shlex
 import shutil
+import signal
+import socket
 import sys
+import threading
+import time
 import traceback
 from concurrent.futures import ProcessPoolExecutor, as_completed
+from concurrent.futures.process import BrokenProcessPool
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -46,7 +56,35 @@ BATCH_FORMAT = 1
 
 
 class BatchError(RuntimeError):
-    """A batch that cannot go on (e.g. a --resume folder that holds another batch)."""
+    """A batch that cannot start (bad input: a folder that holds another batch, a --resume
+    folder that does not match its parts); exit status 2."""
+
+
+class BatchBusy(BatchError):
+    """Another batch holds the folder's lock."""
+
+
+class BatchIncomplete(RuntimeError):
+    """Chunks that could not be finished (their worker died twice, or they raised outside a
+    run); the folder keeps every finished chunk. Exit status 1."""
+
+    def __init__(self, out, lost, runs):
+        self.out, self.lost, self.total = out, dict(sorted(lost.items())), runs
+        n = sum(len(r) for r, _ in self.lost.values())
+        first = next(iter(self.lost.values()))
+        where = f"; finish it with: cosim batch --resume {out}" if out is not None else ""
+        super().__init__(f"{n} of {runs} runs did not run ({len(self.lost)} chunk(s), first "
+                         f"{_span_text(first[0])}: {first[1]}){where}")
+
+
+class BatchInterrupted(RuntimeError):
+    """SIGINT or SIGTERM stopped the batch; the folder keeps every finished chunk."""
+
+    def __init__(self, signum, out, kept_chunks, chunks_total, kept_runs, runs):
+        self.signum = signum
+        super().__init__(f"interrupted by {signal.Signals(signum).name}: kept {kept_chunks} of "
+                         f"{chunks_total} chunks ({kept_runs} of {runs} runs) in {out}; resume "
+                         f"with: cosim batch --resume {out}")
 
 
 def run_seed(seed, run):
@@ -69,6 +107,11 @@ class ChunkResult:
     failed: dict = field(default_factory=dict)  # run -> reason
     sums: metrics.MetricSums | None = None  # None when no run succeeded
     arrays: dict | None = None  # z, P, live, updated, nis, mu, z_true (in-memory batches)
+    worker: dict | None = None  # pid, host and seconds of the process that ran it
+    lost: str | None = None  # why the chunk could not be finished (then runs is empty)
+    planned: list | None = None  # a lost chunk's runs
+    encounters: list | None = None  # with keep_encounters
+    view: object = None
 
 
 @dataclass(frozen=True)
@@ -79,8 +122,12 @@ class RecordSpec:
     runs: frozenset = frozenset()
     failed: bool = False  # also runs whose track diverged or whose run-averaged NEES lies
     # outside its 95 % band
+    targets: tuple = ()  # (run, path) pairs: these runs go to exactly that path
 
     def path(self, run):
+        for r, target in self.targets:
+            if r == run:
+                return Path(target)
         return Path(self.folder) / f"run-{run:06d}.rrd"
 
 
@@ -91,10 +138,12 @@ def _nees_outside_band(mean_nees, steps):
     return not lo <= mean_nees <= hi
 
 
-def run_chunk(scenario, seed, runs, index=0, keep_arrays=False, record=None) -> ChunkResult:
+def run_chunk(scenario, seed, runs, index=0, keep_arrays=False, record=None,
+              keep_encounters=False) -> ChunkResult:
     """Simulate and track the given runs (a worker's unit of work); with ``record`` (a
     RecordSpec) also write the chosen runs' Rerun recordings (in this process: the run's arrays
-    are here)."""
+    are here). ``keep_encounters``: also keep the runs' Encounters and the result view (to
+    record a run later, in the same process)."""
     failed, encs, ok = {}, [], []
     for r in runs:
         try:
@@ -141,14 +190,17 @@ def run_chunk(scenario, seed, runs, index=0, keep_arrays=False, record=None) -> 
         if record is not None and (keep_runs[i] in record.runs or (
                 record.failed and (end_reason[i] == "diverged"
                                    or _nees_outside_band(f["mean_nees"], f["nees_steps"])))):
-            f["recording"] = _record(record, scenario, seed, keep_runs[i], enc, view, i)
+            f["recording"] = record_run(record, scenario, seed, keep_runs[i], enc, view, i)
         facts.append(f)
     arrays = dict(cat, z_true=z_true, mu=cat["model_probabilities"]) if keep_arrays else None
-    return ChunkResult(index, keep_runs, t, columns, facts, dict(sorted(failed.items())), sums,
-                       arrays)
+    result = ChunkResult(index, keep_runs, t, columns, facts, dict(sorted(failed.items())), sums,
+                         arrays)
+    if keep_encounters:
+        result.encounters, result.view = keep_encs, view
+    return result
 
 
-def _record(spec, scenario, seed, run, enc, view, i):
+def record_run(spec, scenario, seed, run, enc, view, i):
     """Write one run's recording; a failure is reported in its facts, not raised."""
     from ..io.recording import RecordingError, write_run_recording
 
@@ -176,6 +228,22 @@ def chunks(runs, size=CHUNK_RUNS):
     return [list(range(a, min(a + size, runs))) for a in range(0, runs, size)]
 
 
+def chunk_size():
+    """Runs per chunk of a new batch: ``CHUNK_RUNS``, or ``COSIM_CHUNK_RUNS`` from the
+    environment (small chunks spread a small batch over workers; a batch keeps the size it
+    started with in its batch.json)."""
+    text = os.environ.get("COSIM_CHUNK_RUNS", "").strip()
+    if not text:
+        return CHUNK_RUNS
+    try:
+        size = int(text)
+    except ValueError:
+        size = 0
+    if size < 1:
+        raise BatchError(f"COSIM_CHUNK_RUNS: got {text!r}; allowed: an integer >= 1")
+    return size
+
+
 def default_workers():
     return max(1, len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity")
                else os.cpu_count() or 1)
@@ -183,52 +251,233 @@ def default_workers():
 
 # ---------------------------------------------------------------------------- executors
 
+ATTEMPTS = 2  # a chunk whose worker died is run once more; then it is reported unfinished
+_STARTED = None  # in a worker: the queue on which it says which chunk it starts
+
+
+class Interrupted(KeyboardInterrupt):
+    """SIGINT or SIGTERM arrived: stop every process of the batch."""
+
+    def __init__(self, signum):
+        super().__init__(signal.Signals(signum).name)
+        self.signum = signum
+
+
+def _raise_interrupted(signum, frame):
+    raise Interrupted(signum)
+
+
+@contextlib.contextmanager
+def interrupts_raise():
+    """SIGINT and SIGTERM raise ``Interrupted`` in the main thread while the batch runs (a
+    SIGTERM would otherwise end the process without stopping its workers)."""
+    if threading.current_thread() is not threading.main_thread():
+        yield
+        return
+    old = {s: signal.signal(s, _raise_interrupted) for s in (signal.SIGINT, signal.SIGTERM)}
+    try:
+        yield
+    finally:
+        for s, handler in old.items():
+            signal.signal(s, handler)
+
+
+def _die_with_parent(parent_pid):
+    """End this worker when its parent dies, however it dies (SIGKILL included): Linux's
+    PR_SET_PDEATHSIG, and everywhere a thread that watches the parent's pid."""
+    if sys.platform.startswith("linux"):
+        try:
+            libc = ctypes.CDLL(None, use_errno=True)
+            libc.prctl(1, signal.SIGKILL, 0, 0, 0)  # PR_SET_PDEATHSIG = 1
+        except (OSError, AttributeError):
+            pass
+    if os.getppid() != parent_pid:  # the parent died before prctl took effect
+        os._exit(1)
+
+    def watch():
+        while os.getppid() == parent_pid:
+            time.sleep(1.0)
+        os._exit(1)
+
+    threading.Thread(target=watch, name="cosim-parent-watch", daemon=True).start()
+
+
+def _worker_init(parent_pid, started, barrier):
+    """A pool worker's start: Ctrl-C is the parent's to handle (it stops the workers, so a
+    Ctrl-C to the process group prints no traceback per worker); die with the parent; wait
+    until every worker of the pool is up, so a small batch is spread over all of them."""
+    global _STARTED
+    signal.signal(signal.SIGINT, signal.SIG_IGN)
+    signal.pthread_sigmask(signal.SIG_UNBLOCK, {signal.SIGINT, signal.SIGTERM})
+    _die_with_parent(parent_pid)
+    _STARTED = started
+    try:
+        barrier.wait(timeout=60.0)
+    except threading.BrokenBarrierError:
+        pass  # a worker that did not come up: go on without it
+
 
 def _run_chunk_task(args):
     """A worker's task. With an output folder the worker writes the chunk's part files itself
     (in parallel with the others) and returns only what the progress bar needs."""
-    scenario, seed, runs, index, keep, out, record = args
+    scenario, seed, runs, index, keep, out, record = args[:7]
+    batch_id = args[7] if len(args) > 7 else None
+    if _STARTED is not None:
+        _STARTED.put((index, os.getpid()))
+    t0 = time.perf_counter()
     chunk = run_chunk(scenario, seed, runs, index, keep, record)
+    chunk.worker = {"pid": os.getpid(), "host": socket.gethostname(),
+                    "seconds": round(time.perf_counter() - t0, 3)}
     if out is None:
         return chunk
-    write_part(out, chunk)
-    return ChunkResult(index, chunk.runs, chunk.t, [], [], chunk.failed)
+    write_part(out, chunk, runs, batch_id)
+    return ChunkResult(index, chunk.runs, chunk.t, [], [], chunk.failed, worker=chunk.worker)
+
+
+def _span_text(runs):
+    return f"run {runs[0]}" if len(runs) == 1 else f"runs {runs[0]}-{runs[-1]}"
 
 
 def iter_chunks(scenario, seed, work, workers, backend="processes", scheduler=None,
-                keep_arrays=False, out=None, record=None):
+                keep_arrays=False, out=None, record=None, batch_id=None):
     """Yield ChunkResults as they finish (any order). ``work``: [(index, runs), ...]. With
     ``out`` each chunk's parts are written there by its worker (the folder must be reachable
-    from the workers: a shared file system on a cluster)."""
-    tasks = [(scenario, seed, runs, i, keep_arrays, None if out is None else str(out), record)
-             for i, runs in work]
+    from the workers: a shared file system on a cluster). A chunk that could not be finished
+    (its worker died twice, or it raised outside a run) comes back with ``lost`` set."""
+    tasks = [(scenario, seed, runs, i, keep_arrays, None if out is None else str(out), record,
+              batch_id) for i, runs in work]
     if backend not in BACKENDS:
         raise BatchError(f"--backend: got {backend!r}; allowed: " + " | ".join(BACKENDS))
     if backend == "processes" and (workers == 1 or len(tasks) <= 1):
         for task in tasks:
-            yield _run_chunk_task(task)
+            try:
+                result = _run_chunk_task(task)
+            except Exception as exc:  # noqa: BLE001 - the chunk's own fault
+                result = _lost(task, scenario, _task_error(exc))
+            yield result
     elif backend == "processes":
-        ctx = mp.get_context("spawn")
-        with ProcessPoolExecutor(max_workers=min(workers, len(tasks)), mp_context=ctx) as pool:
-            futures = {pool.submit(_run_chunk_task, task): task for task in tasks}
-            for fut in as_completed(futures):
-                yield _result_or_failure(fut.result, futures[fut], scenario)
+        yield from _iter_pool(tasks, workers, scenario)
     elif backend == "dask":
         yield from _iter_dask(tasks, workers, scheduler, scenario)
     else:
         yield from _iter_ray(tasks, workers, scheduler, scenario)
 
 
-def _result_or_failure(get, task, scenario):
-    try:
-        return get()
-    except Exception as exc:  # noqa: BLE001 - a dead worker fails its chunk only
-        _, _, runs, index, _, out, _ = task
-        chunk = ChunkResult(index, [], engine.sample_times(scenario), [], [],
-                            {r: f"worker failed: {_reason(exc)}" for r in runs})
-        if out is not None:  # its worker could not write the part: record the failures
-            write_part(out, chunk)
-        return chunk
+def _lost(task, scenario, reason):
+    runs, index = task[2], task[3]
+    return ChunkResult(index, [], engine.sample_times(scenario), [], [], {}, lost=reason,
+                       planned=list(runs))
+
+
+def _task_error(exc):
+    """A task that raised in its worker: an output that cannot be written ends the batch (the
+    next chunk would fail the same way); anything else is that chunk's fault."""
+    if isinstance(exc, outputs.OutputError):
+        raise exc
+    return f"{type(exc).__name__}: {exc}"
+
+
+def _iter_pool(tasks, workers, scenario):
+    """Local worker processes (spawn). A worker that dies breaks the pool: its finished chunks
+    are kept, the pool is rebuilt and every unfinished chunk is submitted again; the chunk that
+    was running on the dead worker is charged one attempt (``ATTEMPTS`` in all)."""
+    ctx = mp.get_context("spawn")
+    pending = {t[3]: t for t in tasks}
+    attempts = dict.fromkeys(pending, 0)
+    idle_breaks = 0
+    while pending:
+        n = min(workers, len(pending))
+        started = ctx.SimpleQueue()
+        pool = None
+        running = {}  # chunk index -> worker pid, from the workers' own word
+        # Workers inherit a blocked SIGINT/SIGTERM and set their own handling before they
+        # unblock them: a Ctrl-C while they start cannot print a traceback in each.
+        old_mask = signal.pthread_sigmask(signal.SIG_BLOCK, {signal.SIGINT, signal.SIGTERM})
+        try:
+            pool = ProcessPoolExecutor(max_workers=n, mp_context=ctx, initializer=_worker_init,
+                                       initargs=(os.getpid(), started, ctx.Barrier(n)))
+            futures = {pool.submit(_run_chunk_task, pending[i]): i for i in sorted(pending)}
+            procs = dict(pool._processes)  # pid -> Process (their exit codes tell who died)
+        finally:
+            signal.pthread_sigmask(signal.SIG_SETMASK, old_mask)
+        broken = False
+        try:
+            for fut in as_completed(futures):
+                i = futures[fut]
+                _drain(started, running)
+                try:
+                    result = fut.result()
+                except BrokenProcessPool:
+                    broken = True
+                    continue
+                except Exception as exc:  # noqa: BLE001 - the chunk's own fault
+                    yield _lost(pending.pop(i), scenario, _task_error(exc))
+                    continue
+                del pending[i]
+                running.pop(i, None)
+                yield result
+        finally:
+            mask = signal.pthread_sigmask(signal.SIG_BLOCK, {signal.SIGINT, signal.SIGTERM})
+            try:  # a signal now is handled once the workers are gone
+                _stop(pool, procs)
+            finally:
+                signal.pthread_sigmask(signal.SIG_SETMASK, mask)
+        if not broken:
+            break
+        _drain(started, running)
+        dead = {pid: p.exitcode for pid, p in procs.items()
+                if p.exitcode not in (None, 0, -signal.SIGTERM)}
+        suspects = [i for i in pending if running.get(i) in dead] or [
+            i for i in pending if i in running]
+        if not suspects:
+            idle_breaks += 1
+            if idle_breaks >= ATTEMPTS:  # workers die before they take any chunk
+                codes = sorted(set(dead.values())) or ["unknown"]
+                for i in sorted(pending):
+                    yield _lost(pending[i], scenario, "worker processes died before they "
+                                f"started a chunk (exit codes {codes})")
+                return
+        for i in suspects:
+            attempts[i] += 1
+            if attempts[i] >= ATTEMPTS:
+                pid = running.get(i)
+                how = _exit_text(dead.get(pid)) if pid in dead else "died"
+                task = pending.pop(i)
+                yield _lost(task, scenario, f"its worker process (pid {pid}) {how} "
+                            f"{attempts[i]} times while running it")
+
+
+def _exit_text(code):
+    if code is None:
+        return "died"
+    if code < 0:
+        try:
+            return f"was killed by {signal.Signals(-code).name}"
+        except ValueError:
+            return f"was killed by signal {-code}"
+    return f"exited with status {code}"
+
+
+def _drain(started, running):
+    while not started.empty():
+        index, pid = started.get()
+        running[index] = pid
+
+
+def _stop(pool, procs):
+    """Cancel what has not started and end the workers now: terminate (SIGTERM), and kill what
+    is still alive a few seconds later."""
+    if pool is None:
+        return
+    pool.shutdown(wait=False, cancel_futures=True)
+    for p in procs.values():
+        if p.is_alive():
+            p.terminate()
+    for p in procs.values():
+        p.join(5.0)
+        if p.is_alive():
+            p.kill()
+            p.join(1.0)
 
 
 def _iter_dask(tasks, workers, scheduler, scenario):
@@ -246,9 +495,10 @@ def _iter_dask(tasks, workers, scheduler, scenario):
                                dashboard_address=None)
         client = Client(cluster)
     try:
-        futures = {client.submit(_run_chunk_task, task, pure=False): task for task in tasks}
+        futures = {client.submit(_run_chunk_task, task, pure=False, retries=ATTEMPTS - 1): task
+                   for task in tasks}
         for fut in dask_completed(list(futures)):
-            yield _result_or_failure(fut.result, futures[fut], scenario)
+            yield _result_or_lost(fut.result, futures[fut], scenario)
     finally:
         client.close()
         if cluster is not None:
@@ -267,16 +517,23 @@ def _iter_ray(tasks, workers, address, scenario):
         else:
             ray.init(num_cpus=workers, include_dashboard=False, log_to_driver=False)
     try:
-        remote = ray.remote(num_cpus=1)(_run_chunk_task)
+        remote = ray.remote(num_cpus=1, max_retries=ATTEMPTS - 1)(_run_chunk_task)
         pending = {remote.remote(task): task for task in tasks}
         while pending:
             done, _ = ray.wait(list(pending), num_returns=1)
             for ref in done:
                 task = pending.pop(ref)
-                yield _result_or_failure(lambda ref=ref: ray.get(ref), task, scenario)
+                yield _result_or_lost(lambda ref=ref: ray.get(ref), task, scenario)
     finally:
         if started:
             ray.shutdown()
+
+
+def _result_or_lost(get, task, scenario):
+    try:
+        return get()
+    except Exception as exc:  # noqa: BLE001 - a dead worker loses its chunk only
+        return _lost(task, scenario, _task_error(exc))
 
 
 # ---------------------------------------------------------------------------- in memory
@@ -311,6 +568,9 @@ def run_batch(scenario, runs, seed, workers=None, backend="processes", scheduler
     work = list(enumerate(chunks(runs)))
     results = sorted(iter_chunks(scenario, seed, work, workers, backend, scheduler,
                                  keep_arrays=True, record=record), key=lambda c: c.index)
+    lost = {r.index: (r.planned, r.lost) for r in results if r.lost}
+    if lost:
+        raise BatchIncomplete(None, lost, runs)
     ok = [r for r in results if r.runs]
     failed = {k: v for r in results for k, v in r.failed.items()}
     t = results[0].t
@@ -332,93 +592,351 @@ def run_batch(scenario, runs, seed, workers=None, backend="processes", scheduler
 # ---------------------------------------------------------------------------- streamed to disk
 
 
+BATCH_FILES = ("batch.json", "parts", "runs.parquet", "run_facts.parquet", "metrics.json",
+               "scenario.toml", "versions.json", "chunks.json")
+LOCK_NAME = ".batch.lock"
+
+
+class BatchLock:
+    """An exclusive lock on a batch folder (``fcntl.flock`` on ``DIR/.batch.lock``), held for
+    the whole batch; the file names its holder (pid, command, start time). The kernel drops it
+    when the holder dies, however it dies."""
+
+    def __init__(self, out):
+        self.path = Path(out) / LOCK_NAME
+        try:
+            self.fd = os.open(self.path, os.O_RDWR | os.O_CREAT, 0o666)
+        except OSError as exc:
+            raise outputs.OutputError(self.path, outputs.os_cause(exc)) from None
+        try:
+            fcntl.flock(self.fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
+        except BlockingIOError:
+            holder = self._holder()
+            os.close(self.fd)
+            raise BatchBusy(f"{out}: another batch is running in this folder ({holder}); "
+                            "allowed: wait for it to end, or give another --out") from None
+        except OSError as exc:
+            os.close(self.fd)
+            raise outputs.OutputError(self.path, f"cannot lock: {outputs.os_cause(exc)}") \
+                from None
+        info = {"pid": os.getpid(), "host": socket.gethostname(),
+                "command": shlex.join(["cosim", *sys.argv[1:]]) if sys.argv else "",
+                "started": time.strftime("%Y-%m-%d %H:%M:%S %z")}
+        os.ftruncate(self.fd, 0)
+        os.pwrite(self.fd, (json.dumps(info) + "\n").encode(), 0)
+
+    def _holder(self):
+        try:
+            info = json.loads(os.pread(self.fd, 65536, 0).decode() or "{}")
+            return (f"pid {info.get('pid')} on {info.get('host')}, started "
+                    f"{info.get('started')}: {info.get('command')}")
+        except ValueError:
+            return "holder unknown"
+
+    def release(self):
+        if self.fd is not None:
+            os.close(self.fd)  # closing the descriptor releases the lock
+            self.fd = None
+
+    def __enter__(self):
+        return self
+
+    def __exit__(self, *exc):
+        self.release()
+
+
 def _part_paths(out, index):
     base = Path(out) / "parts" / f"chunk-{index:06d}"
     return base.with_suffix(".parquet"), base.with_suffix(".json"), base.with_suffix(".npz")
 
 
-def write_part(out, chunk: ChunkResult):
-    """A finished chunk's rows, facts and sums; the .json is written last and marks it done."""
+def _file_digest(path):
+    h = hashlib.sha256()
+    with open(path, "rb") as fh:
+        for block in iter(lambda: fh.read(1 << 20), b""):
+            h.update(block)
+    return {"bytes": os.path.getsize(path), "sha256": h.hexdigest()}
+
+
+def write_part(out, chunk: ChunkResult, planned=None, batch_id=None):
+    """A finished chunk's rows, facts and sums; the .json, written last, marks it done and
+    holds the batch's id, the chunk's planned runs and the size and digest of its files."""
     table_path, meta_path, sums_path = _part_paths(out, chunk.index)
-    table_path.parent.mkdir(parents=True, exist_ok=True)
+    try:
+        table_path.parent.mkdir(parents=True, exist_ok=True)
+    except OSError as exc:
+        raise outputs.OutputError(table_path.parent, outputs.os_cause(exc)) from None
+    files = {}
     if chunk.runs:
         outputs.write_table(table_path, outputs.runs_columns(chunk.runs, chunk.columns))
         outputs.atomic_write(sums_path, lambda tmp: chunk.sums.save(tmp), suffix=".npz")
-    outputs.write_json(meta_path, {"index": chunk.index, "runs": chunk.runs,
-                                   "facts": chunk.facts,
-                                   "failed": {str(k): v for k, v in chunk.failed.items()}})
+        files = {"parquet": _file_digest(table_path), "npz": _file_digest(sums_path)}
+    outputs.write_json(meta_path, {
+        "batch": batch_id, "index": chunk.index,
+        "chunk": list(planned) if planned is not None else sorted([*chunk.runs, *chunk.failed]),
+        "runs": chunk.runs, "facts": chunk.facts,
+        "failed": {str(k): v for k, v in chunk.failed.items()}, "files": files,
+        "worker": chunk.worker})
+
+
+class CorruptPart(Exception):
+    """A part that is incomplete or damaged: its chunk is run again."""
+
+
+def read_part(out, index, batch_id, planned):
+    """A finished part's metadata, checked against its batch and its files. Raises
+    CorruptPart (redo the chunk) or BatchError (the part belongs to another batch)."""
+    table_path, meta_path, sums_path = _part_paths(out, index)
+    try:
+        part = json.loads(meta_path.read_text())
+    except FileNotFoundError:
+        raise CorruptPart("not written") from None
+    except (OSError, ValueError) as exc:
+        raise CorruptPart(f"unreadable {meta_path.name}: {exc}") from None
+    if not isinstance(part, dict):
+        raise CorruptPart(f"unreadable {meta_path.name}")
+    if part.get("batch") != batch_id:
+        raise BatchError(f"{out}: batch.json does not match its parts ({meta_path.name} was "
+                         "written by another batch); allowed: resume a folder as its batch "
+                         "left it, or start it anew with --overwrite")
+    try:
+        ok = part["index"] == index and part["chunk"] == list(planned) and sorted(
+            [*part["runs"], *map(int, part["failed"])]) == list(planned) and len(
+            part["facts"]) == len(part["runs"])
+        for name, path in (("parquet", table_path), ("npz", sums_path)):
+            if part["runs"] and _file_digest(path) != part["files"][name]:
+                raise CorruptPart(f"{path.name} is not the file its part was written with")
+    except (KeyError, TypeError, ValueError) as exc:
+        raise CorruptPart(f"{meta_path.name} is incomplete ({exc})") from None
+    except OSError as exc:
+        raise CorruptPart(f"{exc.filename or meta_path.name}: {outputs.os_cause(exc)}") \
+            from None
+    if not ok:
+        raise CorruptPart(f"{meta_path.name} does not describe chunk {index} of this batch")
+    return part
+
+
+def scan_parts(out, batch_id, plan):
+    """The verified parts ({index: part}) and the damaged ones ({index: why})."""
+    done, bad = {}, {}
+    for i, planned in enumerate(plan):
+        try:
+            done[i] = read_part(out, i, batch_id, planned)
+        except CorruptPart as exc:
+            if str(exc) != "not written":
+                bad[i] = str(exc)
+    return done, bad
 
 
 def finished_parts(out):
-    """Indices of the chunks whose parts are complete."""
-    done = set()
-    for meta in (Path(out) / "parts").glob("chunk-*.json"):
-        try:
-            done.add(json.loads(meta.read_text())["index"])
-        except (ValueError, KeyError):
-            continue  # a part being written when the batch was killed: redo its chunk
-    return done
+    """Indices of the chunks whose parts are complete (checked against batch.json)."""
+    meta = read_batch_meta(out)
+    return set(scan_parts(out, batch_id(meta), plan_of(meta))[0])
 
 
-def _batch_meta(scenario, runs, seed):
+def _batch_meta(scenario, runs, seed, chunk_runs=None):
     return {"format": BATCH_FORMAT, "scenario": scenario, "runs": runs, "seed": seed,
-            "chunk_runs": CHUNK_RUNS}
+            "chunk_runs": chunk_runs or chunk_size()}
+
+
+def batch_id(meta):
+    """The batch's identity, written into each of its parts: a digest of its batch.json."""
+    text = json.dumps(outputs._clean(meta), sort_keys=True, separators=(",", ":"))
+    return hashlib.sha256(text.encode()).hexdigest()[:20]
+
+
+def plan_of(meta):
+    return chunks(meta["runs"], meta["chunk_runs"])
 
 
 def read_batch_meta(out):
+    """batch.json of a batch folder, checked: its scenario is validated again, so an edited
+    file is refused here rather than run."""
+    from ..scenario.schema import ScenarioError, check_samples, validate
+
     path = Path(out) / "batch.json"
+    if not Path(out).is_dir():
+        raise BatchError(f"--resume {out}: not a batch folder (no such directory)")
     if not path.exists():
         raise BatchError(f"--resume {out}: no batch.json there; nothing to resume")
-    return json.loads(path.read_text())
+    try:
+        meta = json.loads(path.read_text(encoding="utf-8"))
+    except (OSError, ValueError) as exc:
+        raise BatchError(f"{path}: unreadable ({outputs.os_cause(exc)})") from None
+    keys = {"format", "scenario", "runs", "seed", "chunk_runs"}
+    if not isinstance(meta, dict) or set(meta) != keys:
+        raise BatchError(f"{path}: not a batch description; allowed: the keys "
+                         + ", ".join(sorted(keys)))
+    if meta["format"] != BATCH_FORMAT:
+        raise BatchError(f"{path}: format {meta['format']!r}; this version reads format "
+                         f"{BATCH_FORMAT}")
+    for key in ("runs", "seed", "chunk_runs"):
+        v = meta[key]
+        if isinstance(v, bool) or not isinstance(v, int) or v < (0 if key == "seed" else 1):
+            raise BatchError(f"{path}: {key} is {v!r}; allowed: an integer >= "
+                             f"{0 if key == 'seed' else 1}")
+    try:
+        scenario = validate(meta["scenario"])
+        check_samples(scenario, scenario["sample"])
+    except ScenarioError as exc:
+        raise BatchError(f"{path}: its scenario is not valid: {exc}") from None
+    return meta
+
+
+def _claim_fresh(out, meta, overwrite):
+    """A new batch in ``out``: refuse a folder that holds another batch's files unless
+    ``overwrite``; then remove them (only the batch's own files) and write batch.json."""
+    present = [name for name in BATCH_FILES if (out / name).exists()]
+    if present and not overwrite:
+        what = _describe(out)
+        raise BatchError(f"--out {out}: holds a batch already ({what}); allowed: --resume "
+                         f"{out} to finish it, --overwrite to replace it, or another --out")
+    for name in present:
+        path = out / name
+        try:
+            if path.is_dir() and not path.is_symlink():
+                shutil.rmtree(path)
+            else:
+                path.unlink()
+        except OSError as exc:
+            raise outputs.OutputError(path, f"cannot remove: {outputs.os_cause(exc)}") \
+                from None
+    outputs.write_json(out / "batch.json", meta)
+
+
+def _describe(out):
+    try:
+        meta = json.loads((out / "batch.json").read_text())
+        name = meta["scenario"]["name"]
+        state = "complete" if (out / "metrics.json").exists() and not (out / "parts").exists() \
+            else "unfinished"
+        return f"{name}, {meta['runs']} runs, seed {meta['seed']}, {state}"
+    except (OSError, ValueError, KeyError, TypeError):
+        return "files " + ", ".join(n for n in BATCH_FILES if (out / n).exists())
+
+
+def _remove_temporaries(out):
+    """Temporaries of a killed batch's processes (their writers are dead)."""
+    for folder in (out, out / "parts"):
+        outputs.remove_stale_temporaries(folder)
+
+
+def _wants_recording(record, run, fact):
+    return run in record.runs or (record.failed and (
+        fact.get("track_end") == "diverged"
+        or _nees_outside_band(fact.get("mean_nees"), fact.get("nees_steps"))))
+
+
+def _record_finished(out, scenario, seed, record, done, plan):
+    """Recordings asked for on --resume of runs whose chunks were already finished: those runs
+    are run again (their numbers do not depend on the batch) and their parts' facts name the
+    recordings."""
+    for i, part in sorted(done.items()):
+        want = [r for r, f in zip(part["runs"], part["facts"], strict=True)
+                if _wants_recording(record, r, f) and not (
+                    isinstance(f.get("recording"), str) and Path(f["recording"]).exists())]
+        if not want:
+            continue
+        spec = RecordSpec(record.folder, frozenset(want), False)
+        redo = run_chunk(scenario, seed, want, i, record=spec)
+        by_run = dict(zip(redo.runs, redo.facts, strict=True))
+        for r, f in zip(part["runs"], part["facts"], strict=True):
+            if r in by_run and "recording" in by_run[r]:
+                f["recording"] = by_run[r]["recording"]
+        outputs.write_json(_part_paths(out, i)[1], part)
 
 
 def run_batch_to_dir(scenario, runs, seed, out, workers=None, backend="processes",
-                     scheduler=None, resume=False, progress=None, record=None):
-    """Run (or finish) a batch into ``out``; returns the metrics document."""
+                     scheduler=None, resume=False, progress=None, record=None,
+                     overwrite=False):
+    """Run (or finish) a batch into ``out``; returns the metrics document.
+
+    The folder is locked for the whole batch. A new batch refuses a folder that holds another
+    batch's files (``overwrite`` replaces them). ``resume`` checks the folder's parts against
+    its batch.json, keeps the verified ones and runs the rest (missing or damaged parts).
+    Raises BatchError (bad input), BatchBusy, BatchIncomplete (chunks that could not be
+    finished), BatchInterrupted (SIGINT/SIGTERM) or outputs.OutputError.
+    """
     out = Path(out)
     workers = workers or default_workers()
-    meta = _batch_meta(scenario, runs, seed)
     if resume:
         old = read_batch_meta(out)
-        if old != json.loads(json.dumps(meta)):
-            what = [k for k in ("scenario", "runs", "seed", "chunk_runs", "format")
-                    if old.get(k) != json.loads(json.dumps(meta)).get(k)]
+        meta = _batch_meta(scenario, runs, seed, old["chunk_runs"])
+        if old != json.loads(json.dumps(outputs._clean(meta))):
+            what = [k for k in ("scenario", "runs", "seed", "format")
+                    if old.get(k) != json.loads(json.dumps(outputs._clean(meta))).get(k)]
             raise BatchError(f"--resume {out}: the batch there differs in "
                              + ", ".join(what) + "; resume it with its own settings")
     else:
-        out.mkdir(parents=True, exist_ok=True)
-        if (out / "parts").exists():
-            shutil.rmtree(out / "parts")
-        outputs.write_json(out / "batch.json", meta)
-    done = finished_parts(out) if resume else set()
-    work = [(i, c) for i, c in enumerate(chunks(runs)) if i not in done]
-    if progress is not None:
-        progress.start(runs, sum(len(c) for i, c in enumerate(chunks(runs)) if i in done))
+        meta = _batch_meta(scenario, runs, seed)
+        outputs.ensure_folder(out, "--out")
     if record is not None:
-        Path(record.folder).mkdir(parents=True, exist_ok=True)
-    for chunk in iter_chunks(scenario, seed, work, workers, backend, scheduler, out=out,
-                             record=record):
-        if progress is not None:
-            progress.advance(len(chunk.runs) + len(chunk.failed), len(chunk.failed))
-    if progress is not None:
-        progress.close()
-    return merge_parts(out, scenario, runs, seed)
+        outputs.ensure_folder(record.folder, "--rrd-dir")
+    bid, plan = batch_id(meta), plan_of(meta)
+    with BatchLock(out), interrupts_raise():
+        done = {}
+        try:
+            if resume:
+                if (out / "metrics.json").exists() and not (out / "parts").exists():
+                    if record is not None:
+                        raise BatchError(f"--resume {out}: the batch is complete; its runs "
+                                         "cannot be recorded on resume (run them again in a "
+                                         "new batch with --rrd-dir)")
+                    return json.loads((out / "metrics.json").read_text())
+                _remove_temporaries(out)
+                done, _bad = scan_parts(out, bid, plan)
+                if record is not None:
+                    _record_finished(out, scenario, seed, record, done, plan)
+            else:
+                _claim_fresh(out, meta, overwrite)
+            work = [(i, c) for i, c in enumerate(plan) if i not in done]
+            if progress is not None:
+                progress.start(runs, sum(len(plan[i]) for i in done))
+            lost = {}
+            gen = iter_chunks(scenario, seed, work, workers, backend, scheduler, out=out,
+                              record=record, batch_id=bid)
+            with contextlib.closing(gen):
+                for chunk in gen:
+                    if chunk.lost:
+                        lost[chunk.index] = (chunk.planned, chunk.lost)
+                        continue
+                    done[chunk.index] = chunk
+                    if progress is not None:
+                        progress.advance(len(chunk.runs) + len(chunk.failed), len(chunk.failed))
+            if progress is not None:
+                progress.close()
+            if lost:
+                raise BatchIncomplete(out, lost, runs)
+            return merge_parts(out, scenario, runs, seed, meta)
+        except Interrupted as exc:
+            for s in (signal.SIGINT, signal.SIGTERM):  # a second Ctrl-C must not cut this
+                signal.signal(s, signal.SIG_IGN)
+            if progress is not None:
+                progress.close()
+            kept = [i for i in range(len(plan)) if i in done]
+            raise BatchInterrupted(exc.signum, out, len(kept), len(plan),
+                                   sum(len(plan[i]) for i in kept), runs) from None
 
 
-def merge_parts(out, scenario, runs, seed):
+def merge_parts(out, scenario, runs, seed, meta=None):
     """The final files from the parts, in chunk order; then the parts go."""
     out = Path(out)
-    n_chunks = len(chunks(runs))
-    missing = sorted(set(range(n_chunks)) - finished_parts(out))
+    meta = meta or read_batch_meta(out)
+    plan = plan_of(meta)
+    done, bad = scan_parts(out, batch_id(meta), plan)
+    missing = sorted(set(range(len(plan))) - set(done))
     if missing:
-        raise BatchError(f"{out}: chunks {missing[:5]} not finished")
-    sums, facts, ok_runs, failed = None, [], [], {}
+        raise BatchIncomplete(out, {i: (plan[i], bad.get(i, "not written")) for i in missing},
+                              runs)
+    sums, facts, ok_runs, failed, workers = None, [], [], {}, []
     writer = None
-    tmp_runs = out / ".runs.parquet.partial"
+    tmp_runs = outputs.temp_path(out / "runs.parquet")
     try:
-        for i in range(n_chunks):
-            table_path, meta_path, sums_path = _part_paths(out, i)
-            part = json.loads(meta_path.read_text())
+        for i in range(len(plan)):
+            table_path, _, sums_path = _part_paths(out, i)
+            part = done[i]
+            workers.append({"index": i, "runs": [plan[i][0], plan[i][-1]], **(
+                part.get("worker") or {})})
             failed.update({int(k): v for k, v in part["failed"].items()})
             if not part["runs"]:
                 continue
@@ -435,12 +953,17 @@ def merge_parts(out, scenario, runs, seed):
         else:
             writer.close()
         os.replace(tmp_runs, out / "runs.parquet")
+    except OSError as exc:
+        raise outputs.OutputError(out / "runs.parquet", outputs.os_cause(exc)) from None
     finally:
         if tmp_runs.exists():
             tmp_runs.unlink()
     doc = outputs.write_batch_summary(out, sums, engine.sample_times(scenario), facts,
                                       dict(sorted(failed.items())), scenario, seed, runs,
                                       len(ok_runs))
+    # Which process ran which chunk, and for how long (not in metrics.json: it differs from
+    # one execution to the next, the results do not).
+    outputs.write_json(out / "chunks.json", {"chunks": workers})
     shutil.rmtree(out / "parts", ignore_errors=True)
     return doc
 
