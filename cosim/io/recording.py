@@ -165,8 +165,11 @@ def _properties(enc, i, properties):
 
 def _write_verified(path, data, recording_id, entities, fsync=False):
     """Write ``data`` to a temporary file beside ``path``, check it reads back as a complete
-    recording with the expected entities, then rename it into place."""
-    tmp = path.with_name(f".{path.name}.{uuid.uuid4().hex[:12]}.tmp")
+    recording with the expected entities, then rename it onto exactly ``path``. The temporary
+    is unique and names its writer, so parallel writers never share one, and the temporaries of
+    killed writers in that folder are removed first."""
+    outputs.remove_stale_temporaries(path.parent)
+    tmp = outputs.temp_path(path)
     try:
         fd = os.open(tmp, os.O_WRONLY | os.O_CREAT | os.O_EXCL, 0o666)
         with os.fdopen(fd, "wb") as f:

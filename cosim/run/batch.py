@@ -437,6 +437,9 @@ def _iter_pool(tasks, workers, scenario):
                     yield _lost(pending[i], scenario, "worker processes died before they "
                                 f"started a chunk (exit codes {codes})")
                 return
+        who = ", ".join(f"pid {pid} {_exit_text(code)}" for pid, code in dead.items())
+        print(f"cosim: a worker process died ({who or 'unknown'}); the pool is restarted and "
+              f"the {len(pending)} unfinished chunk(s) are run again", file=sys.stderr)
         for i in suspects:
             attempts[i] += 1
             if attempts[i] >= ATTEMPTS:
@@ -789,8 +792,9 @@ def _claim_fresh(out, meta, overwrite):
     present = [name for name in BATCH_FILES if (out / name).exists()]
     if present and not overwrite:
         what = _describe(out)
-        raise BatchError(f"--out {out}: holds a batch already ({what}); allowed: --resume "
-                         f"{out} to finish it, --overwrite to replace it, or another --out")
+        finish = "" if what.endswith(", complete") else f"--resume {out} to finish it, "
+        raise BatchError(f"--out {out}: holds a batch already ({what}); allowed: {finish}"
+                         "--overwrite to replace it, or another --out")
     for name in present:
         path = out / name
         try:
@@ -913,6 +917,10 @@ def run_batch_to_dir(scenario, runs, seed, out, workers=None, backend="processes
                 signal.signal(s, signal.SIG_IGN)
             if progress is not None:
                 progress.close()
+            try:  # the workers are gone: count what they left on disk
+                done = scan_parts(out, bid, plan)[0]
+            except BatchError:
+                pass
             kept = [i for i in range(len(plan)) if i in done]
             raise BatchInterrupted(exc.signum, out, len(kept), len(plan),
                                    sum(len(plan[i]) for i in kept), runs) from None
