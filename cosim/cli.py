@@ -30,9 +30,9 @@ class UsageError(Exception):
     pass
 
 
-# A batch streams its runs to disk chunk by chunk, so its size is bounded by the disk, not the
-# memory; this bound keeps run indices, progress and the merged tables' row counts sane.
-MAX_RUNS = 10_000_000
+# A batch streams its runs to disk chunk by chunk, but the merge holds one row of facts per run
+# (about 1 kB) in memory: a million runs is about a gigabyte.
+MAX_RUNS = 1_000_000
 
 
 def _scenario(args):
@@ -200,17 +200,20 @@ def _report_recordings(out):
 def cmd_regress(args):
     from . import regress
 
-    checks = regress.run_suite(args.suite, update=args.update, workers=args.workers or 1,
-                               only=args.case)
+    try:
+        checks = regress.run_suite(args.suite, update=args.update, workers=args.workers or 1,
+                                   only=args.case)
+    except regress.RegressError as exc:
+        raise UsageError(str(exc)) from None
     failures = [c for c in checks if not c.ok]
-    cases = sorted({c.case for c in checks})
-    if args.update:
+    cases = sorted({c.case for c in checks if c.ok or c.metric != "case"})
+    if args.update and not failures:
         print(f"wrote goldens of {len(cases)} cases in {args.suite}/golden")
         return 0
     for line in regress.table(checks, failures_only=not args.verbose):
         print(line)
     better = [c for c in checks if c.note == "better"]
-    print(f"{len(cases)} cases, {len(checks)} metrics: {len(failures)} worse than their golden"
+    print(f"{len(cases)} cases, {len(checks)} metrics: {len(failures)} failed"
           + (f", {len(better)} better (pin them with --update)" if better else ""))
     return 1 if failures else 0
 

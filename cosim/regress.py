@@ -10,6 +10,10 @@ A metric fails when it got *worse* by more than its tolerance: an RMSE rose by m
 relative tolerance, ANEES or ANIS moved further from its degrees of freedom (6, 2) by more than
 its absolute tolerance, or more runs failed. Improvements pass (and are reported), so
 ``--update`` can pin them.
+
+Nothing passes for want of a comparison: a case without a golden, a metric the golden lacks (or
+the run no longer gives), and a ``--case`` that names no case all fail; only ``--update``
+writes goldens. A suite or golden file that cannot be read raises ``RegressError`` naming it.
 """
 
 from __future__ import annotations
@@ -29,6 +33,10 @@ from .scenario.schema import BUILTIN_DIR, resolve
 SUITE_DIR = Path(__file__).resolve().parents[1] / "tests" / "regression"
 RMSE_TIMES_S = (5.0, 8.0, 10.0, 12.0, 15.0)
 DEFAULT_TOLERANCE = {"rmse_rel": 0.02, "anees_abs": 0.25, "anis_abs": 0.08}
+
+
+class RegressError(Exception):
+    """A suite or golden file that cannot be read; the message names the file."""
 
 
 @dataclass
@@ -64,20 +72,100 @@ def case_metrics(case, suite_dir, workers=1):
     return {k: (None if v is None or not math.isfinite(v) else float(v)) for k, v in out.items()}
 
 
+CASE_KEYS = {"name": str, "scenario": str, "runs": int, "seed": int, "set": list}
+
+
+def _read_toml(path):
+    try:
+        with open(path, "rb") as fh:
+            return tomllib.load(fh)
+    except FileNotFoundError:
+        raise RegressError(f"{path}: no such file") from None
+    except IsADirectoryError:
+        raise RegressError(f"{path}: is a directory, not a suite file") from None
+    except OSError as exc:
+        raise RegressError(f"{path}: cannot read ({exc.strerror or exc})") from None
+    except UnicodeDecodeError as exc:
+        raise RegressError(f"{path}: not UTF-8 text ({exc.reason} at byte {exc.start})") \
+            from None
+    except tomllib.TOMLDecodeError as exc:
+        raise RegressError(f"{path}: not valid TOML ({exc})") from None
+
+
 def load_suite(suite_dir=SUITE_DIR):
-    suite_dir = Path(suite_dir)
-    with open(suite_dir / "suite.toml", "rb") as fh:
-        suite = tomllib.load(fh)
-    tol = dict(DEFAULT_TOLERANCE, **suite.get("tolerance", {}))
-    return suite["case"], tol
+    """The suite's cases and tolerances, checked: each case has a unique name, a scenario,
+    runs >= 1 and a seed >= 0 (and optionally a list of --set strings)."""
+    path = Path(suite_dir) / "suite.toml"
+    suite = _read_toml(path)
+    cases = suite.get("case")
+    if not isinstance(cases, list) or not cases:
+        raise RegressError(f"{path}: no [[case]] tables; allowed: one or more [[case]] with "
+                           "name, scenario, runs, seed")
+    names = set()
+    for i, case in enumerate(cases):
+        where = f"{path}: case[{i}]"
+        if not isinstance(case, dict):
+            raise RegressError(f"{where}: not a table")
+        for key, kind in CASE_KEYS.items():
+            if key == "set" and key not in case:
+                continue
+            v = case.get(key)
+            if not isinstance(v, kind) or isinstance(v, bool) or (
+                    kind is int and v < (1 if key == "runs" else 0)):
+                what = {"runs": "an integer >= 1", "seed": "an integer >= 0",
+                        "set": "a list of KEY=VALUE strings"}.get(key, "a string")
+                raise RegressError(f"{where}.{key}: got {v!r}; allowed: {what}")
+        if not all(isinstance(x, str) for x in case.get("set", [])):
+            raise RegressError(f"{where}.set: allowed: a list of KEY=VALUE strings")
+        unknown = set(case) - set(CASE_KEYS)
+        if unknown:
+            raise RegressError(f"{where}: unknown key(s) {', '.join(sorted(unknown))}; allowed: "
+                               + ", ".join(CASE_KEYS))
+        if case["name"] in names:
+            raise RegressError(f"{where}.name: {case['name']!r} is used twice")
+        names.add(case["name"])
+    tol = suite.get("tolerance", {})
+    if not isinstance(tol, dict) or set(tol) - set(DEFAULT_TOLERANCE) or any(
+            isinstance(v, bool) or not isinstance(v, int | float) or not v >= 0
+            for v in tol.values()):
+        raise RegressError(f"{path}: [tolerance]: allowed: " + ", ".join(DEFAULT_TOLERANCE)
+                           + " as numbers >= 0")
+    return cases, dict(DEFAULT_TOLERANCE, **tol)
+
+
+def read_golden(path):
+    """A golden file: {"case": {...}, "metrics": {name: number or null}}."""
+    try:
+        golden = json.loads(Path(path).read_text(encoding="utf-8"))
+    except OSError as exc:
+        raise RegressError(f"{path}: cannot read ({exc.strerror or exc})") from None
+    except UnicodeDecodeError as exc:
+        raise RegressError(f"{path}: not UTF-8 text ({exc.reason})") from None
+    except ValueError as exc:
+        raise RegressError(f"{path}: not valid JSON ({exc})") from None
+    if not isinstance(golden, dict) or not isinstance(golden.get("case"), dict) or \
+            not isinstance(golden.get("metrics"), dict) or any(
+                v is not None and (isinstance(v, bool) or not isinstance(v, int | float))
+                for v in golden["metrics"].values()):
+        raise RegressError(f"{path}: not a golden file; allowed: {{\"case\": {{...}}, "
+                           "\"metrics\": {name: number or null}} as --update writes it")
+    return golden
 
 
 def compare(name, golden, now, tol):
     checks = []
+    for metric in now:
+        if metric not in golden:
+            checks.append(Check(name, metric, None, now[metric], "in the golden", False,
+                                "missing from the golden: pin it with --update"))
     for metric, g in golden.items():
         n = now.get(metric)
+        if metric not in now:
+            checks.append(Check(name, metric, g, None, "still measured", False,
+                                "the run no longer gives this metric"))
+            continue
         if metric == "failed_runs":
-            ok = n is not None and n <= g
+            ok = n is not None and g is not None and n <= g
             checks.append(Check(name, metric, g, n, "no more", ok))
             continue
         if g is None or n is None:
@@ -98,24 +186,35 @@ def compare(name, golden, now, tol):
 
 
 def run_suite(suite_dir=SUITE_DIR, update=False, workers=1, only=None):
-    """Run every case; compare with (or, with ``update``, rewrite) its golden. Returns checks."""
+    """Run every case (or those named in ``only``); compare with (or, with ``update``,
+    rewrite) its golden. Returns checks; a missing golden, a metric missing from a golden and
+    a name in ``only`` that matches no case are failed checks."""
     suite_dir = Path(suite_dir)
     cases, tol = load_suite(suite_dir)
     checks = []
+    known = {c["name"] for c in cases}
+    for name in only or ():
+        if name not in known:
+            checks.append(Check(name, "case", None, None, "a case of the suite", False,
+                                "no such case; the suite has: " + ", ".join(sorted(known))))
     for case in cases:
         if only and case["name"] not in only:
             continue
-        now = case_metrics(case, suite_dir, workers)
         path = suite_dir / "golden" / f"{case['name']}.json"
-        if update or not path.exists():
+        golden = None if update or not path.exists() else read_golden(path)
+        if golden is None and not update:
+            checks.append(Check(case["name"], "golden", None, None, "a golden file", False,
+                                f"no golden {path}: write it with --update"))
+            continue
+        now = case_metrics(case, suite_dir, workers)
+        if update:
             path.parent.mkdir(parents=True, exist_ok=True)
             write_json(path, {"case": case, "metrics": now})
             checks += [Check(case["name"], k, v, v, "written", True, "golden written")
                        for k, v in now.items()]
             continue
-        golden = json.loads(path.read_text())
         if golden["case"] != case:
-            checks.append(Check(case["name"], "case", 0.0, 0.0, "same set-up", False,
+            checks.append(Check(case["name"], "case", None, None, "same set-up", False,
                                 "the case changed since its golden: run with --update"))
             continue
         checks += compare(case["name"], golden["metrics"], now, tol)

@@ -43,7 +43,6 @@ from __future__ import annotations
 import functools
 import math
 import os
-import uuid
 import warnings
 from pathlib import Path
 
@@ -54,6 +53,8 @@ import rerun.blueprint as rrb
 
 from tracker import metrics
 from tracker.msc import jacobian_msc_to_cartesian, los_basis, msc_to_cartesian
+
+from . import outputs
 
 APPLICATION_ID = "uav-cosim"
 TIMELINE = "time"

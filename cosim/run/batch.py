@@ -244,6 +244,39 @@ def chunk_size():
     return size
 
 
+# Memory a chunk holds per run and sample time while it is tracked (estimate, covariance,
+# truth, bearings, run table): 1.2-1.5 kB measured with tracemalloc for kinematic, IMM and
+# JSBSim runs; rounded up.
+BYTES_PER_RUN_SAMPLE = 2048
+
+
+def _physical_memory():
+    try:
+        return os.sysconf("SC_PAGE_SIZE") * os.sysconf("SC_PHYS_PAGES")
+    except (ValueError, OSError, AttributeError):
+        return None
+
+
+def check_fits(scenario, runs, workers, chunk_runs):
+    """Refuse up front a batch whose chunks cannot be held in this machine's memory at once
+    (instead of every chunk failing with MemoryError)."""
+    memory = _physical_memory()
+    if not memory:
+        return
+    k = len(engine.sample_times(scenario))
+    per_chunk = min(chunk_runs, runs) * k * BYTES_PER_RUN_SAMPLE
+    parallel = max(1, min(workers, -(-runs // chunk_runs)))
+    if per_chunk * parallel > memory:
+        gb = 1e9
+        raise BatchError(
+            f"duration_s {scenario['duration_s']:g} at sensor.rate_hz "
+            f"{scenario['sensor']['rate_hz']:g} is {k} samples per run: a chunk of "
+            f"{min(chunk_runs, runs)} runs needs about {per_chunk / gb:.1f} GB, on each of "
+            f"{parallel} workers, and this machine has {memory / gb:.1f} GB; allowed: a "
+            "shorter duration_s, a lower sensor.rate_hz, fewer --workers or a smaller "
+            "COSIM_CHUNK_RUNS")
+
+
 def default_workers():
     return max(1, len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity")
                else os.cpu_count() or 1)
@@ -568,6 +601,7 @@ def run_batch(scenario, runs, seed, workers=None, backend="processes", scheduler
               record=None):
     """A batch in memory: every run's arrays, merged by run."""
     workers = workers or default_workers()
+    check_fits(scenario, runs, workers, CHUNK_RUNS)
     work = list(enumerate(chunks(runs)))
     results = sorted(iter_chunks(scenario, seed, work, workers, backend, scheduler,
                                  keep_arrays=True, record=record), key=lambda c: c.index)
@@ -876,6 +910,7 @@ def run_batch_to_dir(scenario, runs, seed, out, workers=None, backend="processes
         outputs.ensure_folder(out, "--out")
     if record is not None:
         outputs.ensure_folder(record.folder, "--rrd-dir")
+    check_fits(scenario, runs, workers, meta["chunk_runs"])
     bid, plan = batch_id(meta), plan_of(meta)
     with BatchLock(out), interrupts_raise():
         done = {}

@@ -198,8 +198,9 @@ SCHEMA = {
                "aircraft": Choice(AIRCRAFT_MODELS)},
     "sensor": {
         "rate_hz": Num(0.0, 1000.0, lo_open=True),
-        "sigma_az_mrad": Num(0.0, 1000.0),
-        "sigma_el_mrad": Num(0.0, 1000.0),
+        # > 0: the filter inverts the bearing noise covariance (zero makes it singular)
+        "sigma_az_mrad": Num(0.0, 1000.0, lo_open=True),
+        "sigma_el_mrad": Num(0.0, 1000.0, lo_open=True),
         "fov_az_deg": Num(0.0, 180.0, lo_open=True),
         "fov_el_deg": Num(0.0, 90.0, lo_open=True),
         "mount_roll_deg": Num(-180.0, 180.0),
@@ -365,11 +366,19 @@ def read_source(name_or_file):
         if not path.exists():
             raise ScenarioError(f"scenario {name_or_file!r}: neither a built-in ("
                                 + ", ".join(builtin_names()) + ") nor a file")
+    if path.is_dir():
+        raise ScenarioError(f"scenario {name_or_file}: is a directory; allowed: a built-in "
+                            "name or a TOML file")
     try:
         with open(path, "rb") as fh:
             return tomllib.load(fh)
     except tomllib.TOMLDecodeError as exc:
         raise ScenarioError(f"{path}: not valid TOML ({exc})") from None
+    except UnicodeDecodeError as exc:
+        raise ScenarioError(f"{path}: not UTF-8 text ({exc.reason} at byte {exc.start}); "
+                            "allowed: a TOML file in UTF-8") from None
+    except OSError as exc:
+        raise ScenarioError(f"{path}: cannot read ({exc.strerror or exc})") from None
 
 
 def resolve(name_or_file, overrides=()):
@@ -390,7 +399,21 @@ def resolve(name_or_file, overrides=()):
     if out["truth"] == "jsbsim" and abs(120.0 / rate - round(120.0 / rate)) > 1e-9:
         raise ScenarioError(f"sensor.rate_hz: got {rate:g}; allowed with truth = \"jsbsim\": a "
                             "divisor of the 120 Hz simulation rate (e.g. 10, 20, 30, 60, 120)")
+    _check_initial_guess(out)
     return out
+
+
+def _check_initial_guess(sc):
+    """A fixed initial range error must leave a positive range guess (every run would fail
+    otherwise); with random initial errors or a sampled range the draws decide, run by run."""
+    trk, sampled = sc["tracker"], set(sc["sample"])
+    if trk["random_initial_errors"] or sampled & {"geometry.range_m", "tracker.range_error_m"}:
+        return
+    r = sc["geometry"]["range_m"] + trk["range_error_m"]
+    if r <= 0:
+        raise ScenarioError(f"tracker.range_error_m: got {trk['range_error_m']:g} with "
+                            f"geometry.range_m {sc['geometry']['range_m']:g}: the initial range "
+                            f"guess would be {r:g} m; allowed: > {-sc['geometry']['range_m']:g}")
 
 
 # ---------------------------------------------------------------- sampled keys ([sample])
@@ -446,12 +469,46 @@ def check_samples(scenario, samples):
             raise ScenarioError(f"sample.{key}: a {spec['dist']!r} needs numbers "
                                 + ", ".join(params) + (f"; unknown: {', '.join(sorted(extra))}"
                                                        if extra else ""))
+        for p in params:
+            if not math.isfinite(spec[p]):
+                raise ScenarioError(f"sample.{key}.{p}: got {spec[p]!r}; allowed: a finite "
+                                    "number")
         if spec["dist"] == "normal" and spec["sigma"] < 0:
             raise ScenarioError(f"sample.{key}.sigma: got {spec['sigma']}; allowed: >= 0")
         if spec["dist"] == "uniform" and spec["high"] < spec["low"]:
             raise ScenarioError(f"sample.{key}: high < low; allowed: low <= high")
+        rule = _rule_at(scenario, path)
+        if isinstance(rule, Num):
+            # Where the key's range is known, the distribution's bulk must lie in it: a draw
+            # outside still fails its run (a normal's tails), but not every run.
+            ends = (("low", spec["low"]), ("high", spec["high"])) if spec["dist"] == "uniform" \
+                else (("mean", spec["mean"]),)
+            for name, v in ends:
+                try:
+                    rule.check(key, float(v))
+                except ScenarioError:
+                    raise ScenarioError(f"sample.{key}.{name}: got {v!r}; allowed: "
+                                        f"{rule.allowed()} (the range of {key})") from None
         out.append((key, path, spec))
     return out
+
+
+def _rule_at(scenario, path):
+    """The schema rule of a key path (a Num, Choice, ...), or None where it is not a plain
+    rule (a rate-table's list entries)."""
+    rule, node = SCHEMA, scenario
+    for p in path:
+        if isinstance(rule, dict):
+            rule = rule.get(p)
+        elif rule == "segments" and isinstance(p, int):
+            rule = SEGMENTS.get(node[p].get("kind"), {}) if isinstance(node[p], dict) else None
+        else:
+            return None
+        try:
+            node = node[p]
+        except (KeyError, IndexError, TypeError):
+            return None
+    return rule if isinstance(rule, Num | Choice | Bool | Text) else None
 
 
 def to_toml(scenario) -> str:
