@@ -163,6 +163,26 @@ def run_chunk(scenario, seed, runs, index=0, keep_arrays=False, record=None,
             except Exception as exc:  # noqa: BLE001
                 failed[r] = _reason(exc)
     t = engine.sample_times(scenario)
+    try:
+        return _assemble(scenario, seed, index, t, pairs, failed, keep_arrays, record,
+                         keep_encounters)
+    except Exception:  # noqa: BLE001 - a run whose estimate breaks the summaries (a singular
+        # covariance in its NEES, say) fails alone: find it one run at a time
+        good = []
+        for rs, es, _ in pairs:
+            for r, enc in zip(rs, es, strict=True):
+                try:
+                    one = ([r], [enc], engine.track(scenario, [enc]))
+                    _assemble(scenario, seed, index, t, [one], {}, False, None, False)
+                    good.append(one)
+                except Exception as exc:  # noqa: BLE001
+                    failed[r] = _reason(exc)
+        return _assemble(scenario, seed, index, t, good, failed, keep_arrays, record,
+                         keep_encounters)
+
+
+def _assemble(scenario, seed, index, t, pairs, failed, keep_arrays, record, keep_encounters):
+    """The ChunkResult of tracked runs: run tables, facts, metric sums (and recordings)."""
     if not pairs:
         return ChunkResult(index, [], t, [], [], dict(sorted(failed.items())))
     keep_runs = [r for rs, _, _ in pairs for r in rs]
@@ -907,10 +927,11 @@ def run_batch_to_dir(scenario, runs, seed, out, workers=None, backend="processes
                              + ", ".join(what) + "; resume it with its own settings")
     else:
         meta = _batch_meta(scenario, runs, seed)
+    check_fits(scenario, runs, workers, meta["chunk_runs"])
+    if not resume:
         outputs.ensure_folder(out, "--out")
     if record is not None:
         outputs.ensure_folder(record.folder, "--rrd-dir")
-    check_fits(scenario, runs, workers, meta["chunk_runs"])
     bid, plan = batch_id(meta), plan_of(meta)
     with BatchLock(out), interrupts_raise():
         done = {}
