@@ -144,20 +144,80 @@ def _as_bool(col):
     return np.isin(lowered, ("true", "1"))
 
 
+# The largest magnitude an angle column can have in radians: elevations and pitch within a
+# quarter turn, the others within a full turn (either (-pi, pi] or [0, 2 pi) is accepted).
+# A column in degrees exceeds these as soon as its angles pass 6.3 (or 1.6) degrees.
+ANGLE_LIMITS = {"az_rad": 2 * np.pi, "el_rad": np.pi / 2, "roll_rad": 2 * np.pi,
+                "pitch_rad": np.pi / 2, "yaw_rad": 2 * np.pi, "mount_roll_rad": 2 * np.pi,
+                "mount_pitch_rad": np.pi / 2, "mount_yaw_rad": 2 * np.pi}
+ANGLE_SLACK = 1e-6  # rounding at the limits
+# Own-ship displacement between rows over its speed times the rows' spacing: 1 when the times
+# are seconds (and velocity and position agree); 1e-3 for milliseconds. Refused outside this.
+MOTION_RATIO = (0.5, 2.0)
+MIN_SPEED_MPS = 1.0  # below it the check says nothing (a hovering own-ship)
+
+
+def check_units(num):
+    """The units check of loaded columns (docs/record-format.md): angles whose magnitude cannot
+    be radians, and times that cannot be seconds (the own-ship's displacement between rows
+    disagrees with its speed times the spacing). Raises RecordError naming the column."""
+    for name, limit in ANGLE_LIMITS.items():
+        col = num.get(name)
+        if col is None:
+            continue
+        with np.errstate(invalid="ignore"):
+            bad = np.flatnonzero(np.abs(col) > limit + ANGLE_SLACK)
+        if bad.size:
+            row = int(bad[0])
+            raise RecordError(
+                f"{name}: row {row} is {col[row]:g}, and {bad.size} row(s) exceed "
+                f"{limit:.4g} in magnitude: not an angle in radians (degrees? convert with "
+                "numpy.deg2rad)")
+    t = num["t_s"]
+    if len(t) < 2:
+        return
+    pos = np.stack([num[c] for c in NAV_COLUMNS[0:3]], axis=1)
+    vel = np.stack([num[c] for c in NAV_COLUMNS[3:6]], axis=1)
+    dt = np.diff(t)
+    moved = np.linalg.norm(np.diff(pos, axis=0), axis=1)
+    mean_speed = 0.5 * (np.linalg.norm(vel[1:], axis=1) + np.linalg.norm(vel[:-1], axis=1))
+    use = np.isfinite(moved) & np.isfinite(mean_speed) & (mean_speed > MIN_SPEED_MPS) & (dt > 0)
+    if use.sum() < 2:
+        return
+    ratio = float(np.median(moved[use] / (mean_speed[use] * dt[use])))
+    if not MOTION_RATIO[0] <= ratio <= MOTION_RATIO[1]:
+        i = int(np.flatnonzero(use)[0])
+        hint = "milliseconds?" if 5e-4 <= ratio <= 2e-3 else "another unit?"
+        raise RecordError(
+            f"t_s: the own-ship moves {ratio:.3g} times as far between rows as its velocity "
+            f"says over the rows' spacing (row {i} to {i + 1}: {moved[i]:.4g} m in "
+            f"{dt[i]:.4g} time units at {mean_speed[i]:.4g} m/s); times must be seconds "
+            f"({hint}) and velocity and position in m/s and m")
+
+
+def _numeric(name, values):
+    """A column as float64; refuses a time or date column (its unit would be lost)."""
+    arr = np.asarray(values)
+    if arr.dtype.kind in "mM":
+        raise RecordError(f"{name}: a {arr.dtype} column; allowed: seconds as plain numbers "
+                          "(float64)" if name == "t_s" else
+                          f"{name}: a {arr.dtype} column; allowed: plain numbers")
+    try:
+        return np.asarray(arr, dtype=float)
+    except (TypeError, ValueError) as exc:
+        raise RecordError(f"{name}: not numeric ({exc})") from None
+
+
 def record_from_columns(columns: dict) -> BearingRecord:
-    """Build a record from a mapping of column name to array (e.g. a pyarrow table's)."""
+    """Build a record from a mapping of column name to array (e.g. a pyarrow table's), with
+    the units check (``check_units``)."""
     missing = [c for c in REQUIRED_COLUMNS if c not in columns]
     if missing:
         raise RecordError(f"missing column(s): {', '.join(missing)}; required: "
                           f"{', '.join(REQUIRED_COLUMNS)}")
-    num = {}
-    for name in REQUIRED_COLUMNS + MOUNT_COLUMNS:
-        if name not in columns:
-            continue
-        try:
-            num[name] = np.asarray(columns[name], dtype=float)
-        except (TypeError, ValueError) as exc:
-            raise RecordError(f"{name}: not numeric ({exc})") from None
+    num = {name: _numeric(name, columns[name]) for name in REQUIRED_COLUMNS + MOUNT_COLUMNS
+           if name in columns}
+    check_units(num)
     k = num["t_s"].shape[0]
     valid = _as_bool(np.asarray(columns["valid"])) if "valid" in columns else True
     mount = np.stack([num.get(c, np.zeros(k)) for c in MOUNT_COLUMNS], axis=1)
@@ -183,9 +243,16 @@ def load_record(path) -> BearingRecord:
         table = pq.read_table(path)
     else:
         raise RecordError(f"{path}: unknown record format {suffix!r}; use .csv or .parquet")
+    import pyarrow as pa
+
     columns = {}
     for name in table.column_names:
         col = table.column(name)
+        kind = col.type
+        if pa.types.is_temporal(kind):  # timestamp, duration, date, time: not plain seconds
+            raise RecordError(f"{name}: a {kind} column in {path.name}; allowed: "
+                              + ("seconds as plain numbers (float64)" if name == "t_s"
+                                 else "plain numbers"))
         columns[name] = col.to_numpy(zero_copy_only=False)
         if col.null_count and name != "valid":
             columns[name] = np.where(col.is_null().to_numpy(zero_copy_only=False), np.nan,

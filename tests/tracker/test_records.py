@@ -1,3 +1,5 @@
+import re
+
 import numpy as np
 import pytest
 from scipy.spatial.transform import Rotation
@@ -113,3 +115,150 @@ def test_invalid_rows_give_nan_bearings():
     rec = make_record(valid=np.array([1, 0, 1, 1, 1, 1], bool))
     y, _ = rec.level_bearings(1e-4, 1e-4)
     assert np.isnan(y[1]).all() and np.isfinite(y[[0, 2]]).all()
+
+
+# ---------------------------------------------------------------------------- units (issue 11)
+
+
+def _written(tmp_path, rec, suffix=".csv", **replace):
+    """A record saved to a file, with some columns replaced by other values."""
+    import pyarrow as pa
+    import pyarrow.parquet as pq
+
+    path = tmp_path / f"r{suffix}"
+    save_record(rec, path)
+    table = pq.read_table(path) if suffix == ".parquet" else None
+    if suffix == ".csv":
+        import pyarrow.csv as pacsv
+        table = pacsv.read_csv(path)
+    for name, values in replace.items():
+        table = table.set_column(table.column_names.index(name), name,
+                                 values if isinstance(values, pa.Array) else pa.array(values))
+    if suffix == ".csv":
+        import pyarrow.csv as pacsv
+        pacsv.write_csv(table, path)
+    else:
+        pq.write_table(table, path)
+    return path
+
+
+ANGLES = {"az_rad": 10.0, "el_rad": 2.0, "roll_rad": 20.0, "pitch_rad": 3.0, "yaw_rad": 17.2,
+          "mount_roll_rad": 10.0, "mount_pitch_rad": -5.0, "mount_yaw_rad": 30.0}
+
+
+@pytest.mark.parametrize("column", sorted(ANGLES))
+@pytest.mark.parametrize("suffix", [".csv", ".parquet"])
+def test_angles_in_degrees_are_refused_naming_the_column(tmp_path, column, suffix):
+    rec = make_record(k=20)
+    path = _written(tmp_path, rec, suffix, **{column: np.full(20, ANGLES[column])})
+    with pytest.raises(RecordError, match=rf"^{column}: row 0 is {ANGLES[column]:g}.*not an "
+                                          r"angle in radians \(degrees\?"):
+        load_record(path)
+
+
+def test_angles_at_their_radian_limits_load(tmp_path):
+    """Both heading conventions and the extreme elevations are radians and load."""
+    k = 20
+    yaw = np.linspace(0.0, 2 * np.pi, k)
+    el = np.linspace(-np.pi / 2, np.pi / 2, k)
+    rec = make_record(k=k, el=el, attitude=np.column_stack([np.full(k, -np.pi), np.zeros(k),
+                                                            yaw]))
+    back = load_record(_written(tmp_path, rec))
+    np.testing.assert_allclose(back.attitude[:, 2], yaw)
+
+
+@pytest.mark.parametrize("suffix", [".csv", ".parquet"])
+def test_times_in_milliseconds_are_refused(tmp_path, suffix):
+    rec = make_record(k=20)
+    path = _written(tmp_path, rec, suffix, t_s=rec.t * 1000.0)
+    with pytest.raises(RecordError, match=r"^t_s: the own-ship moves 0.001 times as far .*"
+                                          r"milliseconds\?"):
+        load_record(path)
+    # The same record in seconds loads: the check is what refused it.
+    assert len(load_record(_written(tmp_path, rec, suffix))) == 20
+
+
+def test_a_hovering_own_ship_says_nothing_about_the_time_unit(tmp_path):
+    k = 20
+    rec = make_record(k=k, position=np.tile([0.0, 0.0, -100.0], (k, 1)),
+                      velocity=np.zeros((k, 3)))
+    assert len(load_record(_written(tmp_path, rec, t_s=rec.t * 1000.0))) == k
+
+
+@pytest.mark.parametrize("arrow_type", ["duration[ms]", "timestamp[us]", "duration[s]"])
+def test_parquet_time_typed_columns_are_refused(tmp_path, arrow_type):
+    import pyarrow as pa
+
+    rec = make_record(k=20)
+    unit = arrow_type.split("[")[1].rstrip("]")
+    scale = {"s": 1, "ms": 1e3, "us": 1e6}[unit]
+    kind = pa.duration(unit) if arrow_type.startswith("duration") else pa.timestamp(unit)
+    values = pa.array(np.round(rec.t * scale).astype(np.int64)).cast(kind)
+    path = _written(tmp_path, rec, ".parquet", t_s=values)
+    with pytest.raises(RecordError, match=rf"^t_s: a {re.escape(arrow_type)} column in "
+                                          r"r.parquet; allowed: seconds as plain numbers"):
+        load_record(path)
+
+
+def test_in_memory_time_typed_columns_are_refused():
+    from tracker.records import record_from_columns
+
+    rec = make_record(k=20)
+    cols = {"t_s": (rec.t * 1000).astype("timedelta64[ms]"), "az_rad": rec.az, "el_rad": rec.el}
+    for i, c in enumerate(("north_m", "east_m", "down_m")):
+        cols[c] = rec.position[:, i]
+    for i, c in enumerate(("vn_mps", "ve_mps", "vd_mps")):
+        cols[c] = rec.velocity[:, i]
+    for i, c in enumerate(("roll_rad", "pitch_rad", "yaw_rad")):
+        cols[c] = rec.attitude[:, i]
+    with pytest.raises(RecordError, match=r"^t_s: a timedelta64\[ms\] column"):
+        record_from_columns(cols)
+
+
+def _hole_record(rows_in_hole):
+    """A tracked encounter at 10 Hz with 10 s (5 to 15 s) without bearings: either rows with no
+    bearing (``rows_in_hole``) or no rows at all."""
+    from tests.tracker.encounters import encounter
+    from tracker.msc import bearing_of as bearing
+
+    t, pu, vu, att, z = encounter(duration=20.0)
+    keep = np.ones(len(t), bool) if rows_in_hole else ~((t > 5.0 + 1e-9) & (t < 15.0 - 1e-9))
+    az, el = z[:, 1].copy(), z[:, 2].copy()
+    u = np.column_stack([np.cos(el) * np.cos(az), np.cos(el) * np.sin(az), -np.sin(el)])
+    cam = Rotation.from_euler("ZYX", att[:, ::-1]).inv().apply(u)
+    az_c, el_c = bearing(cam)
+    valid = ~((t > 5.0 + 1e-9) & (t < 15.0 - 1e-9))
+    rec = BearingRecord(t=t[keep], az=az_c[keep], el=el_c[keep], valid=valid[keep],
+                        position=pu[keep], velocity=vu[keep], attitude=att[keep],
+                        mounting=[0.0, 0.0, 0.0])
+    return rec, int(np.searchsorted(rec.t, 15.0 - 1e-9))
+
+
+def _track_hole(rec):
+    from tracker import TrackerConfig, track_record
+
+    cfg = TrackerConfig(filter="msc-ekf", p_init="P1", sigma_az_rad=1e-4, sigma_el_rad=1e-4)
+    return track_record(rec, cfg, init_range_m=3000.0, init_closing_speed_mps=150.0,
+                        target_speed_mps=100.0)
+
+
+def _ended_at_the_hole(res, k):
+    """The track that was live before the hole does not go on after it."""
+    if not res.live[0, k]:
+        return True
+    ids = getattr(res, "track_id", None)
+    return ids is not None and ids[0, k] != ids[0, k - 1]
+
+
+def test_ten_seconds_of_rows_without_bearings_end_the_track():
+    rec, k = _hole_record(rows_in_hole=True)
+    res = _track_hole(rec)
+    assert res.live[0, np.searchsorted(rec.t, 4.5)] and _ended_at_the_hole(res, k)
+
+
+@pytest.mark.xfail(strict=True, reason="issue 10 coast rule")
+def test_a_ten_second_hole_without_rows_ends_the_track_too():
+    rec, k = _hole_record(rows_in_hole=False)
+    assert rec.t[k] - rec.t[k - 1] > 9.9  # the hole is a gap between rows
+    res = _track_hole(rec)
+    assert res.live[0, np.searchsorted(rec.t, 4.5)] and _ended_at_the_hole(res, k)
