@@ -676,6 +676,10 @@ class BatchLock:
             os.close(self.fd)
             raise outputs.OutputError(self.path, f"cannot lock: {outputs.os_cause(exc)}") \
                 from None
+
+    def announce(self):
+        """Name the holder in the lock file (once the batch is sure to run: a batch refused
+        after taking the lock leaves the file as it was)."""
         info = {"pid": os.getpid(), "host": socket.gethostname(),
                 "command": shlex.join(["cosim", *sys.argv[1:]]) if sys.argv else "",
                 "started": time.strftime("%Y-%m-%d %H:%M:%S %z")}
@@ -933,7 +937,7 @@ def run_batch_to_dir(scenario, runs, seed, out, workers=None, backend="processes
     if record is not None:
         outputs.ensure_folder(record.folder, "--rrd-dir")
     bid, plan = batch_id(meta), plan_of(meta)
-    with BatchLock(out), interrupts_raise():
+    with BatchLock(out) as lock, interrupts_raise():
         done = {}
         try:
             if resume:
@@ -949,6 +953,7 @@ def run_batch_to_dir(scenario, runs, seed, out, workers=None, backend="processes
                     _record_finished(out, scenario, seed, record, done, plan)
             else:
                 _claim_fresh(out, meta, overwrite)
+            lock.announce()
             work = [(i, c) for i, c in enumerate(plan) if i not in done]
             if progress is not None:
                 progress.start(runs, sum(len(plan[i]) for i in done))
