@@ -108,8 +108,13 @@ def tmpfs(path, size="256k", readonly=False):
 
 def fill(folder):
     """Fill a file system until it refuses another byte."""
-    with open(Path(folder) / "filler", "wb") as fh:
+    fd = os.open(Path(folder) / "filler", os.O_WRONLY | os.O_CREAT, 0o600)
+    try:
         with contextlib.suppress(OSError):
             while True:
-                fh.write(b"\0" * 4096)
-                fh.flush()
+                os.write(fd, b"\0" * 4096)
+        with contextlib.suppress(OSError):
+            while True:
+                os.write(fd, b"\0")
+    finally:
+        os.close(fd)

@@ -1,9 +1,19 @@
 """Recordings from the command line: cosim run --rrd, cosim batch --rrd-dir."""
 
+import json
+import os
+import signal
+import subprocess
+import sys
+import textwrap
+from pathlib import Path
+
 import pyarrow.parquet as pq
 import pytest
+from rerun.chunk import RrdReader
 
 from cosim.cli import main
+from tests.cosim.faults import ROOT, cosim_popen, tmpfs
 
 
 def test_run_writes_a_recording(tmp_path, capsys):
@@ -46,3 +56,100 @@ def test_run_refuses_a_missing_folder_before_running(tmp_path, capsys):
     assert main(["run", "thesis-A", "--out", str(tmp_path / "o"), "--rrd",
                  str(tmp_path / "nope" / "x.rrd")]) == 2
     assert "does not exist" in capsys.readouterr().err
+
+
+# ---------------------------------------------------------------- issue 11: safe recordings
+
+
+def _snapshot(folder):
+    return {p.name: p.read_bytes() for p in folder.iterdir() if p.is_file()}
+
+
+def test_run_writes_exactly_the_file_asked_and_touches_nothing_else(tmp_path, capsys):
+    folder = tmp_path / "rec"
+    assert main(["batch", "thesis-A", "--runs", "2", "--seed", "4", "--out", str(tmp_path / "b"),
+                 "--workers", "1", "--rrd-dir", str(folder), "--rrd-runs", "0"]) == 0
+    (folder / "notes.txt").write_text("mine")
+    before = _snapshot(folder)
+    rrd = folder / "mine.rrd"
+    assert main(["run", "thesis-A", "--seed", "1", "--out", str(tmp_path / "o"), "--rrd",
+                 str(rrd)]) == 0
+    after = _snapshot(folder)
+    assert set(after) == set(before) | {"mine.rrd"}
+    assert all(after[name] == data for name, data in before.items())  # the batch's run 0 too
+    assert [s.recording_id for s in RrdReader(rrd).recordings()] == ["thesis-A-seed1-run000000"]
+    summary = json.loads((tmp_path / "o" / "summary.json").read_text())
+    assert summary["recording"] == str(rrd) and Path(summary["recording"]).is_file()
+    assert f"wrote {rrd} (open it with: rerun {rrd})" in capsys.readouterr().out
+
+
+def test_parallel_runs_into_one_folder_keep_their_own_recordings(tmp_path):
+    folder = tmp_path / "rec"
+    folder.mkdir()
+    procs = [cosim_popen("run", "thesis-A", "--seed", seed, "--out", tmp_path / f"o{seed}",
+                         "--rrd", folder / f"seed{seed}.rrd") for seed in range(4)]
+    for p in procs:
+        _, err = p.communicate(timeout=300)
+        assert p.returncode == 0, err
+    assert sorted(p.name for p in folder.iterdir()) == [f"seed{s}.rrd" for s in range(4)]
+    for seed in range(4):
+        ids = [s.recording_id for s in RrdReader(folder / f"seed{seed}.rrd").recordings()]
+        assert ids == [f"thesis-A-seed{seed}-run000000"]
+
+
+def test_run_refuses_a_directory_as_its_recording_before_running(tmp_path, capsys):
+    target = tmp_path / "x.rrd"
+    target.mkdir()
+    assert main(["run", "thesis-A", "--out", str(tmp_path / "o"), "--rrd", str(target)]) == 2
+    assert capsys.readouterr().err == (f"cosim run: error: --rrd {target}: is a directory; "
+                                       "allowed: a file name ending in .rrd\n")
+    assert not (tmp_path / "o").exists()
+
+
+def test_a_recording_that_cannot_be_written_names_the_users_path_and_loses_nothing(tmp_path,
+                                                                                  capsys):
+    small = tmp_path / "small"
+    with tmpfs(small, size="64k"):  # room for the folder check, not for the recording
+        rrd = small / "enc.rrd"
+        out = tmp_path / "o"
+        assert main(["run", "thesis-A", "--seed", "1", "--out", str(out), "--rrd",
+                     str(rrd)]) == 1
+        err = capsys.readouterr().err
+        assert err == (f"cosim run: cannot write Rerun recording {rrd}: No space left on "
+                       "device\n")
+        assert list(small.iterdir()) == []  # no temporary left behind
+    assert (out / "run.parquet").is_file()
+    summary = json.loads((out / "summary.json").read_text())
+    assert summary["recording"] == f"error: cannot write Rerun recording {rrd}: No space left " \
+                                   "on device"
+
+
+KILLED_WRITER = textwrap.dedent("""
+    import resource, signal, sys
+    from cosim.run import batch, engine
+    from cosim.io.recording import write_run_recording
+    from cosim.scenario import resolve
+    sc = resolve("jsbsim-A", ["duration_s=8"])
+    enc = engine.simulate(sc, batch.run_seed(1, 0))
+    res = engine.track(sc, [enc])
+    # Past this size the kernel kills the writer (SIGXFSZ, which Python ignores unless told)
+    # in the middle of its write.
+    signal.signal(signal.SIGXFSZ, signal.SIG_DFL)
+    resource.setrlimit(resource.RLIMIT_FSIZE, (200_000, 200_000))
+    write_run_recording(sys.argv[1], enc, res, 0, recording_id="killed")
+""")
+
+
+def test_the_next_write_removes_the_temporary_of_a_killed_writer(tmp_path):
+    folder = tmp_path / "rec"
+    folder.mkdir()
+    env = dict(os.environ, PYTHONPATH=str(ROOT))
+    res = subprocess.run([sys.executable, "-c", KILLED_WRITER, str(folder / "a.rrd")], env=env,
+                         cwd=ROOT, capture_output=True, text=True, timeout=300)
+    assert res.returncode == -signal.SIGXFSZ, res.stderr
+    left = [p for p in folder.iterdir()]
+    assert len(left) == 1 and left[0].name.startswith(".a.rrd.") and left[0].name.endswith(
+        ".tmp") and left[0].stat().st_size == 200_000
+    assert main(["run", "thesis-A", "--seed", "1", "--out", str(tmp_path / "o"), "--rrd",
+                 str(folder / "b.rrd")]) == 0
+    assert sorted(p.name for p in folder.iterdir()) == ["b.rrd"]
