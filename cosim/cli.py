@@ -70,6 +70,7 @@ def cmd_run(args):
     if args.seed < 0:
         raise UsageError("--seed: allowed: an integer >= 0")
     out = _out_dir(args.out)
+    batch_mod.check_fits(sc, 1, 1, 1)
     rrd = _rrd_target(args.rrd) if args.rrd else None
     outputs.ensure_folder(out, "--out")
     result = batch_mod.run_chunk(sc, args.seed, [0], keep_arrays=True,

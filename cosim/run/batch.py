@@ -278,8 +278,11 @@ def _physical_memory():
 
 
 def check_fits(scenario, runs, workers, chunk_runs):
-    """Refuse up front a batch whose chunks cannot be held in this machine's memory at once
-    (instead of every chunk failing with MemoryError)."""
+    """Refuse up front a batch whose every run would fail: values the tracker cannot use, or
+    chunks that cannot be held in this machine's memory at once (MemoryError in each)."""
+    from ..scenario.schema import check_trackable
+
+    check_trackable(scenario)
     memory = _physical_memory()
     if not memory:
         return

@@ -198,9 +198,9 @@ SCHEMA = {
                "aircraft": Choice(AIRCRAFT_MODELS)},
     "sensor": {
         "rate_hz": Num(0.0, 1000.0, lo_open=True),
-        # > 0: the filter inverts the bearing noise covariance (zero makes it singular)
-        "sigma_az_mrad": Num(0.0, 1000.0, lo_open=True),
-        "sigma_el_mrad": Num(0.0, 1000.0, lo_open=True),
+        # 0 simulates exact bearings (the bound's nominal encounter); tracking needs > 0
+        "sigma_az_mrad": Num(0.0, 1000.0),
+        "sigma_el_mrad": Num(0.0, 1000.0),
         "fov_az_deg": Num(0.0, 180.0, lo_open=True),
         "fov_el_deg": Num(0.0, 90.0, lo_open=True),
         "mount_roll_deg": Num(-180.0, 180.0),
@@ -401,6 +401,17 @@ def resolve(name_or_file, overrides=()):
                             "divisor of the 120 Hz simulation rate (e.g. 10, 20, 30, 60, 120)")
     _check_initial_guess(out)
     return out
+
+
+def check_trackable(sc):
+    """Values a simulation accepts but the tracker cannot use: a zero bearing noise makes the
+    filter's measurement covariance singular. Checked where runs are tracked."""
+    for key in ("sigma_az_mrad", "sigma_el_mrad"):
+        v = sc["sensor"][key]
+        if v <= 0:
+            raise ScenarioError(f"sensor.{key}: got {v:g}; allowed for tracking: a number in "
+                                "(0, 1000] (the filter inverts the bearing noise covariance; "
+                                "0 only simulates exact bearings)")
 
 
 def _check_initial_guess(sc):

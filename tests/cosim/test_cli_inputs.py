@@ -79,15 +79,18 @@ def test_a_batch_that_cannot_fit_in_memory_is_refused_up_front(tmp_path, capsys,
 
 
 @pytest.mark.parametrize("key, value, says", [
-    ("sensor.sigma_az_mrad", "0", "sensor.sigma_az_mrad: got 0.0; allowed: a number in (0, "),
-    ("sensor.sigma_el_mrad", "0", "sensor.sigma_el_mrad: got 0.0; allowed: a number in (0, "),
+    ("sensor.sigma_az_mrad", "0", "sensor.sigma_az_mrad: got 0; allowed for tracking: a "
+                                  "number in (0, 1000]"),
+    ("sensor.sigma_el_mrad", "0", "sensor.sigma_el_mrad: got 0; allowed for tracking"),
     ("tracker.range_error_m", "-3000", "tracker.range_error_m: got -3000 with geometry.range_m "
                                        "3000: the initial range guess would be 0 m"),
 ])
-def test_values_a_run_cannot_use_are_refused_by_the_schema(tmp_path, capsys, key, value, says):
+def test_values_a_run_cannot_use_are_refused_up_front(tmp_path, capsys, key, value, says):
     out = tmp_path / "o"
     refused(capsys, ["batch", "thesis-A", "--runs", "2", "--seed", "1", "--out", str(out),
                      "--set", f"{key}={value}"], says, out=out)
+    refused(capsys, ["run", "thesis-A", "--out", str(out), "--set", f"{key}={value}"], says,
+            out=out)
 
 
 def test_a_bad_chunk_size_from_the_environment(tmp_path, capsys, monkeypatch):

@@ -1,6 +1,7 @@
 """JSBSim truth end to end: lockstep flight, the body-fixed camera, the tracker on top."""
 
 import json
+import os
 
 import numpy as np
 import pyarrow.parquet as pq
@@ -98,15 +99,23 @@ def test_sample_rate_must_divide_120():
     assert jsbsim_truth.steps_per_sample(20.0) == 6
 
 
-def test_jsbsim_batch_is_deterministic_and_agrees_with_the_kinematic_twin(tmp_path):
+def test_jsbsim_batch_is_deterministic_and_agrees_with_the_kinematic_twin(tmp_path,
+                                                                          monkeypatch):
     """20 runs of jsbsim-A against thesis-A (MSC-EKF with P1): the same bytes with 1 and 2
-    workers, and relative range errors within a factor of 2 of the kinematic twin at 12 s."""
+    workers (the 2-worker batch really spread over two processes), and relative range errors
+    within a factor of 2 of the kinematic twin at 12 s."""
+    monkeypatch.setenv("COSIM_CHUNK_RUNS", "5")
     p1 = ["--set", "tracker.p_init=P1"]
     for w in ("1", "2"):
         assert main(["batch", "jsbsim-A", "--runs", "20", "--seed", "1", "--out",
                      str(tmp_path / f"j{w}"), "--workers", w, *p1]) == 0
     assert (tmp_path / "j1" / "runs.parquet").read_bytes() == \
         (tmp_path / "j2" / "runs.parquet").read_bytes()
+    pids = {w: [c["pid"] for c in json.loads((tmp_path / f"j{w}" / "chunks.json").read_text())[
+        "chunks"]] for w in ("1", "2")}
+    assert len(pids["1"]) == len(pids["2"]) > 1
+    assert set(pids["1"]) == {os.getpid()}  # one worker: this process, serially
+    assert len(set(pids["2"])) == 2 and os.getpid() not in pids["2"]
     assert main(["batch", "thesis-A", "--runs", "20", "--seed", "1", "--out",
                  str(tmp_path / "k"), "--workers", "1", *p1]) == 0
     j = json.loads((tmp_path / "j1" / "metrics.json").read_text())["rmse_at_s"]["rrel"]["12"]
