@@ -2,11 +2,28 @@
 report are written, every finding gets a verdict."""
 
 import json
+import re
 import subprocess
 import sys
 from pathlib import Path
 
 ROOT = Path(__file__).resolve().parents[2]
+NUM = r"([0-9.]+)"
+# Finding id -> (how its "ours" text gives the numbers, whether they bear the thesis's claim out)
+CLAIMS = {
+    # "RMSE remains around 0.1 during the whole simulation": still about 0.1 at 10 s
+    "F6.1b": (rf"{NUM} at 5 s, {NUM} at 10 s, {NUM} at 15 s", lambda a, b, c: b > 0.07),
+    # an S-turn of 3 s improves on none, one of 5 s more
+    "F6.2.1b": (rf"S 3 s {NUM}, S 5 s {NUM} \(none {NUM}\)", lambda s3, s5, n: s5 < s3 < n),
+    # scenario C without a maneuver: the range estimate diverges
+    "F6.2.4b": (rf"{NUM} at 2 s, {NUM} at 10 s, {NUM} at 18 s", lambda a, b, c: a < b < c),
+    # no maneuver: the overshoot is larger for small alpha
+    "F6.3b": (rf"0.1 deg {NUM}, 5 deg {NUM}, 10 deg {NUM}", lambda a, b, c: a > max(b, c)),
+    # beta = -2 deg: a smaller overshoot than beta = 0
+    "F6.3c": (rf"beta 0 {NUM}, beta -2 {NUM}", lambda b0, b2: b2 < b0),
+    # a single target turn on A: rrel RMSE below 0.2 throughout
+    "F7.4.1c": (rf"max rrel RMSE 0-16 s {NUM}", lambda m: m < 0.2),
+}
 
 
 def test_quick_reproduction_writes_report_figures_and_verdicts(tmp_path):
@@ -24,6 +41,14 @@ def test_quick_reproduction_writes_report_figures_and_verdicts(tmp_path):
     assert all(r["verdict"] in ("agrees", "partly", "differs") for r in rows), [
         r for r in rows if r["verdict"] not in ("agrees", "partly", "differs")]
     assert all(r["why"] for r in rows if r["verdict"] == "differs")
+    # The verdicts follow from the numbers the report gives (its "ours" column), judged here by
+    # each claim as the thesis states it: not just one of three words.
+    by_id = {r["id"]: r for r in rows}
+    for fid, (pattern, judge) in CLAIMS.items():
+        m = re.search(pattern, by_id[fid]["ours"])
+        assert m, f"{fid}: {by_id[fid]['ours']!r} does not read as {pattern!r}"
+        want = "agrees" if judge(*map(float, m.groups())) else "differs"
+        assert by_id[fid]["verdict"] == want, (fid, by_id[fid]["ours"], by_id[fid]["verdict"])
     pngs = sorted(p.name for p in tmp_path.glob("*.png"))
     assert "bound.png" in pngs and "p1-vs-p2.png" in pngs and len(pngs) >= 30
     for name in pngs:
