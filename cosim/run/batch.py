@@ -16,7 +16,14 @@ Backends: ``processes`` (local, started with spawn: JSBSim and Rerun objects are
 and spawn behaves the same on every platform), ``dask`` (``--scheduler ADDRESS`` or a local
 cluster) and ``ray`` (an address or a local instance); each task is a whole chunk. A run that
 fails (an exception in its truth or its tracking) is recorded with its reason and the batch goes
-on; a chunk whose worker died is recorded as failed runs with the worker's error.
+on. A chunk whose worker died is not a failed run: the pool is rebuilt and the chunk run again
+(``ATTEMPTS``); a chunk that still cannot be finished ends the batch with ``BatchIncomplete``,
+its finished parts kept for ``--resume``.
+
+Process management (local backend): the batch holds an exclusive lock on its folder; the
+workers ignore SIGINT (the parent decides), die with their parent (PR_SET_PDEATHSIG and a
+watcher thread), and on SIGINT or SIGTERM the parent cancels what has not started, terminates
+them and raises ``BatchInterrupted`` naming what was kept.
 """
 
 from __future__ import annotations
