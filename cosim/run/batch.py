@@ -127,8 +127,7 @@ class RecordSpec:
 
     folder: str
     runs: frozenset = frozenset()
-    failed: bool = False  # also runs whose track diverged or whose run-averaged NEES lies
-    # outside its 95 % band
+    failed: bool = False  # also the runs that fail (see failure_reasons)
     targets: tuple = ()  # (run, path) pairs: these runs go to exactly that path
 
     def path(self, run):
@@ -138,11 +137,24 @@ class RecordSpec:
         return Path(self.folder) / f"run-{run:06d}.rrd"
 
 
-def _nees_outside_band(mean_nees, steps):
-    if mean_nees is None or not steps:
-        return False
-    lo, hi = metrics.chi2_band(steps, 6)[0]
-    return not lo <= mean_nees <= hi
+def failure_reasons(t, end_reason, end_time, usable, nees_row):
+    """Why a run's track failed, as short phrases ([] if it did not): it diverged; it ended
+    while bearings still came (the track was lost, not the target); or its NEES left the
+    95 % band of the per-run test ``tracker.metrics.run_nees_test``."""
+    out = []
+    if end_reason == "diverged":
+        out.append(f"track diverged at {end_time:.1f} s")
+    elif end_reason and np.any(usable & (t > end_time)):
+        out.append(f"track ended early ({end_reason}) at {end_time:.1f} s while bearings "
+                   "still came")
+    bad = metrics.run_nees_test(nees_row)
+    if bad is not None:
+        k, v, lo, hi = bad
+        side = "above" if v > hi else "below"
+        n = int(np.isfinite(nees_row).sum())
+        out.append(f"NEES {v:.3g} at {t[k]:.1f} s {side} the run's 95 % band [{lo:.3g}, "
+                   f"{hi:.3g}] (chi2(6), Bonferroni over its {n} steps)")
+    return out
 
 
 def run_chunk(scenario, seed, runs, index=0, keep_arrays=False, record=None,
@@ -196,10 +208,14 @@ def _assemble(scenario, seed, index, t, pairs, failed, keep_arrays, record, keep
     keep_encs = [e for _, es, _ in pairs for e in es]
     cat = {k: np.concatenate([getattr(res, k) for _, _, res in pairs]) for k in
            ("z", "P", "live", "updated", "nis", "model_probabilities")}
+    for k in OPTIONAL_RESULT_FIELDS:  # where the tracker gives them
+        if all(getattr(res, k, None) is not None for _, _, res in pairs):
+            cat[k] = np.concatenate([getattr(res, k) for _, _, res in pairs])
     end_reason = [r for _, _, res in pairs for r in res.end_reason]
     end_time = np.concatenate([res.end_time for _, _, res in pairs])
     z_true = np.stack([e.z_true for e in keep_encs])
     view = _ResultView(t, cat)
+    view.end_reason, view.end_time = end_reason, end_time
     sums = metrics.MetricSums.from_result(view, z_true)
     err = metrics.state_error(cat["z"], z_true)
     nees = metrics.nees(np.where(cat["live"][..., None], err, np.nan), cat["P"])
@@ -214,10 +230,14 @@ def _assemble(scenario, seed, index, t, pairs, failed, keep_arrays, record, keep
                  mean_nees=float(live_nees.mean()) if live_nees.size else None,
                  nees_steps=int(live_nees.size),
                  **{f"drawn:{k}": v for k, v in enc.drawn.items()})
-        if record is not None and (keep_runs[i] in record.runs or (
-                record.failed and (end_reason[i] == "diverged"
-                                   or _nees_outside_band(f["mean_nees"], f["nees_steps"])))):
-            f["recording"] = record_run(record, scenario, seed, keep_runs[i], enc, view, i)
+        if record is not None:
+            why = ["chosen (--rrd-runs)"] if keep_runs[i] in record.runs else []
+            if record.failed:
+                why += failure_reasons(t, end_reason[i], end_time[i],
+                                       np.asarray(enc.valid, bool), nees[i])
+            if why:
+                f["recording"] = record_run(record, scenario, seed, keep_runs[i], enc, view, i)
+                f["recorded_because"] = "; ".join(why)
         facts.append(f)
     arrays = dict(cat, z_true=z_true, mu=cat["model_probabilities"]) if keep_arrays else None
     result = ChunkResult(index, keep_runs, t, columns, facts, dict(sorted(failed.items())), sums,
@@ -229,26 +249,33 @@ def _assemble(scenario, seed, index, t, pairs, failed, keep_arrays, record, keep
 
 def record_run(spec, scenario, seed, run, enc, view, i):
     """Write one run's recording; a failure is reported in its facts, not raised."""
-    from ..io.recording import RecordingError, write_run_recording
+    from ..io.recording import RecordingError, recording_id, write_run_recording
 
     path = spec.path(run)
     try:
-        write_run_recording(path, enc, view, i,
-                            recording_id=f"{scenario['name']}-seed{seed}-run{run:06d}",
+        write_run_recording(path, enc, view, i, recording_id=recording_id(scenario, seed, run),
                             properties={"seed": seed, "run": run})
         return str(path)
     except RecordingError as exc:
         return f"error: {exc}"
 
 
+# TrackResult fields that not every tracker version has: per-step track ids (N, K), the IMM's
+# per-model estimates (N, K, M, 6). Carried to the recordings where present.
+OPTIONAL_RESULT_FIELDS = ("track_id", "model_z")
+
+
 class _ResultView:
-    """The fields of a TrackResult that the run table and the metric sums read."""
+    """The fields of a TrackResult that the run table, the metric sums and the recordings
+    read."""
 
     def __init__(self, t, cat):
         self.t = t
         self.z, self.P, self.live = cat["z"], cat["P"], cat["live"]
         self.updated, self.nis = cat["updated"], cat["nis"]
         self.model_probabilities = cat["model_probabilities"]
+        for k in OPTIONAL_RESULT_FIELDS:
+            setattr(self, k, cat.get(k))
 
 
 def chunks(runs, size=CHUNK_RUNS):
@@ -893,28 +920,28 @@ def _remove_temporaries(out):
         outputs.remove_stale_temporaries(folder)
 
 
-def _wants_recording(record, run, fact):
-    return run in record.runs or (record.failed and (
-        fact.get("track_end") == "diverged"
-        or _nees_outside_band(fact.get("mean_nees"), fact.get("nees_steps"))))
-
-
 def _record_finished(out, scenario, seed, record, done, plan):
     """Recordings asked for on --resume of runs whose chunks were already finished: those runs
     are run again (their numbers do not depend on the batch) and their parts' facts name the
-    recordings."""
+    recordings. With --rrd-failed a finished chunk is run again whole (whether a run failed is
+    decided from its per-step arrays, which the parts do not keep)."""
     for i, part in sorted(done.items()):
-        want = [r for r, f in zip(part["runs"], part["facts"], strict=True)
-                if _wants_recording(record, r, f) and not (
-                    isinstance(f.get("recording"), str) and Path(f["recording"]).exists())]
-        if not want:
+        facts = dict(zip(part["runs"], part["facts"], strict=True))
+
+        def recorded(r, facts=facts):
+            rec = facts[r].get("recording")
+            return isinstance(rec, str) and Path(rec).exists()
+
+        chosen = [r for r in part["runs"] if r in record.runs and not recorded(r)]
+        redo = list(part["runs"]) if record.failed else chosen
+        if not redo:
             continue
-        spec = RecordSpec(record.folder, frozenset(want), False)
-        redo = run_chunk(scenario, seed, want, i, record=spec)
-        by_run = dict(zip(redo.runs, redo.facts, strict=True))
-        for r, f in zip(part["runs"], part["facts"], strict=True):
-            if r in by_run and "recording" in by_run[r]:
-                f["recording"] = by_run[r]["recording"]
+        spec = RecordSpec(record.folder, frozenset(chosen), record.failed, record.targets)
+        again = run_chunk(scenario, seed, redo, i, record=spec)
+        for r, f in zip(again.runs, again.facts, strict=True):
+            if "recording" in f and not recorded(r):
+                facts[r]["recording"] = f["recording"]
+                facts[r]["recorded_because"] = f.get("recorded_because")
         outputs.write_json(_part_paths(out, i)[1], part)
 
 
