@@ -13,6 +13,8 @@ import pytest
 from rerun.chunk import RrdReader
 
 from cosim.cli import main
+from cosim.io.recording import recording_id
+from cosim.scenario import resolve
 from tests.cosim.faults import ROOT, cosim_popen, tmpfs
 
 
@@ -97,7 +99,8 @@ def test_run_writes_exactly_the_file_asked_and_touches_nothing_else(tmp_path, ca
     after = _snapshot(folder)
     assert set(after) == set(before) | {"mine.rrd"}
     assert all(after[name] == data for name, data in before.items())  # the batch's run 0 too
-    assert [s.recording_id for s in RrdReader(rrd).recordings()] == ["thesis-A-seed1-run000000"]
+    assert [s.recording_id for s in RrdReader(rrd).recordings()] == [
+        recording_id(resolve("thesis-A"), 1, 0)]
     summary = json.loads((tmp_path / "o" / "summary.json").read_text())
     assert summary["recording"] == str(rrd) and Path(summary["recording"]).is_file()
     assert f"wrote {rrd} (open it with: rerun {rrd})" in capsys.readouterr().out
@@ -114,7 +117,7 @@ def test_parallel_runs_into_one_folder_keep_their_own_recordings(tmp_path):
     assert sorted(p.name for p in folder.iterdir()) == [f"seed{s}.rrd" for s in range(4)]
     for seed in range(4):
         ids = [s.recording_id for s in RrdReader(folder / f"seed{seed}.rrd").recordings()]
-        assert ids == [f"thesis-A-seed{seed}-run000000"]
+        assert ids == [recording_id(resolve("thesis-A"), seed, 0)]
 
 
 def test_run_refuses_a_directory_as_its_recording_before_running(tmp_path, capsys):
