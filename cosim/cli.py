@@ -336,8 +336,11 @@ def cmd_regress(args):
     for line in regress.table(checks, failures_only=not args.verbose):
         say(line)
     better = [c for c in checks if c.note == "better"]
-    say(f"{len(cases)} cases, {len(checks)} metrics: {len(failures)} failed"
-          + (f", {len(better)} better (pin them with --update)" if better else ""))
+    unmatched = [c for c in failures if c.tolerance in regress.NO_COMPARISON]
+    say(f"{len(cases)} cases, {len(checks)} metrics: {len(failures) - len(unmatched)} worse "
+        "than their golden"
+        + (f", {len(unmatched)} without a comparison" if unmatched else "")
+        + (f", {len(better)} better (pin them with --update)" if better else ""))
     return 1 if failures else 0
 
 

@@ -74,6 +74,9 @@ def case_metrics(case, suite_dir, workers=1):
 
 
 CASE_KEYS = {"name": str, "scenario": str, "runs": int, "seed": int, "set": list}
+# The "tolerance" of the checks that fail for want of a comparison (not for being worse)
+NO_COMPARISON = ("a golden file", "a case of the suite", "in the golden", "still measured",
+                 "same set-up")
 
 
 def _read_toml(path):

@@ -38,14 +38,17 @@ def test_a_missing_golden_fails_and_is_not_written(suite, capsys):
     assert main(["regress", "--suite", str(suite)]) == 1
     out = capsys.readouterr().out
     assert f"FAIL no golden {suite / 'golden' / 'tiny.json'}: write it with --update" in out
-    assert "1 failed" in out and not (suite / "golden").exists()
+    assert "0 worse than their golden, 1 without a comparison" in out
+    assert not (suite / "golden").exists()
 
 
 def test_only_update_writes_goldens_and_then_they_pass(pinned, capsys):
     golden = pinned / "golden" / "tiny.json"
     written = golden.read_bytes()
     assert main(["regress", "--suite", str(pinned)]) == 0
-    assert "0 failed" in capsys.readouterr().out and golden.read_bytes() == written
+    out = capsys.readouterr().out
+    assert "1 cases, " in out and "metrics: 0 worse than their golden\n" in out
+    assert golden.read_bytes() == written
 
 
 def test_a_case_that_matches_nothing_fails(pinned, capsys):
