@@ -80,6 +80,14 @@ def workers_of(pid):
     return sorted(found)
 
 
+def ignores(pid, sig):
+    """Whether process ``pid`` ignores signal ``sig`` (its SigIgn mask in /proc)."""
+    for line in Path(f"/proc/{pid}/status").read_text().splitlines():
+        if line.startswith("SigIgn:"):
+            return bool(int(line.split()[1], 16) >> (int(sig) - 1) & 1)
+    return False
+
+
 def wait_gone(pids, what):
     wait_for(lambda: not any(alive(p) for p in pids), what)
 

@@ -22,6 +22,7 @@ from tests.cosim.faults import (
     cosim_popen,
     cosim_run,
     fill,
+    ignores,
     kill_quietly,
     parts_done,
     tmpfs,
@@ -181,6 +182,9 @@ def test_ctrl_c_and_sigterm_stop_every_process_and_leave_it_resumable(tmp_path, 
         wait_for(lambda: parts_done(out) >= 1 and (workers == 1 or len(workers_of(proc.pid))
                                                    == workers), "a part", proc)
         pool = workers_of(proc.pid)
+        # Ctrl-C is the parent's to handle: the workers ignore it (no traceback from each)
+        assert all(ignores(pid, signal.SIGINT) for pid in pool)
+        assert not ignores(proc.pid, signal.SIGINT)
         if target == "group":
             os.killpg(proc.pid, sig)
         else:
