@@ -60,8 +60,10 @@ import rerun.blueprint as rrb
 from scipy.spatial.transform import Rotation
 
 from tracker import metrics
+from tracker.filters import model_label
 from tracker.msc import jacobian_msc_to_cartesian, los_basis, msc_to_cartesian
 
+from ..scenario.schema import imm_model_rates_dps
 from . import outputs
 
 APPLICATION_ID = "uav-cosim"
@@ -85,7 +87,6 @@ LOS_COLOR = (140, 140, 140, 160)
 FOV_COLOR = (230, 230, 230, 170)
 TRUE_COLOR = (200, 200, 200)
 BAND_COLOR = (150, 150, 150)
-MODEL_NAMES = ("CV", "CT+ (right)", "CT- (left)")
 MODEL_COLORS = ((66, 133, 244), (234, 67, 53), (251, 188, 5))
 # Autopilot series (enc.columns "<side>_<key>", radians), plotted in deg/s and deg.
 AUTOPILOT_SERIES = (
@@ -629,16 +630,12 @@ def log_model_estimates(rec, enc, res, i, ok):
            + msc_to_cartesian(mz[good].reshape(-1, 6))[:, :3].reshape(-1, m, 3))
     colors = np.tile([_rgba(MODEL_COLORS[j % len(MODEL_COLORS)]) for j in range(m)],
                      int(good.sum()))
-    labels = np.tile([_model_name(j) for j in range(m)], int(good.sum()))
+    labels = np.tile(model_display_names(enc.scenario, m), int(good.sum()))
     _send(rec, MODEL_ESTIMATES, enc.t, rr.Points3D.columns(
         positions=pos.reshape(-1, 3), colors=colors, labels=labels,
         radii=np.full(len(colors), rr.Radius.ui_points(4.0), np.float32)).partition(
         good.astype(int) * m))
     return [MODEL_ESTIMATES]
-
-
-def _model_name(j):
-    return MODEL_NAMES[j] if j < len(MODEL_NAMES) else f"model {j + 1}"
 
 
 def map_xy(ned):
@@ -766,12 +763,10 @@ def run_events(enc, res, i=0):
     ids = metrics.track_ids(res)[i]
     for k in np.flatnonzero(live & ~np.concatenate([[False], live[:-1]])):
         ev.append((t[k], "INFO", f"track {ids[k]} started"))
-    reasons = getattr(res, "end_reason", None)
-    reason = reasons[i] if reasons else ""
-    if reason:
-        t_end = float(res.end_time[i])
-        ev.append((t_end, "ERROR" if reason == "diverged" else "WARN",
-                   f"track ended: {reason}"))
+    for tr in res.tracks[i]:
+        if tr["end_reason"]:
+            ev.append((tr["end_s"], "ERROR" if tr["end_reason"] == "diverged" else "WARN",
+                       f"track {tr['track_id']} ended: {tr['end_reason']}"))
     if has_truth(enc):
         rel = enc.target_position - enc.uav_position
         d = np.linalg.norm(rel, axis=1)
@@ -814,6 +809,14 @@ def _chi2_band(dof):
     return tuple(metrics.chi2_band(1, dof)[0])
 
 
+def model_display_names(scenario, m):
+    """"CV", "CT +5 deg/s", ... for the scenario's IMM models."""
+    rates = imm_model_rates_dps(scenario) if scenario else []
+    if len(rates) != m:
+        return [f"model {j + 1}" for j in range(m)]
+    return ["CV" if model_label(np.deg2rad(w)) == "cv" else f"CT {w:+g} deg/s" for w in rates]
+
+
 def log_time_series(rec, enc, res, i=0):
     """The time series of run ``i`` (entities under ``plots/``); returns their paths. Without
     truth: the estimates and the NIS only."""
@@ -840,7 +843,7 @@ def log_time_series(rec, enc, res, i=0):
             mz = np.where(live[:, None, None], np.asarray(model_z[i], float), np.nan)
             m = mz.shape[1]
             out += _series(rec, f"{PLOTS}/range_models", t, 1.0 / mz[:, :, 0],
-                           [f"{_model_name(j)} range" for j in range(m)],
+                           [f"{name} range" for name in model_display_names(enc.scenario, m)],
                            [MODEL_COLORS[j % len(MODEL_COLORS)] for j in range(m)], [1.5] * m)
     series = [("nis", res.nis[i], 2)]
     if truth:
@@ -857,7 +860,7 @@ def log_time_series(rec, enc, res, i=0):
     if mu.shape[1] > 1:
         m = mu.shape[1]
         out += _series(rec, f"{PLOTS}/model_probability", t, np.where(live[:, None], mu, np.nan),
-                       [_model_name(j) for j in range(m)],
+                       model_display_names(enc.scenario, m),
                        [MODEL_COLORS[j % len(MODEL_COLORS)] for j in range(m)], [2.0] * m)
     cols = enc.columns or {}
     for side, label in (("uav", "UAV"), ("target", "intruder")):
