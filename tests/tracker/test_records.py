@@ -238,8 +238,7 @@ def _track_hole(rec):
     from tracker import TrackerConfig, track_record
 
     cfg = TrackerConfig(filter="msc-ekf", p_init="P1", sigma_az_rad=1e-4, sigma_el_rad=1e-4)
-    return track_record(rec, cfg, init_range_m=3000.0, init_closing_speed_mps=150.0,
-                        target_speed_mps=100.0)
+    return track_record(rec, cfg, init_range_m=3000.0, init_closing_speed_mps=150.0)
 
 
 def _ended_at_the_hole(res, k):
@@ -256,8 +255,8 @@ def test_ten_seconds_of_rows_without_bearings_end_the_track():
     assert res.live[0, np.searchsorted(rec.t, 4.5)] and _ended_at_the_hole(res, k)
 
 
-@pytest.mark.xfail(strict=True, reason="issue 10 coast rule")
 def test_a_ten_second_hole_without_rows_ends_the_track_too():
+    """The coast rule counts time, not rows (issue 10's track.py; was xfail until it landed)."""
     rec, k = _hole_record(rows_in_hole=False)
     assert rec.t[k] - rec.t[k - 1] > 9.9  # the hole is a gap between rows
     res = _track_hole(rec)
