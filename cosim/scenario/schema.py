@@ -550,10 +550,13 @@ def check_trackable(sc):
 
 
 def _check_initial_guess(sc):
-    """A fixed initial range error must leave a positive range guess (every run would fail
-    otherwise); with random initial errors or a sampled range the draws decide, run by run."""
+    """With the thesis's start (a guess of range plus error), a fixed initial range error must
+    leave a positive range guess (every run would fail otherwise); with random initial errors
+    or a sampled range the draws decide, run by run. (The truth starts keep the guess above a
+    tenth of the true range themselves.)"""
     trk, sampled = sc["tracker"], set(sc["sample"])
-    if trk["random_initial_errors"] or sampled & {"geometry.range_m", "tracker.range_error_m"}:
+    if trk.get("initial_guess", "thesis") != "thesis" or trk["random_initial_errors"] or \
+            sampled & {"geometry.range_m", "tracker.range_error_m"}:
         return
     r = sc["geometry"]["range_m"] + trk["range_error_m"]
     if r <= 0:

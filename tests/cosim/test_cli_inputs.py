@@ -87,10 +87,12 @@ def test_a_batch_that_cannot_fit_in_memory_is_refused_up_front(tmp_path, capsys,
 ])
 def test_values_a_run_cannot_use_are_refused_up_front(tmp_path, capsys, key, value, says):
     out = tmp_path / "o"
+    thesis_start = ["--set", "tracker.initial_guess=thesis", "--set",
+                    "tracker.random_initial_errors=false"]  # where a fixed range error is used
     refused(capsys, ["batch", "thesis-A", "--runs", "2", "--seed", "1", "--out", str(out),
-                     "--set", f"{key}={value}"], says, out=out)
-    refused(capsys, ["run", "thesis-A", "--out", str(out), "--set", f"{key}={value}"], says,
-            out=out)
+                     *thesis_start, "--set", f"{key}={value}"], says, out=out)
+    refused(capsys, ["run", "thesis-A", "--out", str(out), *thesis_start, "--set",
+                     f"{key}={value}"], says, out=out)
 
 
 def test_a_bad_chunk_size_from_the_environment(tmp_path, capsys, monkeypatch):

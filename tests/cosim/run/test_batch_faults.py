@@ -362,11 +362,15 @@ def test_streamed_metrics_equal_tracker_metrics_on_the_same_runs(tmp_path, chunk
     """A batch of 5 chunks (the last one short), some runs failing: metrics.json from the
     streamed, merged chunk sums equals tracker.metrics computed on all the runs at once, and
     the rows are in run order."""
+    # The thesis's start with a fixed 2.5 km range-error sigma: some runs draw a negative
+    # initial range and fail with their reason, in several chunks
     sample = 'sample={"tracker.range_error_m" = {dist = "normal", mean = 0, sigma = 2500}}'
-    args = ["thesis-B", "--runs", "93", "--seed", "3", "--set", sample]
+    overrides = [sample, "tracker.initial_guess=thesis", "tracker.random_initial_errors=false"]
+    args = ["thesis-B", "--runs", "93", "--seed", "3"] + [a for o in overrides
+                                                           for a in ("--set", o)]
     assert main(["batch", *args, "--out", str(tmp_path / "X"), "--workers", "2"]) == 0
     doc = json.loads((tmp_path / "X" / "metrics.json").read_text())
-    sc = resolve("thesis-B", [sample])
+    sc = resolve("thesis-B", overrides)
     res = batch.run_batch(sc, 93, 3, workers=1)
     assert 0 < len(res.failed) < 20 and doc["runs_ok"] == len(res.runs)
     s = metrics.summarise(res.track_view(), res.z_true)
