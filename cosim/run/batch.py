@@ -522,14 +522,19 @@ def _iter_pool(tasks, workers, scenario):
         # Workers inherit a blocked SIGINT/SIGTERM and set their own handling before they
         # unblock them: a Ctrl-C while they start cannot print a traceback in each.
         old_mask = signal.pthread_sigmask(signal.SIG_BLOCK, {signal.SIGINT, signal.SIGTERM})
+        futures = {}
         try:
             pool = ProcessPoolExecutor(max_workers=n, mp_context=ctx, initializer=_worker_init,
                                        initargs=(os.getpid(), started, ctx.Barrier(n)))
-            futures = {pool.submit(_run_chunk_task, pending[i]): i for i in sorted(pending)}
-            procs = dict(pool._processes)  # pid -> Process (their exit codes tell who died)
+            for i in sorted(pending):
+                futures[pool.submit(_run_chunk_task, pending[i])] = i
+        except BrokenProcessPool:
+            pass  # a worker died while the pool was filled: this round finds the pool broken
         finally:
+            # pid -> Process: their exit codes tell which worker died
+            procs = dict(pool._processes or {}) if pool is not None else {}
             signal.pthread_sigmask(signal.SIG_SETMASK, old_mask)
-        broken = False
+        broken = len(futures) < len(pending)
         try:
             for fut in as_completed(futures):
                 i = futures[fut]

@@ -705,6 +705,8 @@ def check_samples(scenario, samples):
             ends = (("low", spec["low"]), ("high", spec["high"])) if spec["dist"] == "uniform" \
                 else (("mean", spec["mean"]),)
             for name, v in ends:
+                if name == "high" and rule.hi_open and v == rule.hi and spec["low"] < v:
+                    continue  # a uniform's draws stay below its high: [0, 360) is fine
                 try:
                     rule.check(key, float(v))
                 except ScenarioError:
