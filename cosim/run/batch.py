@@ -528,8 +528,9 @@ def _iter_pool(tasks, workers, scenario):
                                        initargs=(os.getpid(), started, ctx.Barrier(n)))
             for i in sorted(pending):
                 futures[pool.submit(_run_chunk_task, pending[i])] = i
-        except BrokenProcessPool:
-            pass  # a worker died while the pool was filled: this round finds the pool broken
+        except (BrokenProcessPool, OSError):
+            pass  # a worker died while the pool was filled (its queues may be closed already):
+            # this round finds the pool broken
         finally:
             # pid -> Process: their exit codes tell which worker died
             procs = dict(pool._processes or {}) if pool is not None else {}
@@ -615,6 +616,10 @@ def _stop(pool, procs):
         if p.is_alive():
             p.kill()
             p.join(1.0)
+    # The workers are gone: let the pool's manager thread finish now, not in an exit handler
+    # that would write to its closed pipes.
+    with contextlib.suppress(OSError):
+        pool.shutdown(wait=True)
 
 
 def _iter_dask(tasks, workers, scheduler, scenario):
