@@ -58,10 +58,10 @@ import numpy as np
 import pyarrow as pa
 import pyarrow.parquet as pq
 
-from tracker import metrics
+from tracker import daa, metrics
 
 from ..io import outputs
-from . import engine
+from . import engine, risk
 
 CHUNK_RUNS = 50  # the most runs in a chunk
 FLIGHT_CHUNK_RUNS = 8  # the most where every run flies its own JSBSim flight (1-3 s of work)
@@ -132,6 +132,7 @@ class ChunkResult:
     encounters: list | None = None  # with keep_encounters
     view: object = None
     pid: int = field(default_factory=os.getpid)  # the process that ran it (never written)
+    daa_sums: object = None  # tracker.daa.DaaSums of the chunk (None when DAA is off)
 
 
 @dataclass(frozen=True)
@@ -234,10 +235,17 @@ def _assemble(scenario, seed, index, t, pairs, failed, keep_arrays, record, keep
     sums = metrics.MetricSums.from_result(view, z_true)
     err = metrics.state_error(cat["z"], z_true)
     nees = metrics.nees(np.where(cat["live"][..., None], err, np.nan), cat["P"])
+    daa_cfg = risk.config(scenario)
+    chunk_daa = None if daa_cfg is None else risk.ChunkDaa(
+        daa_cfg, t, cat["z"], cat["P"], cat["live"], risk.truth_states(keep_encs))
+    view.daa = chunk_daa  # recordings draw it
     columns, facts = [], []
     for i, enc in enumerate(keep_encs):
         columns.append(engine.run_table_columns(enc, view, i, nees[i]))
         f = engine.geometry_facts(enc)
+        if chunk_daa is not None:
+            columns[-1].update(chunk_daa.columns(i))
+            f.update(chunk_daa.facts(i))
         live_nees = nees[i][cat["live"][i] & np.isfinite(nees[i])]
         f.update(track_end=end_reason[i] or None,
                  track_end_s=None if np.isnan(end_time[i]) else float(end_time[i]),
@@ -259,7 +267,7 @@ def _assemble(scenario, seed, index, t, pairs, failed, keep_arrays, record, keep
         facts.append(f)
     arrays = dict(cat, z_true=z_true, mu=cat["model_probabilities"]) if keep_arrays else None
     result = ChunkResult(index, keep_runs, t, columns, facts, dict(sorted(failed.items())), sums,
-                         arrays)
+                         arrays, daa_sums=None if chunk_daa is None else chunk_daa.sums)
     if keep_encounters:
         result.encounters, result.view = keep_encs, view
     return result
@@ -799,6 +807,10 @@ def _part_paths(out, index):
     return base.with_suffix(".parquet"), base.with_suffix(".json"), base.with_suffix(".npz")
 
 
+def _daa_sums_path(out, index):
+    return Path(out) / "parts" / f"chunk-{index:06d}.daa.npz"
+
+
 def _file_digest(path):
     h = hashlib.sha256()
     with open(path, "rb") as fh:
@@ -808,8 +820,9 @@ def _file_digest(path):
 
 
 def write_part(out, chunk: ChunkResult, planned=None, batch_id=None):
-    """A finished chunk's rows, facts and sums; the .json, written last, marks it done and
-    holds the batch's id, the chunk's planned runs and the size and digest of its files."""
+    """A finished chunk's rows, facts and sums (and DAA sums); the .json, written last, marks
+    it done and holds the batch's id, the chunk's planned runs and the size and digest of its
+    files."""
     table_path, meta_path, sums_path = _part_paths(out, chunk.index)
     try:
         table_path.parent.mkdir(parents=True, exist_ok=True)
@@ -820,6 +833,10 @@ def write_part(out, chunk: ChunkResult, planned=None, batch_id=None):
         outputs.write_table(table_path, outputs.runs_columns(chunk.runs, chunk.columns))
         outputs.atomic_write(sums_path, lambda tmp: chunk.sums.save(tmp), suffix=".npz")
         files = {"parquet": _file_digest(table_path), "npz": _file_digest(sums_path)}
+        if chunk.daa_sums is not None:
+            daa_path = _daa_sums_path(out, chunk.index)
+            outputs.atomic_write(daa_path, lambda tmp: chunk.daa_sums.save(tmp), suffix=".npz")
+            files["daa"] = _file_digest(daa_path)
     outputs.write_json(meta_path, {
         "batch": batch_id, "index": chunk.index,
         "chunk": list(planned) if planned is not None else sorted([*chunk.runs, *chunk.failed]),
@@ -852,7 +869,10 @@ def read_part(out, index, batch_id, planned):
         ok = part["index"] == index and part["chunk"] == list(planned) and sorted(
             [*part["runs"], *map(int, part["failed"])]) == list(planned) and len(
             part["facts"]) == len(part["runs"])
-        for name, path in (("parquet", table_path), ("npz", sums_path)):
+        for name, path in (("parquet", table_path), ("npz", sums_path),
+                           ("daa", _daa_sums_path(out, index))):
+            if name == "daa" and name not in part["files"]:
+                continue
             if part["runs"] and _file_digest(path) != part["files"][name]:
                 raise CorruptPart(f"{path.name} is not the file its part was written with")
     except (KeyError, TypeError, ValueError) as exc:
@@ -1085,7 +1105,7 @@ def merge_parts(out, scenario, runs, seed, meta=None):
     if missing:
         raise BatchIncomplete(out, {i: (plan[i], bad.get(i, "not written")) for i in missing},
                               runs)
-    sums, facts, ok_runs, failed, workers = None, [], [], {}, []
+    sums, facts, ok_runs, failed, workers, daa_sums = None, [], [], {}, [], None
     writer = None
     tmp_runs = outputs.temp_path(out / "runs.parquet")
     try:
@@ -1105,6 +1125,9 @@ def merge_parts(out, scenario, runs, seed, meta=None):
             writer.write_table(table)
             s = metrics.MetricSums.load(sums_path)
             sums = s if sums is None else sums + s
+            if _daa_sums_path(out, i).exists():
+                d = daa.DaaSums.load(_daa_sums_path(out, i))
+                daa_sums = d if daa_sums is None else daa_sums + d
         if writer is None:
             pq.write_table(pa.table({"run": pa.array([], pa.int64())}), tmp_runs)
         else:
@@ -1115,9 +1138,11 @@ def merge_parts(out, scenario, runs, seed, meta=None):
     finally:
         if tmp_runs.exists():
             tmp_runs.unlink()
-    doc = outputs.write_batch_summary(out, sums, engine.sample_times(scenario), facts,
-                                      dict(sorted(failed.items())), scenario, seed, runs,
-                                      len(ok_runs))
+    t = engine.sample_times(scenario)
+    daa_doc = None if not scenario["daa"]["enabled"] else risk.metrics_section(
+        scenario["daa"], facts, daa_sums, t, outputs.REPORT_TIMES_S)
+    doc = outputs.write_batch_summary(out, sums, t, facts, dict(sorted(failed.items())),
+                                      scenario, seed, runs, len(ok_runs), daa_doc)
     # Which process ran which chunk, and for how long (not in metrics.json: it differs from
     # one execution to the next, the results do not).
     outputs.write_json(out / "chunks.json", {"chunks": workers})

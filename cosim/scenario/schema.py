@@ -20,6 +20,7 @@ import tomllib
 from dataclasses import dataclass
 from pathlib import Path
 
+from tracker.daa import VOLUMES
 from tracker.track import TrackerConfig
 
 BUILTIN_DIR = Path(__file__).parent / "builtin"
@@ -138,6 +139,16 @@ DEFAULTS = {
     },
     "tracker": _tracker_defaults(),
     "sample": {},  # per-run distributions of keys: see cosim/sampling.py
+    # Detect and avoid (tracker/daa.py): predicted CPA, NMAC and well-clear probabilities,
+    # alerts. A camera-only intruder is non-cooperative: DO-365's non-cooperative volume.
+    "daa": {
+        "enabled": True,
+        "well_clear": "do365-noncoop",
+        "lookahead_s": 60.0,
+        "alert_probability": 0.5,
+        "alert_confirm_steps": 3,
+        "samples": 32,
+    },
 }
 
 
@@ -354,6 +365,14 @@ SCHEMA = {
         "health_range_clips": Num(1, 10000, integer=True),
     },
     "sample": "samples",
+    "daa": {
+        "enabled": Bool(),
+        "well_clear": Choice(tuple(VOLUMES)),
+        "lookahead_s": Num(0.0, 600.0, lo_open=True),
+        "alert_probability": Num(0.0, 1.0),
+        "alert_confirm_steps": Num(1, 1000, integer=True),
+        "samples": Num(2, 65536, integer=True),
+    },
 }
 
 
