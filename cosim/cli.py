@@ -36,6 +36,11 @@ class UsageError(Exception):
     pass
 
 
+# A batch streams its runs to disk chunk by chunk, but the merge holds one row of facts per run
+# (about 1 kB) in memory: a million runs is about a gigabyte.
+MAX_RUNS = 1_000_000
+
+
 def say(text=""):
     """Print a line to stdout; once stdout is a closed pipe, print nothing more (no traceback)
     and let the command finish its work."""
@@ -91,29 +96,46 @@ def cmd_list(args):
     return 0
 
 
+def _rrd_target(text):
+    """--rrd FILE, checked before the run: a .rrd name, not a folder, in a folder that exists
+    and takes new files."""
+    rrd = Path(text)
+    if rrd.suffix != ".rrd":
+        raise UsageError(f"--rrd {text}: allowed: a file name ending in .rrd")
+    if rrd.is_dir():
+        raise UsageError(f"--rrd {text}: is a directory; allowed: a file name ending in .rrd")
+    if not rrd.parent.is_dir():
+        raise UsageError(f"--rrd {text}: the folder {rrd.parent} does not exist")
+    outputs.ensure_folder(rrd.parent, "--rrd", label=f"--rrd {text}")
+    return rrd
+
+
 def cmd_run(args):
     sc = _scenario(args)
     if args.seed < 0:
         raise UsageError("--seed: allowed: an integer >= 0")
     out = _out_dir(args.out)
-    record = None
-    if args.rrd:
-        rrd = _check_rrd_path(args.rrd)
-        record = batch_mod.RecordSpec(str(rrd.parent), frozenset([0]))
-    result = batch_mod.run_batch(sc, runs=1, seed=args.seed, workers=1, record=record)
+    batch_mod.check_fits(sc, 1, 1, 1)
+    rrd = _rrd_target(args.rrd) if args.rrd else None
+    outputs.ensure_folder(out, "--out")
+    result = batch_mod.run_chunk(sc, args.seed, [0], keep_arrays=True,
+                                 keep_encounters=rrd is not None)
     if result.failed:
         print(f"cosim run: the run failed: {result.failed[0]}", file=sys.stderr)
         return 1
-    if record is not None:
-        written = result.facts[0].get("recording", "")
-        if written.startswith("error: "):
-            print(f"cosim run: {written[len('error: '):]}", file=sys.stderr)
-            return 1
-        os.replace(written, args.rrd)
-        say(f"wrote {args.rrd} (open it with: rerun {args.rrd})")
-    out.mkdir(parents=True, exist_ok=True)
     outputs.write_table(out / "run.parquet", result.columns[0])
     summary = outputs.run_summary(result, sc, args.seed)
+    status = 0
+    if rrd is not None:  # after the run's table: a recording that fails loses nothing else
+        spec = batch_mod.RecordSpec(str(rrd.parent), frozenset([0]), targets=((0, str(rrd)),))
+        written = batch_mod.record_run(spec, sc, args.seed, 0, result.encounters[0],
+                                       result.view, 0)
+        summary["recording"] = written
+        if written.startswith("error: "):
+            print(f"cosim run: {written[len('error: '):]}", file=sys.stderr)
+            status = 1
+        else:
+            say(f"wrote {written} (open it with: rerun {written})")
     outputs.write_json(out / "summary.json", summary)
     rr = summary["rrel_at_s"]
     say(f"{sc['name']} seed {args.seed}: {summary['bearings']} bearings, closest approach "
@@ -122,7 +144,7 @@ def cmd_run(args):
     if outputs.daa_run_line(summary):
         say(outputs.daa_run_line(summary))
     say(f"wrote {out / 'run.parquet'} and {out / 'summary.json'}")
-    return 0
+    return status
 
 
 def cmd_batch(args):
@@ -136,6 +158,9 @@ def cmd_batch(args):
         if args.scenario or args.set:
             raise UsageError("--resume: takes the scenario from the batch folder; allowed: "
                              "no NAME|FILE and no --set with --resume")
+        if args.out is not None or args.overwrite:
+            raise UsageError("--resume: finishes the batch in its own folder; allowed: no "
+                             "--out and no --overwrite with --resume")
         out = Path(args.resume)
     else:
         if not args.scenario:
@@ -147,8 +172,8 @@ def cmd_batch(args):
                                  "cosim batch --help")
         sc = _scenario(args)
         runs, seed = args.runs, args.seed
-        if runs < 1:
-            raise UsageError("--runs: allowed: an integer >= 1")
+        if runs < 1 or runs > MAX_RUNS:
+            raise UsageError(f"--runs: got {runs}; allowed: an integer in [1, {MAX_RUNS}]")
         if seed < 0:
             raise UsageError("--seed: allowed: an integer >= 0")
         out = _out_dir(args.out)
@@ -157,9 +182,16 @@ def cmd_batch(args):
     workers = args.workers or batch_mod.default_workers()
     record = _record_spec(args, runs)
     t0 = time.perf_counter()
-    doc = batch_mod.run_batch_to_dir(sc, runs, seed, out, workers, args.backend,
-                                     args.scheduler, resume=bool(args.resume),
-                                     progress=batch_mod.Progress(), record=record)
+    try:
+        doc = batch_mod.run_batch_to_dir(sc, runs, seed, out, workers, args.backend,
+                                         args.scheduler, resume=bool(args.resume),
+                                         progress=batch_mod.Progress(), record=record,
+                                         overwrite=args.overwrite)
+    except outputs.UnusableFolder:
+        raise
+    except outputs.OutputError as exc:  # during the batch: what finished is kept
+        raise outputs.OutputError(exc.path, f"{exc.cause}; the finished chunks are kept: "
+                                  f"resume with: cosim batch --resume {out}") from None
     wall = time.perf_counter() - t0
     for line in outputs.summary_table(doc):
         say(line)
@@ -168,7 +200,7 @@ def cmd_batch(args):
     if record is not None:
         _report_recordings(out)
     say(f"{wall:.1f} s on {workers} workers ({args.backend}); wrote {out}/metrics.json, "
-        "runs.parquet, run_facts.parquet, scenario.toml, versions.json")
+        "runs.parquet, run_facts.parquet, scenario.toml, versions.json, chunks.json")
     return 0 if doc["runs_ok"] else 1
 
 
@@ -244,7 +276,7 @@ def cmd_track(args):
     sc = tracking.tracking_scenario(args.set or [])
     out = _out_dir(args.out)
     if args.rrd:
-        _check_rrd_path(args.rrd)
+        _rrd_target(args.rrd)
     try:
         record = load_record(args.file)
     except FileNotFoundError:
@@ -257,7 +289,7 @@ def cmd_track(args):
     init = {"init_range_m": args.init_range_m,
             "init_closing_speed_mps": args.init_closing_speed_mps}
     summary = tracking.track_summary(record, res, sc, init, args.file)
-    out.mkdir(parents=True, exist_ok=True)
+    outputs.ensure_folder(out, "--out")
     outputs.write_table(out / "track.parquet", tracking.track_columns(record, res))
     outputs.write_json(out / "summary.json", summary)
     if args.rrd:
@@ -292,30 +324,27 @@ def cmd_track(args):
     return 0
 
 
-def _check_rrd_path(text):
-    rrd = Path(text)
-    if rrd.suffix != ".rrd":
-        raise UsageError(f"--rrd {text}: allowed: a file name ending in .rrd")
-    if not rrd.parent.is_dir():
-        raise UsageError(f"--rrd {text}: the folder {rrd.parent} does not exist")
-    return rrd
-
-
 def cmd_regress(args):
     from . import regress
 
-    checks = regress.run_suite(args.suite, update=args.update, workers=args.workers or 1,
-                               only=args.case)
+    try:
+        checks = regress.run_suite(args.suite, update=args.update, workers=args.workers or 1,
+                                   only=args.case)
+    except regress.RegressError as exc:
+        raise UsageError(str(exc)) from None
     failures = [c for c in checks if not c.ok]
-    cases = sorted({c.case for c in checks})
-    if args.update:
+    cases = sorted({c.case for c in checks if c.ok or c.metric != "case"})
+    if args.update and not failures:
         say(f"wrote goldens of {len(cases)} cases in {args.suite}/golden")
         return 0
     for line in regress.table(checks, failures_only=not args.verbose):
         say(line)
     better = [c for c in checks if c.note == "better"]
-    say(f"{len(cases)} cases, {len(checks)} metrics: {len(failures)} worse than their golden"
-          + (f", {len(better)} better (pin them with --update)" if better else ""))
+    unmatched = [c for c in failures if c.tolerance in regress.NO_COMPARISON]
+    say(f"{len(cases)} cases, {len(checks)} metrics: {len(failures) - len(unmatched)} worse "
+        "than their golden"
+        + (f", {len(unmatched)} without a comparison" if unmatched else "")
+        + (f", {len(better)} better (pin them with --update)" if better else ""))
     return 1 if failures else 0
 
 
@@ -401,6 +430,9 @@ def build_parser():
                          "one)")
     sp.add_argument("--resume", metavar="DIR", default=None,
                     help="finish the batch in DIR without redoing its finished runs")
+    sp.add_argument("--overwrite", action="store_true",
+                    help="replace the batch files already in --out DIR (otherwise a folder "
+                         "that holds a batch is refused)")
     sp.add_argument("--rrd-dir", metavar="DIR", help="write Rerun recordings of chosen runs "
                     "here (run-NNNNNN.rrd)")
     sp.add_argument("--rrd-runs", metavar="LIST", help="runs to record: indices and ranges, "
@@ -458,13 +490,26 @@ def build_parser():
 
 
 def main(argv=None):
+    """Exit status: 0 done; 1 the work failed (a run, a chunk that could not be finished, a
+    write during the work, a regression); 2 bad input (a scenario key, a flag, a file or
+    folder that cannot be used, checked before the work starts); 128 + N stopped by signal N
+    (130 SIGINT, 143 SIGTERM), the batch folder resumable."""
     parser = build_parser()
     args = parser.parse_args(argv)
     try:
         return args.func(args)
-    except (ScenarioError, UsageError, batch_mod.BatchError) as exc:
+    except (ScenarioError, UsageError, batch_mod.BatchError, outputs.UnusableFolder) as exc:
         print(f"cosim {args.command}: error: {exc}", file=sys.stderr)
         return 2
+    except (batch_mod.BatchIncomplete, outputs.OutputError) as exc:
+        print(f"cosim {args.command}: error: {exc}", file=sys.stderr)
+        return 1
+    except batch_mod.BatchInterrupted as exc:
+        print(f"cosim {args.command}: {exc}", file=sys.stderr)
+        return 128 + exc.signum
+    except KeyboardInterrupt:
+        print(f"cosim {args.command}: interrupted", file=sys.stderr)
+        return 130
 
 
 if __name__ == "__main__":

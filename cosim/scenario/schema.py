@@ -323,6 +323,7 @@ SCHEMA = {
                "aircraft": Choice(AIRCRAFT_MODELS)},
     "sensor": {
         "rate_hz": Num(0.0, 1000.0, lo_open=True),
+        # 0 simulates exact bearings (the bound's nominal encounter); tracking needs > 0
         "sigma_az_mrad": Num(0.0, 1000.0),
         "sigma_el_mrad": Num(0.0, 1000.0),
         "fov_az_deg": Num(0.0, 180.0, lo_open=True),
@@ -532,11 +533,19 @@ def _read(name_or_file, relative_to=None):
         if not path.exists():
             raise ScenarioError(f"scenario {name_or_file!r}: neither a built-in ("
                                 + ", ".join(builtin_names()) + ") nor a file")
+    if path.is_dir():
+        raise ScenarioError(f"scenario {name_or_file}: is a directory; allowed: a built-in "
+                            "name or a TOML file")
     try:
         with open(path, "rb") as fh:
             table = tomllib.load(fh)
     except tomllib.TOMLDecodeError as exc:
         raise ScenarioError(f"{path}: not valid TOML ({exc})") from None
+    except UnicodeDecodeError as exc:
+        raise ScenarioError(f"{path}: not UTF-8 text ({exc.reason} at byte {exc.start}); "
+                            "allowed: a TOML file in UTF-8") from None
+    except OSError as exc:
+        raise ScenarioError(f"{path}: cannot read ({exc.strerror or exc})") from None
     if not isinstance(table, dict):
         raise ScenarioError(f"{name_or_file}: allowed: a TOML table")
     return path, table
@@ -608,6 +617,34 @@ def check_combinations(scenario):
                 f"geometry.relative_heading_deg: got {g['relative_heading_deg']:g} with equal "
                 "speeds; allowed with kind = \"cpa\": a geometry with relative motion (the "
                 "aircraft never close)")
+    _check_initial_guess(scenario)
+
+
+def check_trackable(sc):
+    """Values a simulation accepts but the tracker cannot use: a zero bearing noise makes the
+    filter's measurement covariance singular. Checked where runs are tracked."""
+    for key in ("sigma_az_mrad", "sigma_el_mrad"):
+        v = sc["sensor"][key]
+        if v <= 0:
+            raise ScenarioError(f"sensor.{key}: got {v:g}; allowed for tracking: a number in "
+                                "(0, 1000] (the filter inverts the bearing noise covariance; "
+                                "0 only simulates exact bearings)")
+
+
+def _check_initial_guess(sc):
+    """With the thesis's start (a guess of range plus error), a fixed initial range error must
+    leave a positive range guess (every run would fail otherwise); with random initial errors
+    or a sampled range the draws decide, run by run. (The truth starts keep the guess above a
+    tenth of the true range themselves.)"""
+    trk, sampled = sc["tracker"], set(sc["sample"])
+    if trk.get("initial_guess", "thesis") != "thesis" or trk["random_initial_errors"] or \
+            sampled & {"geometry.range_m", "tracker.range_error_m"}:
+        return
+    r = sc["geometry"]["range_m"] + trk["range_error_m"]
+    if r <= 0:
+        raise ScenarioError(f"tracker.range_error_m: got {trk['range_error_m']:g} with "
+                            f"geometry.range_m {sc['geometry']['range_m']:g}: the initial range "
+                            f"guess would be {r:g} m; allowed: > {-sc['geometry']['range_m']:g}")
 
 
 def builtin_descriptions():
@@ -672,12 +709,48 @@ def check_samples(scenario, samples):
             raise ScenarioError(f"sample.{key}: a {spec['dist']!r} needs numbers "
                                 + ", ".join(params) + (f"; unknown: {', '.join(sorted(extra))}"
                                                        if extra else ""))
+        for p in params:
+            if not math.isfinite(spec[p]):
+                raise ScenarioError(f"sample.{key}.{p}: got {spec[p]!r}; allowed: a finite "
+                                    "number")
         if spec["dist"] == "normal" and spec["sigma"] < 0:
             raise ScenarioError(f"sample.{key}.sigma: got {spec['sigma']}; allowed: >= 0")
         if spec["dist"] == "uniform" and spec["high"] < spec["low"]:
             raise ScenarioError(f"sample.{key}: high < low; allowed: low <= high")
+        rule = _rule_at(scenario, path)
+        if isinstance(rule, Num):
+            # Where the key's range is known, the distribution's bulk must lie in it: a draw
+            # outside still fails its run (a normal's tails), but not every run.
+            ends = (("low", spec["low"]), ("high", spec["high"])) if spec["dist"] == "uniform" \
+                else (("mean", spec["mean"]),)
+            for name, v in ends:
+                if name == "high" and rule.hi_open and v == rule.hi and spec["low"] < v:
+                    continue  # a uniform's draws stay below its high: [0, 360) is fine
+                try:
+                    rule.check(key, float(v))
+                except ScenarioError:
+                    raise ScenarioError(f"sample.{key}.{name}: got {v!r}; allowed: "
+                                        f"{rule.allowed()} (the range of {key})") from None
         out.append((key, path, spec))
     return out
+
+
+def _rule_at(scenario, path):
+    """The schema rule of a key path (a Num, Choice, ...), or None where it is not a plain
+    rule (a rate-table's list entries)."""
+    rule, node = SCHEMA, scenario
+    for p in path:
+        if isinstance(rule, dict):
+            rule = rule.get(p)
+        elif rule == "segments" and isinstance(p, int):
+            rule = SEGMENTS.get(node[p].get("kind"), {}) if isinstance(node[p], dict) else None
+        else:
+            return None
+        try:
+            node = node[p]
+        except (KeyError, IndexError, TypeError):
+            return None
+    return rule if isinstance(rule, Num | Choice | Bool | Text) else None
 
 
 def to_toml(scenario) -> str:
