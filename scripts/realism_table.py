@@ -11,8 +11,9 @@ tracker settings); ``--rows`` picks rows by name.
 
 ``--autopilot`` instead flies the scenario straight and level (no maneuvers) in each
 turbulence intensity and prints how the UAV's autopilot holds altitude and airspeed: rms and
-largest errors over the 25 s, the largest bank, the share of frames with the throttle at a
-stop, and the largest aileron, elevator and rudder commands (1 = full travel).
+largest errors over the 25 s, the largest bank, the share of samples with the throttle at a
+stop, and the largest aileron, elevator and rudder commands (1 = full travel), all read at the
+sample rate (10 Hz: the flight keeps only poses at 120 Hz).
 """
 
 from __future__ import annotations
@@ -69,6 +70,7 @@ def measure(scenario_name, overrides, runs, seed, workers):
         "anees10": at(anees, 10.0), "anees15": at(anees, 15.0),
         "inside": float(inside[live].mean()) if live.any() else None,
         "failed": len(doc["failed"]), "runs_ok": doc["runs_ok"], "wall": wall,
+        "diverged": doc["tracks"]["diverged"],
     }
 
 
@@ -84,7 +86,7 @@ def autopilot_table(scenario_name, runs, seed):
         sc = resolve(scenario_name, ["uav.maneuvers=[]", f'environment.turbulence="{level}"'])
         rows = []
         for r in range(runs):
-            fr = engine.simulate(sc, batch.run_seed(seed, r)).full_rate
+            fr = engine.simulate(sc, batch.run_seed(seed, r)).columns  # at the sample rate
             alt = fr["uav_altitude_m"] - sc["geometry"]["altitude_m"]
             vt = fr["uav_airspeed_mps"] - sc["geometry"]["uav_speed_mps"]
             thr = fr["uav_throttle_cmd_norm"]
@@ -122,14 +124,14 @@ def main(argv=None):
           + (f", with {' '.join(args.set)}" if args.set else ""))
     print()
     print("| error source | rrel RMSE 10 s | rrel RMSE 15 s | ANEES mean | ANEES 10 s | "
-          "ANEES 15 s | steps in 95 % band | failed | wall [s] |")
-    print("|---|---|---|---|---|---|---|---|---|")
+          "ANEES 15 s | steps in 95 % band | diverged tracks | failed | wall [s] |")
+    print("|---|---|---|---|---|---|---|---|---|---|")
     for name in args.rows:
         m = measure(args.scenario, [*args.set, *ROWS[name]], args.runs, args.seed, args.workers)
         inside = None if m["inside"] is None else 100 * m["inside"]
         print(f"| {name} | {fmt(m['rrel10'], '.4f')} | {fmt(m['rrel15'], '.4f')} | "
               f"{fmt(m['anees'], '.2f')} | {fmt(m['anees10'], '.2f')} | "
-              f"{fmt(m['anees15'], '.2f')} | {fmt(inside, '.0f')} % | "
+              f"{fmt(m['anees15'], '.2f')} | {fmt(inside, '.0f')} % | {m['diverged']} | "
               f"{m['failed']} | {m['wall']:.0f} |", flush=True)
     return 0
 

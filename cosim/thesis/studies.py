@@ -20,11 +20,13 @@ MONTE_CARLO_RUNS = 200
 # not the thesis's): its start (initial range and head-on closing speed, zero line-of-sight
 # rates, the first bearing used twice), P2, fixed errors dr = 300 m, dv = 10 m/s, its filter
 # process noise 0.1 mm/s^2, P1 (where used) at the true geometry, its three-model IMM, and no
-# track-health rule (the thesis has none). A case's own overrides come after these.
+# track-health rule (the thesis has none); no collision-risk figures either (the thesis has
+# none, and they cost the study time). A case's own overrides come after these.
 THESIS_SETTINGS = (
     "tracker.initial_guess=thesis", "tracker.p_init=P2", "tracker.random_initial_errors=false",
     "tracker.range_error_m=300", "tracker.speed_error_mps=10", "tracker.sigma_q_mps2=1e-4",
     "tracker.p1_geometry=truth", "tracker.imm_models=thesis", "tracker.health=false",
+    "daa.enabled=false",
 )
 
 
