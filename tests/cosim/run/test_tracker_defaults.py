@@ -83,3 +83,10 @@ def test_auto_process_noise_follows_the_world():
     assert engine.tracker_config(resolve("jsbsim-A")).sigma_q == engine.DEFAULT_SIGMA_Q_MPS2
     assert engine.tracker_config(resolve("jsbsim-A", ["tracker.sigma_q_mps2=0.5"])).sigma_q \
         == 0.5
+    from cosim.truth.environment import TURBULENT_SIGMA_Q_MPS2
+
+    for level, q in TURBULENT_SIGMA_Q_MPS2.items():
+        sc = resolve("jsbsim-A", [f"environment.turbulence={level}"])
+        assert engine.tracker_config(sc).sigma_q == q
+    assert TURBULENT_SIGMA_Q_MPS2["light"] < TURBULENT_SIGMA_Q_MPS2["moderate"] \
+        < TURBULENT_SIGMA_Q_MPS2["severe"]
