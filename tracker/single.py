@@ -1,20 +1,23 @@
-"""One run's tracker in compiled 6x6 algebra: the MSC-EKF and an IMM of any M MSC-EKFs.
+"""One run's filter steps in compiled 6x6 algebra: the MSC-EKF and an IMM of any M MSC-EKFs.
 
-``track_batch`` steps N runs as arrays, about a hundred numpy calls per step whatever N; for a
-single run (a replayed flight log, an online tracker) those calls are nearly all the cost. This
-module runs the same loop for one run (``track_batch``'s start, predict, update and end rules,
-``ekf.predict`` / ``ekf.update``, ``filters.Imm``'s mixing and log-domain mode probabilities,
-``motion.StepModel`` reused while dt stays within 1e-9 of itself) as one function compiled with
-numba, the 6x6 products written out as loops over preallocated work arrays. Results equal the
-batched path's to rounding (sums are taken in another order): ``tests/tracker/test_single.py``.
+``track_batch`` keeps the track rules (starts, ends, health, restarts) in its one loop for any
+number of runs; what it asks of its filter each step (predict, the NIS of the prediction,
+update) is, for the batched ``filters.MscEkf`` / ``filters.Imm``, about seventy numpy calls on
+(N, M, 6, 6) arrays, whatever N. For one run (a replayed flight log, an online tracker) those
+calls are nearly all the cost. ``SingleRunMscEkf`` and ``SingleRunImm`` are the same filters
+(subclasses, built from a batched filter by ``single_run_filter``) whose steps are functions
+compiled with numba: ``ekf.predict`` / ``ekf.update``, ``filters.Imm``'s mixing, M-model
+prediction and update with log-domain mode probabilities and the combination, the 6x6
+products written out as loops. Results equal the batched path's to rounding (sums are taken in
+another order): ``tests/tracker/test_single.py``.
 
 Why numba (measured, docs/benchmarks.md): plain Python floats spend about 40 us on one 6x6
 ``Phi P Phi^T`` alone, and numpy for one run is bound by its per-call overhead (about 1 us a
-call, ~100 calls a step); compiled, a whole IMM step of 3 models takes a few microseconds.
-numba is imported only when a single run is tracked, never by ``import tracker`` or by batches
-of several runs, so worker start-up does not pay for it; compiled code is cached on disk
-(``cache=True``) so a process after the first loads it instead of compiling it. Without numba
-(``AVAILABLE`` false) single runs take the batched path.
+call); compiled, an IMM step of seven models takes a few tens of microseconds, most of it the
+call itself. This module is imported (and numba with it) only when one run is tracked, never by
+``import tracker`` or by batches of several runs, so worker start-up does not pay for it;
+compiled code is cached on disk (``cache=True``) so a process after the first loads it instead
+of compiling it.
 """
 
 from __future__ import annotations
@@ -22,21 +25,24 @@ from __future__ import annotations
 import math
 from collections import namedtuple
 
+import numba
 import numpy as np
 
-try:
-    import numba
-except ImportError:  # pragma: no cover - numba is a dependency; this keeps the tracker usable
-    numba = None
-
-AVAILABLE = numba is not None
+from . import ekf
+from .filters import INNOVATION_LIKELIHOOD_EPS, Imm, MscEkf, _step_model
 
 _TWO_PI = 2.0 * math.pi
-_END_CODES = ("", "diverged", "no-measurement", "elevation")  # indices used by the kernel
+# The range rule's bounds on 1/r, ekf.update's defaults.
+_Z1_LO, _Z1_HI = 1.0 / ekf.R_MAX_M, 1.0 / ekf.R_MIN_M
 
 
 def _jit(fn):
-    return numba.njit(cache=True, nogil=True)(fn) if AVAILABLE else fn
+    # error_model="numpy": a division by zero gives inf/NaN as numpy's does (the track rules
+    # then see a non-finite estimate) instead of raising.
+    return numba.njit(cache=True, nogil=True, error_model="numpy")(fn)
+
+
+# ---------------------------------------------------------------------------- 6x6 algebra
 
 
 @_jit
@@ -85,7 +91,6 @@ def _jacobian_msc_to_cartesian(z, J):
 
 @_jit
 def _cartesian_to_msc(x, z):
-    """f_Z of x into z; returns (r, az, el) for the Jacobian."""
     r = math.sqrt(x[0] * x[0] + x[1] * x[1] + x[2] * x[2])
     az = math.atan2(x[1], x[0])
     el = math.atan2(-x[2], math.hypot(x[0], x[1]))
@@ -142,7 +147,7 @@ def _matmul(A, B, out):
 
 @_jit
 def _abat(A, B, tmp, out):
-    """out = A B A^T (6x6), symmetrised later by the caller."""
+    """out = A B A^T (6x6)."""
     _matmul(A, B, tmp)
     for i in range(6):
         for j in range(6):
@@ -153,30 +158,30 @@ def _abat(A, B, tmp, out):
 
 
 @_jit
-def _step_model(omega, dt, sigma_q, A, Q):
-    """motion.StepModel's A (6x6) and Q (6x6); returns the F and G blocks as tuples."""
-    wt = omega * dt
-    if abs(wt) < 1e-9:
-        s, c = dt, 0.5 * omega * dt**2
-    else:
-        s, c = math.sin(wt) / omega, (1.0 - math.cos(wt)) / omega
-    cw, sw = math.cos(wt), math.sin(wt)
-    A[:, :] = 0.0
+def _input(A, v_o, dp, dv, u):
+    """motion.StepModel.input: u = [F v_o - dp, (G v_o - v_o) - dv] with F = A[:3, 3:],
+    G = A[3:, 3:]."""
     for i in range(3):
-        A[i, i] = 1.0
-    A[0, 3], A[0, 4], A[1, 3], A[1, 4], A[2, 5] = s, -c, c, s, dt
-    A[3, 3], A[3, 4], A[4, 3], A[4, 4], A[5, 5] = cw, -sw, sw, cw, 1.0
-    q = sigma_q**2
-    Q[:, :] = 0.0
-    for i in range(3):
-        Q[i, i] = q * dt**3 / 3.0
-        Q[i, 3 + i] = Q[3 + i, i] = q * dt**2 / 2.0
-        Q[3 + i, 3 + i] = q * dt
+        fv = A[i, 3] * v_o[0] + A[i, 4] * v_o[1] + A[i, 5] * v_o[2]
+        gv = A[3 + i, 3] * v_o[0] + A[3 + i, 4] * v_o[1] + A[3 + i, 5] * v_o[2]
+        u[i] = fv - dp[i]
+        u[3 + i] = gv - v_o[i] - dv[i]
+
+
+# Work arrays of one step (a namedtuple: numba compiles its attribute reads away).
+_Work = namedtuple("_Work", "x xp Jx Jz T1 T2 Phi K u")
+
+
+@_jit
+def _work():
+    return _Work(np.empty(6), np.empty(6), np.empty((6, 6)), np.empty((6, 6)),
+                 np.empty((6, 6)), np.empty((6, 6)), np.empty((6, 6)), np.empty((6, 2)),
+                 np.empty(6))
 
 
 @_jit
 def _predict(z, P, A, u, Q, w):
-    """ekf.predict in place on z (6,), P (6, 6); w: work arrays."""
+    """ekf.predict in place on z (6,), P (6, 6)."""
     x, xp, Jx, Jz, T1, T2, Phi = w.x, w.xp, w.Jx, w.Jz, w.T1, w.T2, w.Phi
     _msc_to_cartesian(z, x)
     for i in range(6):
@@ -200,10 +205,10 @@ def _predict(z, P, A, u, Q, w):
 
 
 @_jit
-def _innovation(z, P, y0, y1, R):
-    """(eps0, eps1, Sinv00, Sinv01, Sinv10, Sinv11, det) as ekf.innovation."""
-    e0 = _wrap(y0 - z[1])
-    e1 = y1 - z[2]
+def _innovation(z, P, y, R):
+    """(eps0, eps1, Sinv00, Sinv01, Sinv10, Sinv11, det S) as ekf.innovation."""
+    e0 = _wrap(y[0] - z[1])
+    e1 = y[1] - z[2]
     a, b = P[1, 1] + R[0, 0], P[1, 2] + R[0, 1]
     c, d = P[2, 1] + R[1, 0], P[2, 2] + R[1, 1]
     det = a * d - b * c
@@ -216,27 +221,27 @@ def _nis(e0, e1, i00, i01, i10, i11):
 
 
 @_jit
-def _update(z, P, y0, y1, R, joseph, reflect, w):
-    """ekf.update in place; returns (nis, log det(2 pi S), |eps|, range clipped)."""
-    e0, e1, i00, i01, i10, i11, det = _innovation(z, P, y0, y1, R)
+def _update(z, P, y, R, joseph, reflect, w):
+    """ekf.update in place; returns (nis, log det(2 pi S), |eps|, range rule fired)."""
+    e0, e1, i00, i01, i10, i11, det = _innovation(z, P, y, R)
     K, T1, T2 = w.K, w.T1, w.T2
     for i in range(6):
         K[i, 0] = P[i, 1] * i00 + P[i, 2] * i10
         K[i, 1] = P[i, 1] * i01 + P[i, 2] * i11
     for i in range(6):
         z[i] += K[i, 0] * e0 + K[i, 1] * e1
-    if joseph:
+    if joseph:  # (I - K C) P (I - K C)^T + K R K^T
         for i in range(6):
             for j in range(6):
-                T2[i, j] = (1.0 if i == j else 0.0)
+                T2[i, j] = 1.0 if i == j else 0.0
             T2[i, 1] -= K[i, 0]
             T2[i, 2] -= K[i, 1]
         _abat(T2, P, T1, w.Phi)
         for i in range(6):
+            kr0 = K[i, 0] * R[0, 0] + K[i, 1] * R[1, 0]
+            kr1 = K[i, 0] * R[0, 1] + K[i, 1] * R[1, 1]
             for j in range(6):
-                kr0 = K[i, 0] * R[0, 0] + K[i, 1] * R[1, 0]
-                kr1 = K[i, 0] * R[0, 1] + K[i, 1] * R[1, 1]
-                T1[i, j] = w.Phi[i, j] + kr0 * K[j, 0] + kr1 * K[j, 1]
+                T1[i, j] = w.Phi[i, j] + (kr0 * K[j, 0] + kr1 * K[j, 1])
     else:
         for i in range(6):
             for j in range(6):
@@ -245,21 +250,20 @@ def _update(z, P, y0, y1, R, joseph, reflect, w):
         for j in range(6):
             P[i, j] = 0.5 * (T1[i, j] + T1[j, i])
     z1 = z[0]
-    lo, hi = 1.0 / 100_000.0, 1.0 / 1.0  # ekf.R_MAX_M, ekf.R_MIN_M
-    clipped = z1 < lo or z1 > hi
+    clipped = z1 < _Z1_LO or z1 > _Z1_HI
     if reflect:
         z1 = abs(z1)
-    z[0] = min(max(z1, lo), hi)
+    z[0] = min(max(z1, _Z1_LO), _Z1_HI)
     z[1] = _wrap(z[1])
     nis = _nis(e0, e1, i00, i01, i10, i11)
-    return nis, math.log((2.0 * math.pi) ** 2 * det), math.hypot(e0, e1), clipped
+    return nis, math.log(_TWO_PI * _TWO_PI * det), math.sqrt(e0 * e0 + e1 * e1), clipped
 
 
 @_jit
-def _mix(weights, zm, Pm, z_out, P_out, w):
-    """filters.mix_msc for weights (M_in, M_out): z_out (M_out, 6), P_out (M_out, 6, 6)."""
+def _mix(weights, zm, Pm, z_out, P_out, zu, T):
+    """filters.mix_msc for weights (M_in, M_out): z_out (M_out, 6), P_out (M_out, 6, 6);
+    zu (M_in, 6) and T (6, 6) are work arrays. z_out must not be zm."""
     m_in, m_out = weights.shape
-    zu = w.zu
     ref = zm[0, 1]
     for i in range(m_in):
         for c in range(6):
@@ -274,191 +278,227 @@ def _mix(weights, zm, Pm, z_out, P_out, w):
         for a in range(6):
             for b in range(6):
                 s = 0.0
-                for i in range(m_in):
-                    s += weights[i, o] * Pm[i, a, b]
                 t = 0.0
                 for i in range(m_in):
-                    t += weights[i, o] * (zu[i, a] - z_out[o, a]) * (zu[i, b] - z_out[o, b])
-                w.T1[a, b] = s + t
+                    s += weights[i, o] * Pm[i, a, b]
+                    t += (zu[i, a] - z_out[o, a]) * weights[i, o] * (zu[i, b] - z_out[o, b])
+                T[a, b] = s + t
         for a in range(6):
             for b in range(6):
-                P_out[o, a, b] = 0.5 * (w.T1[a, b] + w.T1[b, a])
+                P_out[o, a, b] = 0.5 * (T[a, b] + T[b, a])
         z_out[o, 1] = _wrap(z_out[o, 1])
 
 
-# Work arrays of one run's loop, allocated once per run (a namedtuple: numba compiles its
-# attribute reads away).
-_Work = namedtuple("_Work", "x xp Jx Jz T1 T2 Phi K zu")
+# ---------------------------------------------------------------------------- one-run steps
+# Arrays are one run's: z (6,), P (6, 6), the IMM's mu (M,), zm (M, 6), Pm (M, 6, 6);
+# y (2,), R (2, 2); the own-ship's velocity, displacement and velocity change (3,).
 
 
 @_jit
-def _track(t, y, R, pos, vel, init_range, init_vc, P0, omegas, Pi, mu0, sigma_q, imm,
-           gaussian, joseph, reflect, coast_limit, max_abs_el, out_z, out_P, out_mu, live,
-           updated, innov, nis_out):
-    """track_batch for one run; fills the output arrays, returns (end code, end time, clips)."""
-    k_steps = t.shape[0]
-    m = omegas.shape[0]
-    w = _Work(np.empty(6), np.empty(6), np.empty((6, 6)), np.empty((6, 6)), np.empty((6, 6)),
-              np.empty((6, 6)), np.empty((6, 6)), np.empty((6, 2)), np.empty((m, 6)))
-    zm = np.empty((m, 6))
-    Pm = np.empty((m, 6, 6))
-    z0m = np.empty((m, 6))
-    P0m = np.empty((m, 6, 6))
-    mu = mu0.copy()
-    mix_w = np.empty((m, m))
-    comb_w = np.empty((m, 1))
-    z = np.empty((1, 6))
-    P = np.empty((1, 6, 6))
-    A = np.empty((m, 6, 6))
-    Q = np.empty((6, 6))
-    u = np.empty(6)
-    loglik = np.empty(m)
-    model_dt = -1.0
-    started = False
-    ended = False
-    end_code = 0
-    end_time = np.nan
-    last_meas = -np.inf
-    clips = 0
-    for k in range(k_steps):
-        alive = started and not ended
-        if k > 0 and alive:
-            dt = t[k] - t[k - 1]
-            if not (model_dt >= 0.0 and abs(model_dt - dt) <= 1e-9 * dt):
-                model_dt = dt
-                for j in range(m):
-                    _step_model(omegas[j], dt, sigma_q, A[j], Q)
-            if imm:  # mixing with mu_{k-1}
-                for j in range(m):
-                    c = 0.0
-                    for i in range(m):
-                        c += mu[i] * Pi[i, j]
-                    for i in range(m):
-                        mix_w[i, j] = Pi[i, j] * mu[i] / c
-                    loglik[j] = c  # the predicted probabilities, kept here
-                _mix(mix_w, zm, Pm, z0m, P0m, w)
-                for j in range(m):
-                    mu[j] = loglik[j]
-            else:
-                z0m[0, :] = zm[0, :]
-                P0m[0, :, :] = Pm[0, :, :]
-            for j in range(m):
-                _input(A[j], vel[k - 1], pos[k] - pos[k - 1], vel[k] - vel[k - 1], u)
-                _predict(z0m[j], P0m[j], A[j], u, Q, w)
-                zm[j, :] = z0m[j, :]
-                Pm[j, :, :] = P0m[j, :, :]
-            _combine(imm, mu, comb_w, zm, Pm, z, P, w)
-        usable = math.isfinite(y[k, 0]) and math.isfinite(y[k, 1])
-        if not started and usable:
-            r, vc = init_range, init_vc
-            for j in range(m):
-                zm[j, 0], zm[j, 1], zm[j, 2] = 1.0 / r, y[k, 0], y[k, 1]
-                zm[j, 3], zm[j, 4], zm[j, 5] = -vc / r, 0.0, 0.0
-                Pm[j, :, :] = P0
-                mu[j] = mu0[j]
-            _combine(imm, mu, comb_w, zm, Pm, z, P, w)
-            started = True
-        alive = started and not ended
-        if alive and usable:
-            e0, e1, i00, i01, i10, i11, _ = _innovation(z[0], P[0], y[k, 0], y[k, 1], R[k])
-            innov[k, 0], innov[k, 1] = e0, e1
-            nis_out[k] = _nis(e0, e1, i00, i01, i10, i11)
-            any_clip = False
-            for j in range(m):
-                nis_j, logdet, norm_eps, clipped = _update(zm[j], Pm[j], y[k, 0], y[k, 1],
-                                                           R[k], joseph, reflect, w)
-                loglik[j] = (-0.5 * (nis_j + logdet) if gaussian
-                             else -math.log(norm_eps + 1e-7))
-                any_clip = any_clip or clipped
-            if imm:  # filters.mode_probability_update, in the log domain
-                top = -np.inf
-                for j in range(m):
-                    loglik[j] += math.log(mu[j])
-                    top = max(top, loglik[j])
-                total = 0.0
-                for j in range(m):
-                    loglik[j] = math.exp(loglik[j] - top)
-                    total += loglik[j]
-                for j in range(m):
-                    mu[j] = loglik[j] / total
-            _combine(imm, mu, comb_w, zm, Pm, z, P, w)
-            clips += any_clip
-            last_meas = t[k]
-            updated[k] = True
-        if alive:
-            finite = True
-            for a in range(6):
-                finite = finite and math.isfinite(z[0, a])
-                for b in range(6):
-                    finite = finite and math.isfinite(P[0, a, b])
-            if not finite:
-                end_code = 1
-            elif t[k] - last_meas > coast_limit:
-                end_code = 2
-            elif abs(z[0, 2]) > max_abs_el:
-                end_code = 3
-            if end_code:
-                ended = True
-                end_time = t[k]
-        if started and not ended:
-            live[k] = True
-            out_z[k, :] = z[0, :]
-            out_P[k, :, :] = P[0, :, :]
-            for j in range(m):
-                out_mu[k, j] = mu[j] if imm else 1.0
-    return end_code, end_time, clips
+def _ekf_predict(z, P, A, Q, v_o, dp, dv):
+    w = _work()
+    _input(A, v_o, dp, dv, w.u)
+    _predict(z, P, A, w.u, Q, w)
 
 
 @_jit
-def _input(A, v_o, dp, dv, u):
-    """motion.StepModel.input: u = [F v_o - dp, (G v_o - v_o) - dv] with F = A[:3, 3:],
-    G = A[3:, 3:]."""
-    for i in range(3):
-        fv = A[i, 3] * v_o[0] + A[i, 4] * v_o[1] + A[i, 5] * v_o[2]
-        gv = A[3 + i, 3] * v_o[0] + A[3 + i, 4] * v_o[1] + A[3 + i, 5] * v_o[2]
-        u[i] = fv - dp[i]
-        u[3 + i] = gv - v_o[i] - dv[i]
+def _ekf_update(z, P, y, R, joseph, reflect):
+    """Returns whether the range rule fired."""
+    return _update(z, P, y, R, joseph, reflect, _work())[3]
 
 
 @_jit
-def _combine(imm, mu, comb_w, zm, Pm, z, P, w):
-    if imm:
-        for j in range(mu.shape[0]):
-            comb_w[j, 0] = mu[j]
-        _mix(comb_w, zm, Pm, z, P, w)
-    else:
-        z[0, :] = zm[0, :]
-        P[0, :, :] = Pm[0, :, :]
+def _prediction_nis(z, P, y, R, eps):
+    """ekf.normalised_innovation_squared; the innovation into eps (2,)."""
+    e0, e1, i00, i01, i10, i11, _ = _innovation(z, P, y, R)
+    eps[0], eps[1] = e0, e1
+    return _nis(e0, e1, i00, i01, i10, i11)
 
 
-def track_one(t, y, R, own_position, own_velocity, config, init_range_m,
-              init_closing_speed_mps, P0, filt):
-    """One run (y (K, 2), R (K, 2, 2), own position and velocity (K, 3)) with the filter
-    ``filt`` (an ``MscEkf`` or an ``Imm``) as configured; returns the fields of a TrackResult
-    for N = 1: z, P, live, updated, innovation, nis, model probabilities, end reason, end
-    time, range clips."""
-    imm = hasattr(filt, "omegas")
-    omegas = np.asarray(filt.omegas if imm else [filt.omega], float)
-    m = omegas.shape[0]
-    Pi = np.asarray(filt.Pi if imm else np.ones((1, 1)), float)
-    mu0 = np.asarray(filt.mu0 if imm else np.ones(1), float)
-    k = t.shape[0]
-    out_z = np.full((k, 6), np.nan)
-    out_P = np.full((k, 6, 6), np.nan)
-    out_mu = np.full((k, m), np.nan)
-    live = np.zeros(k, bool)
-    updated = np.zeros(k, bool)
-    innov = np.full((k, 2), np.nan)
-    nis = np.full(k, np.nan)
-    gaussian = getattr(filt, "likelihood", "gaussian") == "gaussian"
-    with np.errstate(all="ignore"):
-        code, end_time, clips = _track(
-            np.ascontiguousarray(t, float), np.ascontiguousarray(y, float),
-            np.ascontiguousarray(R, float), np.ascontiguousarray(own_position, float),
-            np.ascontiguousarray(own_velocity, float), float(init_range_m),
-            float(init_closing_speed_mps), np.ascontiguousarray(P0, float), omegas,
-            np.ascontiguousarray(Pi), np.ascontiguousarray(mu0), filt.sigma_q, imm, gaussian,
-            filt.joseph, filt.range_rule == "reflect", float(config.coast_limit_s),
-            float(config.max_abs_el_rad), out_z, out_P, out_mu, live, updated, innov, nis)
-    return (out_z, out_P, live, updated, innov, nis, out_mu, _END_CODES[code], end_time,
-            clips)
+@_jit
+def _imm_combine(mu, zm, Pm, z, P):
+    m = mu.shape[0]
+    zc = np.empty((1, 6))
+    Pc = np.empty((1, 6, 6))
+    _mix(mu.reshape((m, 1)), zm, Pm, zc, Pc, np.empty((m, 6)), np.empty((6, 6)))
+    z[:] = zc[0]
+    P[:, :] = Pc[0]
+
+
+@_jit
+def _imm_predict(mu, zm, Pm, Pi, A, Q, v_o, dp, dv, z, P):
+    """filters.Imm.predict: mixing with mu_{k-1} (c_j = sum_i p(j|i) mu_i, weights
+    p(j|i) mu_i / c_j), each model's prediction from its mixed start, mu = c, the combination."""
+    m = mu.shape[0]
+    c = np.empty(m)
+    weights = np.empty((m, m))
+    for j in range(m):
+        s = 0.0
+        for i in range(m):
+            s += mu[i] * Pi[i, j]
+        c[j] = s
+    for i in range(m):
+        for j in range(m):
+            weights[i, j] = Pi[i, j] * mu[i] / c[j]
+    z0 = np.empty((m, 6))
+    P0 = np.empty((m, 6, 6))
+    w = _work()
+    _mix(weights, zm, Pm, z0, P0, np.empty((m, 6)), w.T1)
+    for j in range(m):
+        _input(A[j], v_o, dp, dv, w.u)
+        _predict(z0[j], P0[j], A[j], w.u, Q[j], w)
+    zm[:, :] = z0
+    Pm[:, :, :] = P0
+    mu[:] = c
+    _imm_combine(mu, zm, Pm, z, P)
+
+
+@_jit
+def _imm_update(mu, zm, Pm, y, R, gaussian, joseph, reflect, eps_floor, z, P):
+    """filters.Imm.update: every model updated, mu_j proportional to mu_j exp(l_j) in the log
+    domain (filters.mode_probability_update), the combination. Returns whether the range rule
+    fired in any model."""
+    m = mu.shape[0]
+    logw = np.empty(m)
+    w = _work()
+    fired = False
+    for j in range(m):
+        nis, log_det, norm_eps, clipped = _update(zm[j], Pm[j], y, R, joseph, reflect, w)
+        loglik = -0.5 * (nis + log_det) if gaussian else -math.log(norm_eps + eps_floor)
+        logw[j] = math.log(mu[j]) + loglik
+        fired = fired or clipped
+    top = logw.max()
+    total = 0.0
+    for j in range(m):
+        logw[j] = math.exp(logw[j] - top)
+        total += logw[j]
+    for j in range(m):
+        mu[j] = logw[j] / total
+    _imm_combine(mu, zm, Pm, z, P)
+    return fired
+
+
+# ---------------------------------------------------------------------------- filters
+
+
+class _UpdateFlags:
+    """What ``track_batch`` reads of an ``ekf.UpdateResult``: ``range_clipped`` (1,)."""
+
+    __slots__ = ("range_clipped",)
+
+    def __init__(self, fired):
+        self.range_clipped = np.array([fired])
+
+
+_NOT_UPDATED = _UpdateFlags(False)
+
+
+def _one_run(a, shape):
+    a = np.asarray(a, float)
+    if a.shape[:1] != (1,) and a.ndim == len(shape) + 1:
+        raise ValueError(f"a single-run filter holds one run, got {a.shape[0]}")
+    return np.broadcast_to(a, (1,) + shape)
+
+
+class SingleRunMscEkf(MscEkf):
+    """``filters.MscEkf`` for one run (N = 1), its steps compiled. Same interface and state
+    arrays (``z`` (1, 6), ``P`` (1, 6, 6)), updated in place."""
+
+    def initialise(self, z0, P0, where=None):
+        if where is not None and self.z is not None and not where[0]:
+            return
+        z0 = _one_run(np.atleast_2d(z0), (6,))
+        P0 = _one_run(P0, (6, 6))
+        if self.z is None:
+            self.z, self.P = np.empty((1, 6)), np.empty((1, 6, 6))
+            self._z, self._P = self.z[0], self.P[0]
+            self._mu = np.ones((1, 1))
+        self.z[:] = z0
+        self.P[:] = P0
+        self._eps = np.empty((1, 2))
+
+    def predict(self, step, active=None):
+        if active is not None and not active[0]:
+            return
+        model = self._model = _step_model(getattr(self, "_model", None), self.omega, step.dt,
+                                          self.sigma_q)
+        _ekf_predict(self._z, self._P, model.A, model.Q, step.own_velocity[0],
+                     step.own_displacement[0], step.own_velocity_change[0])
+
+    def prediction_nis(self, y, R):
+        """(innovation (1, 2), NIS (1,)) of the prediction: ekf.normalised_innovation_squared
+        on z, P."""
+        nis = _prediction_nis(self._z, self._P, y[0], R[0], self._eps[0])
+        return self._eps, np.array([nis])
+
+    def update(self, y, R, mask):
+        if not mask[0]:
+            return _NOT_UPDATED
+        return _UpdateFlags(_ekf_update(self._z, self._P, y[0], R[0], self.joseph,
+                                        self.range_rule == "reflect"))
+
+    @property
+    def model_probabilities(self):
+        return self._mu
+
+
+class SingleRunImm(Imm):
+    """``filters.Imm`` for one run (N = 1), its steps compiled: any M models, per-model process
+    noise, a fixed transition matrix or one that follows dt. State arrays as the batched IMM's
+    (``zm`` (1, M, 6), ``Pm`` (1, M, 6, 6), ``mu`` (1, M), ``z``, ``P``), updated in place."""
+
+    def initialise(self, z0, P0, where=None):
+        if where is not None and self.z is not None and not where[0]:
+            return
+        z0 = _one_run(np.atleast_2d(z0), (6,))
+        P0 = _one_run(P0, (6, 6))
+        m = self.n_models
+        if self.z is None:
+            self.z, self.P = np.empty((1, 6)), np.empty((1, 6, 6))
+            self.zm, self.Pm = np.empty((1, m, 6)), np.empty((1, m, 6, 6))
+            self.mu = np.empty((1, m))
+            self._z, self._P, self._zm, self._Pm, self._mu = (
+                self.z[0], self.P[0], self.zm[0], self.Pm[0], self.mu[0])
+            self._eps = np.empty((1, 2))
+        self.zm[:] = z0[:, None]
+        self.Pm[:] = P0[:, None]
+        self.mu[:] = self.mu0
+        _imm_combine(self._mu, self._zm, self._Pm, self._z, self._P)
+
+    def predict(self, step, active=None):
+        if active is not None and not active[0]:
+            return
+        Pi = np.ascontiguousarray(self.transition(step.dt), float)
+        model = self._model = _step_model(getattr(self, "_model", None), self.omegas, step.dt,
+                                          self.sigma_q)
+        _imm_predict(self._mu, self._zm, self._Pm, Pi, model.A, model.Q, step.own_velocity[0],
+                     step.own_displacement[0], step.own_velocity_change[0], self._z, self._P)
+
+    def prediction_nis(self, y, R):
+        """(innovation (1, 2), NIS (1,)) of the combined prediction."""
+        nis = _prediction_nis(self._z, self._P, y[0], R[0], self._eps[0])
+        return self._eps, np.array([nis])
+
+    def update(self, y, R, mask):
+        if not mask[0]:
+            return _NOT_UPDATED
+        return _UpdateFlags(_imm_update(
+            self._mu, self._zm, self._Pm, y[0], R[0], self.likelihood == "gaussian",
+            self.joseph, self.range_rule == "reflect", INNOVATION_LIKELIHOOD_EPS, self._z,
+            self._P))
+
+
+def single_run_filter(filt):
+    """The single-run counterpart of a batched ``MscEkf`` or ``Imm`` (same parameters, its
+    state not yet initialised), or None for any other filter (a subclass included: its own
+    methods would be lost)."""
+    kind = {MscEkf: SingleRunMscEkf, Imm: SingleRunImm}.get(type(filt))
+    if kind is None:
+        return None
+    out = kind.__new__(kind)
+    out.__dict__.update(filt.__dict__)
+    out.z = out.P = None
+    if kind is SingleRunImm:
+        out.zm = out.Pm = out.mu = None
+    out.__dict__.pop("_model", None)
+    return out

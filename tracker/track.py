@@ -26,6 +26,7 @@ encounter is a batch of one (``track_record``).
 
 from __future__ import annotations
 
+import functools
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -248,7 +249,7 @@ def nis_window_threshold(window, probability):
 
 
 def track_batch(t, y, R, own_position, own_velocity, config: TrackerConfig, init_range_m=None,
-                init_closing_speed_mps=None, P0=None, filt=None, start=None):
+                init_closing_speed_mps=None, P0=None, filt=None, start=None, single_run=None):
     """Track N runs on a shared grid.
 
     t (K,); y (N, K, 2) level-frame bearings, NaN where none; R (N, K, 2, 2) or (K, 2, 2);
@@ -257,6 +258,11 @@ def track_batch(t, y, R, own_position, own_velocity, config: TrackerConfig, init
     ``start(runs, k, y_k, R_k, own_velocity_k, previous)``); without it the thesis's start with
     ``init_range_m``, ``init_closing_speed_mps`` (N,) and ``P0`` (6, 6) or (N, 6, 6).
     ``filt`` replaces the filter the config makes (e.g. an ``MscEkf`` with a CT model).
+
+    ``single_run``: one run (N = 1) steps an ``MscEkf`` or ``Imm`` through its compiled
+    counterpart (``tracker.single``), equal to the batched filter to rounding; None (default)
+    does so when numba is installed, False keeps the batched filter, True requires the
+    compiled one.
     """
     t = np.asarray(t, float)
     y = np.asarray(y, float)
@@ -273,59 +279,87 @@ def track_batch(t, y, R, own_position, own_velocity, config: TrackerConfig, init
     startable = usable & (np.abs(y[..., 1]) < config.max_abs_el_rad)
 
     filt = config.make_filter() if filt is None else filt
+    if n == 1 and single_run is not False:
+        filt = _single_run(filt, required=bool(single_run))
+    elif single_run:
+        raise ValueError(f"single_run=True needs one run, got {n}")
     m = filt.n_models
+    prediction_nis = getattr(filt, "prediction_nis", None) or (
+        lambda y_k, R_k: normalised_innovation_squared(filt.z, filt.P, y_k, R_k))
     # Placeholder state for runs not yet started, replaced at their first bearing.
     filt.initialise(initial_state(np.zeros(n), np.zeros(n), np.full(n, 3000.0),
                                   np.zeros(n)), np.eye(6))
 
-    out_z = np.full((n, k_steps, 6), np.nan)
-    out_P = np.full((n, k_steps, 6, 6), np.nan)
-    out_mu = np.full((n, k_steps, m), np.nan)
-    out_zm = np.full((n, k_steps, m, 6), np.nan)
+    # Per-step outputs are written for every run (plain slices, cheap for any N) and blanked
+    # where no track was live after the loop.
+    out_z = np.empty((n, k_steps, 6))
+    out_P = np.empty((n, k_steps, 6, 6))
+    out_mu = np.empty((n, k_steps, m))
+    out_zm = np.empty((n, k_steps, m, 6))
     live = np.zeros((n, k_steps), bool)
     updated = np.zeros((n, k_steps), bool)
+    scored = np.zeros((n, k_steps), bool)  # updated with this step's innovation and NIS
     innov = np.full((n, k_steps, 2), np.nan)
     nis = np.full((n, k_steps), np.nan)
-    track_id = np.full((n, k_steps), -1, np.int64)
+    numbers = np.empty((n, k_steps), np.int64)
 
     alive = np.zeros(n, bool)  # a track is live
     predicting = np.zeros(n, bool)  # the filter holds a usable state (live or coasting)
+    # The same as Python flags: one run's loop then skips what cannot happen.
+    any_alive = all_alive = any_predicting = False
     number = np.full(n, -1, np.int64)  # the current (or last) track's number
-    last_meas = np.full(n, -np.inf)
+    last_meas = np.full(n, np.inf)  # the live track's last bearing (inf: no live track)
     clips = np.zeros(n, int)
     clip_streak = np.zeros(n, int)
     window = config.health_nis_window
     nis_buf = np.zeros((n, window))
     nis_count = np.zeros(n, int)
     nis_limit = nis_window_threshold(window, config.health_nis_probability)
+    rows = np.arange(n)
     tracks = [[] for _ in range(n)]
     y_safe = np.where(np.isfinite(y), y, 0.0)
+    # The step inputs of every step at once (the same subtractions as step by step).
+    t_s = t.tolist()
+    dt_s = np.diff(t).tolist()
+    own_displacement = pos[:, 1:] - pos[:, :-1]
+    own_velocity_change = vel[:, 1:] - vel[:, :-1]
+    coast_limit = config.coast_limit_s
+    max_el = config.max_abs_el_rad
+    max_speed = config.max_relative_speed_mps
+    range_clips = config.health_range_clips
+    update_first = start.update_first_bearing
 
     def end(hit, why, when):
-        nonlocal alive, predicting
+        nonlocal alive, predicting, any_alive, all_alive, any_predicting
         for i in np.flatnonzero(hit):
             tracks[i][-1]["end_s"] = float(when)
             tracks[i][-1]["end_reason"] = why
         alive = alive & ~hit
+        last_meas[hit] = np.inf
+        any_alive, all_alive = bool(alive.any()), False
         if why == END_DIVERGED:
             predicting = predicting & ~hit
+            any_predicting = bool(predicting.any())
 
     with np.errstate(all="ignore"):
         for k in range(k_steps):
-            if k > 0 and predicting.any():
-                step = StepInput(
-                    dt=t[k] - t[k - 1],
-                    own_velocity=vel[:, k - 1],
-                    own_displacement=pos[:, k] - pos[:, k - 1],
-                    own_velocity_change=vel[:, k] - vel[:, k - 1],
-                )
+            tk = t_s[k]
+            if k > 0 and any_predicting:
+                step = StepInput(dt=dt_s[k - 1], own_velocity=vel[:, k - 1],
+                                 own_displacement=own_displacement[:, k - 1],
+                                 own_velocity_change=own_velocity_change[:, k - 1])
                 filt.predict(step, active=predicting)
             # The coast rule, by time, before this row's bearing is used.
-            coast = alive & (t[k] - last_meas > config.coast_limit_s)
-            if coast.any():
-                end(coast, END_COAST, t[k])
-            start_now = ~alive & startable[:, k]
-            if start_now.any():
+            if any_alive:
+                coast = tk - last_meas > coast_limit
+                if coast.any():
+                    end(coast, END_COAST, tk)
+            start_now = None
+            if not all_alive:
+                start_now = ~alive & startable[:, k]
+                if not start_now.any():
+                    start_now = None
+            if start_now is not None:
                 sel = np.flatnonzero(start_now)
                 previous = np.where(predicting[sel, None], filt.z[sel], np.nan)
                 z0, P0_new = start(sel, k, y_safe[sel, k], np.ascontiguousarray(R[sel, k]),
@@ -336,61 +370,99 @@ def track_batch(t, y, R, own_position, own_velocity, config: TrackerConfig, init
                 filt.initialise(z_all, P_all, where=start_now)
                 number[sel] += 1
                 for i in sel:
-                    tracks[i].append({"track_id": int(number[i]), "start_s": float(t[k]),
+                    tracks[i].append({"track_id": int(number[i]), "start_s": tk,
                                       "end_s": None, "end_reason": END_NONE})
                 alive |= start_now
                 predicting |= start_now
-                last_meas[start_now] = t[k]
+                any_alive = any_predicting = True
+                all_alive = bool(alive.all())
+                last_meas[start_now] = tk
                 clip_streak[start_now] = 0
                 nis_count[start_now] = 0
                 nis_buf[start_now] = 0.0
-                if not start.update_first_bearing:
+                if not update_first:
                     updated[start_now, k] = True
-            upd = alive & usable[:, k]
-            if not start.update_first_bearing:
-                upd &= ~start_now
-            if upd.any():
+            if not any_alive:
+                upd = None
+            elif all_alive and start_now is None:
+                upd = usable[:, k]
+            else:
+                upd = alive & usable[:, k]
+                if start_now is not None and not update_first:
+                    upd &= ~start_now
+            if upd is not None and upd.any():
+                y_k = y_safe[:, k]
+                R_k = np.ascontiguousarray(R[:, k])
                 # NIS of the (combined, for the IMM) prediction against this bearing.
-                eps, nis_k = normalised_innovation_squared(filt.z, filt.P, y_safe[:, k], R[:, k])
-                res = filt.update(y_safe[:, k], np.ascontiguousarray(R[:, k]), upd)
-                innov[upd, k] = eps[upd]
-                nis[upd, k] = nis_k[upd]
+                eps, nis_k = prediction_nis(y_k, R_k)
+                res = filt.update(y_k, R_k, upd)
+                innov[:, k] = eps
+                nis[:, k] = nis_k
+                scored[:, k] = upd
+                updated[:, k] |= upd
                 clipped = res.range_clipped.reshape(n, -1).any(axis=1) & upd
                 clips += clipped
                 clip_streak = np.where(upd, np.where(clipped, clip_streak + 1, 0), clip_streak)
-                nis_buf[upd, nis_count[upd] % window] = nis_k[upd]
-                nis_count[upd] += 1
-                last_meas[upd] = t[k]
-                updated[upd, k] = True
-            # Track rules, applied to the estimate at this step.
-            finite = np.all(np.isfinite(filt.z), axis=1) & np.all(np.isfinite(filt.P), axis=(1, 2))
-            diverged = ~finite
-            if config.health:
-                speed = np.linalg.norm(filt.z[:, 3:], axis=1) / filt.z[:, 0]
-                diverged |= ((nis_count >= window) & (nis_buf.sum(axis=1) > nis_limit)) \
-                    | (clip_streak >= config.health_range_clips) \
-                    | ~(speed <= config.max_relative_speed_mps)
-            hit = alive & diverged
-            if hit.any():
-                end(hit, END_DIVERGED, t[k])
-            steep = alive & (np.abs(filt.z[:, 2]) > config.max_abs_el_rad)
-            if steep.any():
-                end(steep, END_ELEVATION, t[k])
+                slot = nis_count % window
+                nis_buf[rows, slot] = np.where(upd, nis_k, nis_buf[rows, slot])
+                nis_count += upd
+                np.copyto(last_meas, tk, where=upd)
+            if any_alive:
+                # Track rules, applied to the estimate at this step.
+                z_k, P_k = filt.z, filt.P
+                diverged = ~(np.isfinite(z_k).all(axis=1) & np.isfinite(P_k).all(axis=(1, 2)))
+                if config.health:
+                    v = z_k[:, 3:]
+                    speed = np.sqrt(np.add.reduce(v * v, axis=1)) / z_k[:, 0]  # = linalg.norm
+                    diverged |= ((nis_count >= window) & (nis_buf.sum(axis=1) > nis_limit)) \
+                        | (clip_streak >= range_clips) | ~(speed <= max_speed)
+                hit = alive & diverged
+                if hit.any():
+                    end(hit, END_DIVERGED, tk)
+                steep = alive & (np.abs(filt.z[:, 2]) > max_el)
+                if steep.any():
+                    end(steep, END_ELEVATION, tk)
             live[:, k] = alive
-            track_id[alive, k] = number[alive]
-            out_z[alive, k] = filt.z[alive]
-            out_P[alive, k] = filt.P[alive]
-            out_mu[alive, k] = filt.model_probabilities[alive]
-            out_zm[alive, k] = filt.model_states[alive]
+            numbers[:, k] = number
+            out_z[:, k] = filt.z
+            out_P[:, k] = filt.P
+            out_mu[:, k] = filt.model_probabilities
+            out_zm[:, k] = filt.model_states
     updated &= live  # a track that ended at a step reports nothing there
-    nis[~updated] = np.nan
-    innov[~updated] = np.nan
+    scored &= live
+    nis[~scored] = np.nan
+    innov[~scored] = np.nan
+    dead = ~live
+    out_z[dead] = out_P[dead] = out_mu[dead] = out_zm[dead] = np.nan
+    track_id = np.where(live, numbers, -1)
 
     first_reason = [tr[0]["end_reason"] if tr else END_NONE for tr in tracks]
     first_end = np.array([tr[0]["end_s"] if tr and tr[0]["end_s"] is not None else np.nan
                           for tr in tracks])
     return TrackResult(t, out_z, out_P, live, updated, innov, nis, out_mu, first_reason,
                        first_end, clips, track_id, tracks, out_zm)
+
+
+@functools.lru_cache(maxsize=1)
+def numba_available():
+    """Whether numba is installed (found without importing it)."""
+    import importlib.util
+
+    return importlib.util.find_spec("numba") is not None
+
+
+def _single_run(filt, required):
+    """The compiled one-run counterpart of filt where there is one (see ``track_batch``)."""
+    if not numba_available():
+        if required:
+            raise ValueError("single_run=True needs numba, which is not installed")
+        return filt
+    from .single import single_run_filter
+
+    fast = single_run_filter(filt)
+    if fast is None and required:
+        raise ValueError(f"single_run=True: no compiled counterpart of {type(filt).__name__}")
+    return filt if fast is None else fast
 
 
 def track_record(record: BearingRecord, config: TrackerConfig, init_range_m,
