@@ -336,10 +336,10 @@ def track_batch(t, y, R, own_position, own_velocity, config: TrackerConfig, init
             tracks[i][-1]["end_reason"] = why
         alive = alive & ~hit
         last_meas[hit] = np.inf
-        any_alive, all_alive = bool(alive.any()), False
+        any_alive, all_alive = bool(np.count_nonzero(alive)), False
         if why == END_DIVERGED:
             predicting = predicting & ~hit
-            any_predicting = bool(predicting.any())
+            any_predicting = bool(np.count_nonzero(predicting))
 
     with np.errstate(all="ignore"):
         for k in range(k_steps):
@@ -352,12 +352,12 @@ def track_batch(t, y, R, own_position, own_velocity, config: TrackerConfig, init
             # The coast rule, by time, before this row's bearing is used.
             if any_alive:
                 coast = tk - last_meas > coast_limit
-                if coast.any():
+                if np.count_nonzero(coast):
                     end(coast, END_COAST, tk)
             start_now = None
             if not all_alive:
                 start_now = ~alive & startable[:, k]
-                if not start_now.any():
+                if not np.count_nonzero(start_now):
                     start_now = None
             if start_now is not None:
                 sel = np.flatnonzero(start_now)
@@ -390,7 +390,7 @@ def track_batch(t, y, R, own_position, own_velocity, config: TrackerConfig, init
                 upd = alive & usable[:, k]
                 if start_now is not None and not update_first:
                     upd &= ~start_now
-            if upd is not None and upd.any():
+            if upd is not None and np.count_nonzero(upd):
                 y_k = y_safe[:, k]
                 R_k = np.ascontiguousarray(R[:, k])
                 # NIS of the (combined, for the IMM) prediction against this bearing.
@@ -417,10 +417,10 @@ def track_batch(t, y, R, own_position, own_velocity, config: TrackerConfig, init
                     diverged |= ((nis_count >= window) & (nis_buf.sum(axis=1) > nis_limit)) \
                         | (clip_streak >= range_clips) | ~(speed <= max_speed)
                 hit = alive & diverged
-                if hit.any():
+                if np.count_nonzero(hit):
                     end(hit, END_DIVERGED, tk)
                 steep = alive & (np.abs(filt.z[:, 2]) > max_el)
-                if steep.any():
+                if np.count_nonzero(steep):
                     end(steep, END_ELEVATION, tk)
             live[:, k] = alive
             numbers[:, k] = number
