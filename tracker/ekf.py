@@ -84,7 +84,12 @@ def innovation(z, P, y, R):
 
 def normalised_innovation_squared(z, P, y, R):
     eps, _, S_inv, _ = innovation(z, P, y, R)
-    return eps, np.einsum("...i,...ij,...j->...", eps, S_inv, eps)
+    # Written out, not einsum: einsum's sum for a batch of one can differ in the last bit from
+    # the same row's in a larger batch, and a run's NIS must not depend on its batch-mates.
+    e0, e1 = eps[..., 0], eps[..., 1]
+    nis = e0 * (S_inv[..., 0, 0] * e0 + S_inv[..., 0, 1] * e1) \
+        + e1 * (S_inv[..., 1, 0] * e0 + S_inv[..., 1, 1] * e1)
+    return eps, nis
 
 
 RANGE_RULES = ("clip", "reflect")

@@ -46,11 +46,19 @@ def _check_range_rule(rule):
     return rule
 
 
+def step_key(dt):
+    """The step dt rounded to 12 significant digits. A grid's steps differ in their last bits
+    (t[k] - t[k-1]); models built from the rounded dt are one model for all of them, whichever
+    step a filter meets first, so a run's numbers do not depend on when its batch-mates
+    started."""
+    return float(f"{dt:.12g}")
+
+
 def _step_model(cached, omega, dt, sigma_q):
-    # Grid steps differ in their last bits (t[k] - t[k-1]); treat those as the same step.
-    if cached is not None and abs(cached.dt - dt) <= 1e-9 * dt:
+    key = step_key(dt)
+    if cached is not None and cached.dt == key:
         return cached
-    return StepModel(omega, dt, sigma_q)
+    return StepModel(omega, key, sigma_q)
 
 
 class MscEkf:
@@ -155,8 +163,9 @@ class SojournTransition:
         self._cached = None
 
     def __call__(self, dt):
-        if self._cached is None or abs(self._cached[0] - dt) > 1e-9 * dt:
-            self._cached = (dt, transition_from_sojourn(self.sojourn_s, dt))
+        key = step_key(dt)
+        if self._cached is None or self._cached[0] != key:
+            self._cached = (key, transition_from_sojourn(self.sojourn_s, key))
         return self._cached[1]
 
 

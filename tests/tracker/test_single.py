@@ -224,6 +224,54 @@ def test_on_the_azimuth_seam():
         assert (est > 3.0).any() and (est < -3.0).any()
 
 
+def test_the_filter_interface_stepped_by_hand(scene):
+    """The compiled filters as objects, stepped like the batched ones: initialise (with and
+    without ``where``), predict with ``active`` off and on, update with the mask off and on;
+    the same state after every call, an inactive step or a masked update changing nothing."""
+    from tracker import single
+    from tracker.filters import StepInput
+
+    t, pu, vu, y, R, zt = scene
+    for ref in (MscEkf(3e-3, omega=np.deg2rad(3.0)), TrackerConfig(filter="imm").make_filter(),
+                custom_imm()):
+        fast = single.single_run_filter(ref)
+        assert type(fast).__mro__[1] is type(ref) and fast.n_models == ref.n_models
+        z0 = zt[0][None] * [1.1, 1, 1, 1, 1, 1]
+        P0 = TrackerConfig().initial_covariance(3000.0, 150.0, 100.0)
+        for f in (fast, ref):
+            f.initialise(z0 * 2.0, P0 * 3.0)
+            f.initialise(z0, P0, where=np.array([True]))
+            f.initialise(z0 * 5.0, P0, where=np.array([False]))  # no-op
+        states = []
+        for k in range(1, 40):
+            step = StepInput(t[k] - t[k - 1], vu[None, k - 1], pu[None, k] - pu[None, k - 1],
+                             vu[None, k] - vu[None, k - 1])
+            on = np.array([k % 5 != 0])
+            for f in (fast, ref):
+                before = f.z.copy()
+                f.predict(step, active=on)
+                if not on[0]:
+                    assert np.array_equal(f.z, before)
+                f.update(y[None, k], np.ascontiguousarray(R[None, k]), np.array([k % 7 != 0]))
+            states.append((fast.z.copy(), ref.z.copy(), fast.P.copy(), ref.P.copy(),
+                           fast.model_probabilities.copy(), ref.model_probabilities.copy(),
+                           fast.model_states.copy(), ref.model_states.copy()))
+        for zf, zr, Pf, Pr, mf, mr, sf, sr in states:
+            sd = np.sqrt(np.diagonal(Pr, axis1=-2, axis2=-1))
+            assert np.max(np.abs(zf - zr) / sd) < SIGMA_TOL
+            assert np.max(np.abs(Pf - Pr) / (sd[..., :, None] * sd[..., None, :])) < SIGMA_TOL
+            assert np.max(np.abs(mf - mr)) < SIGMA_TOL and mf.shape == mr.shape
+            assert np.max(np.abs(sf - sr) / sd[:, None]) < SIGMA_TOL and sf.shape == sr.shape
+        eps_f, nis_f = fast.prediction_nis(y[None, 40], np.ascontiguousarray(R[None, 40]))
+        from tracker.ekf import normalised_innovation_squared
+
+        eps_r, nis_r = normalised_innovation_squared(ref.z, ref.P, y[None, 40], R[None, 40])
+        np.testing.assert_allclose(nis_f, nis_r, rtol=SIGMA_TOL)
+        np.testing.assert_allclose(eps_f, eps_r, rtol=0, atol=1e-4 * SIGMA_TOL)
+    with pytest.raises(ValueError, match="one run"):
+        single.single_run_filter(MscEkf()).initialise(np.zeros((2, 6)), np.eye(6))
+
+
 def test_one_run_takes_the_compiled_path_by_default(scene, tmp_path):
     """track_batch of one run and track_record give the compiled filters' bits; several runs,
     or single_run=False, the batched ones; a filter with no compiled counterpart stays as it
@@ -294,3 +342,21 @@ def test_batches_and_import_tracker_do_not_import_numba():
     )
     subprocess.run([sys.executable, "-c", code], check=True, cwd=str(
         __import__("pathlib").Path(__file__).resolve().parents[2]))
+
+
+def test_each_run_of_a_mixed_batch():
+    """tests/tracker/test_track.py's batch of four runs with different fates: each run
+    tracked alone by the compiled filters equals its row of the batch (which is the run
+    tracked alone by the batched filters, bit for bit: test_track.py) to rounding."""
+    from tests.tracker.test_track import mixed_batch
+
+    t, y, R, pu, vu = mixed_batch()
+    for name in ("msc-ekf", "imm"):
+        cfg = TrackerConfig(filter=name, max_abs_el_rad=np.deg2rad(6.0))
+        batch = track_batch(t, y, R, pu, vu, cfg, start=HeadOnStart([3300.0] * 4, [160.0] * 4,
+                                                                     cfg))
+        for i in range(4):
+            fast, ref = both(cfg, t, pu[i], vu[i], y[i], R,
+                             start=HeadOnStart([3300.0], [160.0], cfg))
+            assert fast.tracks == batch.tracks[i:i + 1]
+            assert np.array_equal(ref.z[0], batch.z[i], equal_nan=True)

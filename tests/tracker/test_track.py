@@ -10,6 +10,7 @@ from tracker.track import (
     END_COAST,
     END_DIVERGED,
     END_ELEVATION,
+    HeadOnStart,
     TrackerConfig,
     track_batch,
     track_record,
@@ -186,3 +187,112 @@ def test_the_nis_window_threshold_has_its_false_alarm_rate():
     sums = rng.chisquare(2.0, (400_000, 30)).sum(axis=1)
     for p in (0.01, 0.001):
         assert np.mean(sums > nis_window_threshold(30, p)) == pytest.approx(p, rel=0.15)
+
+
+# ---------------------------------------------------------------------------- the loop over a batch
+
+
+def mixed_batch():
+    """Four runs on one grid with different fates (with a 6 deg elevation limit): a plain
+    track; a target rising through the limit (ends "elevation", no restart); a late start and
+    a 3 s gap (coast end, restart); the MSC-EKF against a target turning from the left (ends
+    diverged, restarts)."""
+    from tests.tracker.encounters import target_s_turn
+
+    runs = [encounter(duration=16.0),
+            encounter(duration=16.0, el0_deg=2.0, alpha_deg=0.0, beta_deg=0.0),
+            encounter(duration=16.0),
+            encounter(az0_deg=-30.0, alpha_deg=5.0, beta_deg=0.0, duration=16.0,
+                      target_turn=target_s_turn(10.0, direction="left"))]
+    t = runs[0][0]
+    rng = np.random.default_rng(21)
+    y = np.concatenate([level_bearings(r[4], rng)[0] for r in runs])
+    R = level_bearings(runs[0][4])[1]
+    y[2, :7] = np.nan
+    y[2, (t > 5.05) & (t < 8.05)] = np.nan
+    pu = np.stack([r[1] for r in runs])
+    vu = np.stack([r[2] for r in runs])
+    return t, y, R, pu, vu
+
+
+def test_a_run_does_not_depend_on_what_happens_to_its_batch_mates():
+    """Each run of the mixed batch, tracked alone, gives the same bits as in the batch: one
+    run's start, end or restart does not touch another's state, NIS or track list."""
+    t, y, R, pu, vu = mixed_batch()
+    for name in ("msc-ekf", "imm"):
+        cfg = TrackerConfig(filter=name, max_abs_el_rad=np.deg2rad(6.0))
+        start = HeadOnStart([3300.0, 3300.0, 3300.0, 3300.0], [160.0] * 4, cfg)
+        batch = track_batch(t, y, R, pu, vu, cfg, start=start, single_run=False)
+        reasons = [[x["end_reason"] for x in tr] for tr in batch.tracks]
+        assert reasons[:3] == [[""], [END_ELEVATION], [END_COAST, ""]], reasons
+        if name == "msc-ekf":
+            assert reasons[3][0] == END_DIVERGED and len(reasons[3]) > 1
+        for i in range(4):
+            alone = track_batch(t, y[i:i + 1], R, pu[i:i + 1], vu[i:i + 1], cfg,
+                                start=HeadOnStart([3300.0], [160.0], cfg), single_run=False)
+            assert alone.tracks == batch.tracks[i:i + 1], (name, i)
+            for f in ("z", "P", "live", "updated", "innovation", "nis", "model_probabilities",
+                      "track_id", "model_z", "range_clips", "end_time"):
+                assert np.array_equal(getattr(alone, f)[0], getattr(batch, f)[i],
+                                      equal_nan=True), (name, i, f)
+        # Where no track is live, every per-step output says so.
+        dead = ~batch.live
+        assert dead.any()
+        for f in ("z", "P", "model_probabilities", "model_z", "innovation", "nis"):
+            assert np.isnan(getattr(batch, f)[dead]).all(), f
+        assert (batch.track_id[dead] == -1).all() and not batch.updated[dead].any()
+
+
+def test_a_head_on_start_is_the_start_step_s_estimate():
+    """A start that does not use its bearing twice: at the start step the estimate is the
+    start's own (not updated by the bearing it was built from), the step counts as updated
+    and has no NIS; the next step is a real update."""
+    from tracker.initialisation import head_on_guess
+    from tracker.track import start_state
+
+    t, y, R, pu, vu = mixed_batch()
+    for name in ("msc-ekf", "imm"):
+        cfg = TrackerConfig(filter=name)
+        for single_run in (False, None):
+            res = track_batch(t, y[2:3], R, pu[2:3], vu[2:3], cfg, single_run=single_run,
+                              start=HeadOnStart([3300.0], [160.0], cfg))
+            k = 7  # the first bearing
+            guess = head_on_guess(y[2:3, k, 0], y[2:3, k, 1], np.array([3300.0]),
+                                  np.array([160.0]), vu[2:3, k])
+            # (The IMM's combination of equal models is the start's up to rounding.)
+            np.testing.assert_allclose(res.z[0, k], start_state(guess, y[2:3, k])[0],
+                                       rtol=1e-12, atol=0)
+            np.testing.assert_allclose(res.P[0, k], cfg.prior(guess, vu[2:3, k], R[None, k])[0],
+                                       rtol=1e-12, atol=1e-30)
+            assert res.updated[0, k] and np.isnan(res.nis[0, k]) and np.isfinite(res.nis[0, k + 1])
+
+
+def test_the_range_rule_streak_ends_a_track_only_when_unbroken():
+    """The IMM guessed at 20 km with P2: its models hit the range rule in updates 12-14 and
+    17 (found here by counting clips over growing prefixes of the run). A streak limit of 3
+    ends the track at step 14; a limit of 4 does not end it (the break at 15 resets it)."""
+    t, pu, vu, att, zt = encounter(duration=4.0)
+    y, R = level_bearings(zt, np.random.default_rng(7))
+    quiet = dict(filter="imm", p_init="P2", health_nis_probability=1e-300,
+                 max_relative_speed_mps=1e12)
+    cfg = TrackerConfig(health=False, **quiet)
+    P0 = cfg.initial_covariance(3000.0, 150.0, 100.0)
+    cum = [track_batch(t[:k], y[:, :k], R[:k], pu[None, :k], vu[None, :k], cfg, 20000.0, 160.0,
+                       P0).range_clips[0] for k in range(1, len(t) + 1)]
+    fired = np.diff(np.concatenate([[0], cum])) > 0
+    streak, first_at = 0, {}
+    for k, f in enumerate(fired):
+        streak = streak + 1 if f else 0
+        first_at.setdefault(streak, k)
+    assert 3 in first_at and 4 not in first_at and fired.sum() > 3, fired.nonzero()
+    for single_run in (False, None):
+        for limit in (3, 4):
+            res = track_batch(t, y, R, pu[None], vu[None],
+                              TrackerConfig(health_range_clips=limit, **quiet), 20000.0, 160.0,
+                              P0, single_run=single_run)
+            first = res.tracks[0][0]
+            if limit == 3:
+                assert first["end_reason"] == END_DIVERGED
+                assert first["end_s"] == t[first_at[3]]
+            else:
+                assert first["end_reason"] != END_DIVERGED
