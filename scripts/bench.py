@@ -52,18 +52,31 @@ def best_of(fn, repeats):
 def bench_tracker(repeats, batch_runs):
     """Cost per update (predict + update) of ours against the lean filterpy assembly
     (tracker.reference: filterpy's ExtendedKalmanFilter / IMMEstimator on our models, the
-    motion model built once per step), one run and ``batch_runs`` runs, side by side."""
+    motion model built once per step), one run and ``batch_runs`` runs, side by side. Both
+    sides run the same filter: the default MSC-EKF, the default IMM (seven models, their own
+    process noise and the sojourn-time transition at the grid's step) and, as extra rows, the
+    thesis's three-model IMM. "1 run" is the user's path: ``track_batch`` of one run (the
+    compiled filters, ``tracker.single``), track rules included."""
     t, pu, vu, att, zt = encounter(duration=16.0)
     k = len(t)
     y1, R = level_bearings(zt, np.random.default_rng(1))
     yb, _ = level_bearings(zt, np.random.default_rng(2), n_runs=batch_runs)
-    rows, speedups = [], {}
-    for name, ref_cls in (("msc-ekf", FilterpyMscEkf), ("imm", FilterpyImm)):
-        cfg = TrackerConfig(filter=name)
+    z0 = initial_state(y1[0, 0, 0], y1[0, 0, 1], 3300.0, 160.0)
+    dt = float(t[1] - t[0])
+    cases = (
+        ("msc-ekf", TrackerConfig(filter="msc-ekf"),
+         lambda cfg, P0: FilterpyMscEkf(z0, P0, cfg.sigma_q)),
+        ("imm", TrackerConfig(filter="imm"),
+         lambda cfg, P0: FilterpyImm.from_imm(cfg.make_filter(), z0, P0, dt)),
+        ("imm-thesis", TrackerConfig(filter="imm", imm_models="thesis"),
+         lambda cfg, P0: FilterpyImm(z0, P0, cfg.sigma_q)),
+    )
+    rows, speedups, first = [], {}, {}
+    for name, cfg, make_ref in cases:
         P0 = cfg.initial_covariance(3000.0, 150.0, 100.0)
 
-        def filterpy_run(ref_cls=ref_cls, P0=P0):
-            ref = ref_cls(initial_state(y1[0, 0, 0], y1[0, 0, 1], 3300.0, 160.0), P0)
+        def filterpy_run(cfg=cfg, P0=P0, make_ref=make_ref):
+            ref = make_ref(cfg, P0)
             for i in range(1, k):
                 ref.step(t[i] - t[i - 1], vu[i - 1], pu[i] - pu[i - 1], vu[i] - vu[i - 1],
                          y1[0, i], R[i])
@@ -73,6 +86,9 @@ def bench_tracker(repeats, batch_runs):
             track_batch(t, y, R, np.broadcast_to(pu, (n, k, 3)), np.broadcast_to(vu, (n, k, 3)),
                         cfg, 3300.0, 160.0, P0)
 
+        t0 = time.perf_counter()
+        ours(y1)  # the first single run in this process: numba's import, the cached code loaded
+        first[name] = time.perf_counter() - t0
         per_update = {
             "filterpy": best_of(filterpy_run, repeats) / (k - 1),
             "1 run": best_of(lambda: ours(y1), repeats) / k,
@@ -84,11 +100,14 @@ def bench_tracker(repeats, batch_runs):
             if label != "filterpy":
                 speedups[f"{name} {label} / filterpy"] = base / sec
     print(f"tracker: cost per update (predict + update), {k} steps, best of {repeats}; "
-          "filterpy = the lean filterpy assembly (motion model once per step)")
-    print(f"{'filter':8s} {'implementation':16s} {'us/update':>10s} "
+          "filterpy = the lean filterpy assembly (motion model once per step), same models")
+    print(f"{'filter':10s} {'implementation':16s} {'us/update':>10s} "
           f"{'times faster than filterpy':>27s}")
     for name, label, us, ratio in rows:
-        print(f"{name:8s} {label:16s} {us:10.2f} {ratio:26.1f}x")
+        print(f"{name:10s} {label:16s} {us:10.2f} {ratio:26.1f}x")
+    print("first single run in the process [s]: "
+          + ", ".join(f"{name} {sec:.2f}" for name, sec in first.items())
+          + " (numba's import and the compiled code loaded from its cache)")
     for runs in ("1 run", f"{batch_runs} runs"):
         for name in ("msc-ekf", "imm"):
             print(f"{name} {runs} / filterpy: {speedups[f'{name} {runs} / filterpy']:.1f}")

@@ -79,16 +79,29 @@ class _MscKalmanFilter(KalmanFilter):
 
 
 class FilterpyImm:
-    """The thesis's IMM on filterpy's IMMEstimator with three MSC Kalman filters."""
+    """An IMM on filterpy's IMMEstimator with MSC Kalman filters: the thesis's three models
+    by default, or any model set (turn rates, per-model process noise, a fixed transition
+    matrix and initial probabilities; ``from_imm`` takes them from one of ours)."""
 
-    def __init__(self, z0, P0, sigma_q=1e-4, omega_max=OMEGA_MAX_DEFAULT):
+    def __init__(self, z0, P0, sigma_q=1e-4, omega_max=OMEGA_MAX_DEFAULT, omegas=None,
+                 transition=THESIS_TRANSITION, initial_probabilities=None):
+        omegas = (0.0, omega_max, -omega_max) if omegas is None else tuple(omegas)
+        sigma_q = np.broadcast_to(np.asarray(sigma_q, float), (len(omegas),))
+        if initial_probabilities is None:
+            initial_probabilities = THESIS_INITIAL_PROBABILITIES
         self.filters = []
-        for omega in (0.0, omega_max, -omega_max):
-            f = _MscKalmanFilter(omega, sigma_q)
+        for omega, q in zip(omegas, sigma_q, strict=True):
+            f = _MscKalmanFilter(float(omega), float(q))
             f.x, f.P = np.array(z0, float), np.array(P0, float)
             self.filters.append(f)
-        self.imm = IMMEstimator(self.filters, THESIS_INITIAL_PROBABILITIES.copy(),
-                                THESIS_TRANSITION)
+        self.imm = IMMEstimator(self.filters, np.array(initial_probabilities, float),
+                                np.asarray(transition, float))
+
+    @classmethod
+    def from_imm(cls, imm, z0, P0, dt):
+        """The model set of our ``filters.Imm`` (its transition matrix at the step dt)."""
+        return cls(z0, P0, imm.sigma_q, omegas=imm.omegas, transition=imm.transition(dt),
+                   initial_probabilities=imm.mu0)
 
     def step(self, dt, own_v, own_dp, own_dv, y, R):
         for f in self.filters:

@@ -281,6 +281,9 @@ def track_batch(t, y, R, own_position, own_velocity, config: TrackerConfig, init
     filt = config.make_filter() if filt is None else filt
     if n == 1 and single_run is not False:
         filt = _single_run(filt, required=bool(single_run))
+        # One array type for the compiled steps: read-only (broadcast) or strided inputs would
+        # each compile a version of their own.
+        R, vel = np.array(R), np.array(vel)
     elif single_run:
         raise ValueError(f"single_run=True needs one run, got {n}")
     m = filt.n_models
