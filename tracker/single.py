@@ -147,14 +147,16 @@ def _matmul(A, B, out):
 
 @_jit
 def _abat(A, B, tmp, out):
-    """out = A B A^T (6x6)."""
+    """out = A B A^T (6x6) for a symmetric B: the upper triangle computed, the lower its
+    mirror."""
     _matmul(A, B, tmp)
     for i in range(6):
-        for j in range(6):
+        for j in range(i, 6):
             s = 0.0
             for k in range(6):
                 s += tmp[i, k] * A[j, k]
             out[i, j] = s
+            out[j, i] = s
 
 
 @_jit
@@ -262,7 +264,8 @@ def _update(z, P, y, R, joseph, reflect, w):
 @_jit
 def _mix(weights, zm, Pm, z_out, P_out, zu, T):
     """filters.mix_msc for weights (M_in, M_out): z_out (M_out, 6), P_out (M_out, 6, 6);
-    zu (M_in, 6) and T (6, 6) are work arrays. z_out must not be zm."""
+    zu (M_in, 6) and T (M_in, 6) are work arrays. z_out must not be zm. P is symmetric: the
+    upper triangle is computed, the lower is its mirror."""
     m_in, m_out = weights.shape
     ref = zm[0, 1]
     for i in range(m_in):
@@ -275,17 +278,18 @@ def _mix(weights, zm, Pm, z_out, P_out, zu, T):
             for i in range(m_in):
                 s += weights[i, o] * zu[i, c]
             z_out[o, c] = s
+        for i in range(m_in):  # the spread of the means: d_i = zu_i - z_o
+            for c in range(6):
+                T[i, c] = zu[i, c] - z_out[o, c]
         for a in range(6):
-            for b in range(6):
+            for b in range(a, 6):
                 s = 0.0
                 t = 0.0
                 for i in range(m_in):
                     s += weights[i, o] * Pm[i, a, b]
-                    t += (zu[i, a] - z_out[o, a]) * weights[i, o] * (zu[i, b] - z_out[o, b])
-                T[a, b] = s + t
-        for a in range(6):
-            for b in range(6):
-                P_out[o, a, b] = 0.5 * (T[a, b] + T[b, a])
+                    t += T[i, a] * weights[i, o] * T[i, b]
+                P_out[o, a, b] = s + t
+                P_out[o, b, a] = s + t
         z_out[o, 1] = _wrap(z_out[o, 1])
 
 
@@ -320,7 +324,7 @@ def _imm_combine(mu, zm, Pm, z, P):
     m = mu.shape[0]
     zc = np.empty((1, 6))
     Pc = np.empty((1, 6, 6))
-    _mix(mu.reshape((m, 1)), zm, Pm, zc, Pc, np.empty((m, 6)), np.empty((6, 6)))
+    _mix(mu.reshape((m, 1)), zm, Pm, zc, Pc, np.empty((m, 6)), np.empty((m, 6)))
     z[:] = zc[0]
     P[:, :] = Pc[0]
 
@@ -343,7 +347,7 @@ def _imm_predict(mu, zm, Pm, Pi, A, Q, v_o, dp, dv, z, P):
     z0 = np.empty((m, 6))
     P0 = np.empty((m, 6, 6))
     w = _work()
-    _mix(weights, zm, Pm, z0, P0, np.empty((m, 6)), w.T1)
+    _mix(weights, zm, Pm, z0, P0, np.empty((m, 6)), np.empty((m, 6)))
     for j in range(m):
         _input(A[j], v_o, dp, dv, w.u)
         _predict(z0[j], P0[j], A[j], w.u, Q[j], w)

@@ -312,13 +312,14 @@ def track_batch(t, y, R, own_position, own_velocity, config: TrackerConfig, init
     any_alive = all_alive = any_predicting = False
     number = np.full(n, -1, np.int64)  # the current (or last) track's number
     last_meas = np.full(n, np.inf)  # the live track's last bearing (inf: no live track)
-    clips = np.zeros(n, int)
+    clip_flags = np.zeros((n, k_steps), bool)  # the range rule fired at an update
     clip_streak = np.zeros(n, int)
     window = config.health_nis_window
-    nis_buf = np.zeros((n, window))
+    nis_buf = np.zeros((n, window))  # the last NIS values, a ring per run
+    nis_ring = nis_buf.reshape(-1)  # the same memory, flat: cheaper to index
+    ring_start = np.arange(n) * window
     nis_count = np.zeros(n, int)
     nis_limit = nis_window_threshold(window, config.health_nis_probability)
-    rows = np.arange(n)
     tracks = [[] for _ in range(n)]
     y_safe = np.where(np.isfinite(y), y, 0.0)
     # The step inputs of every step at once (the same subtractions as step by step).
@@ -326,11 +327,16 @@ def track_batch(t, y, R, own_position, own_velocity, config: TrackerConfig, init
     dt_s = np.diff(t).tolist()
     own_displacement = pos[:, 1:] - pos[:, :-1]
     own_velocity_change = vel[:, 1:] - vel[:, :-1]
-    coast_limit = config.coast_limit_s
-    max_el = config.max_abs_el_rad
-    max_speed = config.max_relative_speed_mps
-    range_clips = config.health_range_clips
+    # Limits as 0-d arrays: numpy compares arrays with them faster than with Python numbers
+    # (the same values, the same results).
+    coast_limit = np.array(config.coast_limit_s, float)
+    max_el = np.array(config.max_abs_el_rad, float)
+    max_speed = np.array(config.max_relative_speed_mps, float)
+    range_clips = np.array(config.health_range_clips)
+    full_window = np.array(window)
+    nis_limit = np.array(nis_limit, float)
     update_first = start.update_first_bearing
+    finite_rows = np.logical_and.reduce
 
     def end(hit, why, when):
         nonlocal alive, predicting, any_alive, all_alive, any_predicting
@@ -403,21 +409,26 @@ def track_batch(t, y, R, own_position, own_velocity, config: TrackerConfig, init
                 nis[:, k] = nis_k
                 scored[:, k] = upd
                 updated[:, k] |= upd
-                clipped = res.range_clipped.reshape(n, -1).any(axis=1) & upd
-                clips += clipped
-                clip_streak = np.where(upd, np.where(clipped, clip_streak + 1, 0), clip_streak)
-                slot = nis_count % window
-                nis_buf[rows, slot] = np.where(upd, nis_k, nis_buf[rows, slot])
+                clipped = res.range_clipped  # (N,) or per model (N, M)
+                if clipped.ndim > 1:
+                    clipped = np.logical_or.reduce(clipped.reshape(n, -1), axis=1)
+                clipped = clipped & upd
+                clip_flags[:, k] = clipped
+                clip_streak = np.where(upd, (clip_streak + 1) * clipped, clip_streak)
+                slot = ring_start + nis_count % full_window
+                nis_ring[slot] = np.where(upd, nis_k, nis_ring[slot])
                 nis_count += upd
                 np.copyto(last_meas, tk, where=upd)
             if any_alive:
                 # Track rules, applied to the estimate at this step.
                 z_k, P_k = filt.z, filt.P
-                diverged = ~(np.isfinite(z_k).all(axis=1) & np.isfinite(P_k).all(axis=(1, 2)))
+                diverged = ~(finite_rows(np.isfinite(z_k), axis=1)
+                             & finite_rows(np.isfinite(P_k), axis=(1, 2)))
                 if config.health:
                     v = z_k[:, 3:]
                     speed = np.sqrt(np.add.reduce(v * v, axis=1)) / z_k[:, 0]  # = linalg.norm
-                    diverged |= ((nis_count >= window) & (nis_buf.sum(axis=1) > nis_limit)) \
+                    diverged |= ((nis_count >= full_window)
+                                 & (np.add.reduce(nis_buf, axis=1) > nis_limit)) \
                         | (clip_streak >= range_clips) | ~(speed <= max_speed)
                 hit = alive & diverged
                 if np.count_nonzero(hit):
@@ -438,6 +449,7 @@ def track_batch(t, y, R, own_position, own_velocity, config: TrackerConfig, init
     dead = ~live
     out_z[dead] = out_P[dead] = out_mu[dead] = out_zm[dead] = np.nan
     track_id = np.where(live, numbers, -1)
+    clips = clip_flags.sum(axis=1)
 
     first_reason = [tr[0]["end_reason"] if tr else END_NONE for tr in tracks]
     first_end = np.array([tr[0]["end_s"] if tr and tr[0]["end_s"] is not None else np.nan
