@@ -136,9 +136,11 @@ def anees_verdict(anees, n_counted):
     return {"ideal": 6.0, "time_mean": mean, "band_95": [lo, hi], "verdict": word}
 
 
-def metrics_document(sums, t, failed, scenario, seed, runs_requested, runs_ok, tracks=None):
+def metrics_document(sums, t, failed, scenario, seed, runs_requested, runs_ok, tracks=None,
+                     daa_doc=None):
     """metrics.json: the contract the team's checks read (see the README). ``tracks``: the
-    batch's counts of tracks started and diverged."""
+    batch's counts of tracks started and diverged; ``daa_doc``: the detect-and-avoid section
+    (cosim.run.risk.metrics_section)."""
     if sums is not None:
         s = sums.finish()
     else:
@@ -177,6 +179,8 @@ def metrics_document(sums, t, failed, scenario, seed, runs_requested, runs_ok, t
     names = [model_label(np.deg2rad(w)) for w in imm_model_rates_dps(scenario)]
     if len(names) > 1 and mu.shape[1] == len(names):
         doc["model_probabilities"] = {n: mu[:, j] for j, n in enumerate(names)}
+    if daa_doc is not None:
+        doc["daa"] = daa_doc
     return doc
 
 
@@ -195,7 +199,7 @@ def runs_columns(runs, columns):
 
 
 def write_batch_summary(out_dir, sums, t, facts, failed, scenario, seed, runs_requested,
-                        runs_ok):
+                        runs_ok, daa_doc=None):
     """Everything of a batch beside runs.parquet; returns the metrics document."""
     out = Path(out_dir)
     if facts:  # one row per run: closest approach, view exit, end of track, draws
@@ -203,7 +207,8 @@ def write_batch_summary(out_dir, sums, t, facts, failed, scenario, seed, runs_re
         write_table(out / "run_facts.parquet", {k: [f.get(k) for f in facts] for k in keys})
     tracks = {"started": sum(f.get("tracks", 0) for f in facts),
               "diverged": sum(f.get("diverged_tracks", 0) for f in facts)}
-    doc = metrics_document(sums, t, failed, scenario, seed, runs_requested, runs_ok, tracks)
+    doc = metrics_document(sums, t, failed, scenario, seed, runs_requested, runs_ok, tracks,
+                           daa_doc)
     write_json(out / "metrics.json", doc)
     write_text(out / "scenario.toml", to_toml(scenario))
     write_json(out / "versions.json", versions())
@@ -234,7 +239,43 @@ def summary_table(doc, times=("5", "10", "15")):
                      f"[{lo:.2f}, {hi:.2f}]): {v['verdict']}; inside its per-step band at "
                      f"{100 * inside.mean():.0f} % of {int(live.sum())} steps")
     lines.append("(statistics over every live track)")
+    lines.extend(daa_summary_lines(doc.get("daa"), times))
     return lines
+
+
+def daa_summary_lines(d, times):
+    """The DAA part of the batch summary: alerting against the truth, then Brier scores."""
+    if not d:
+        return []
+    lead = d["median_alert_lead_s"]
+    lines = [f"DAA {d['well_clear']} (alert: p_lowc >= {d['alert_probability']:g} for "
+             f"{d['alert_confirm_steps']} steps): runs {d['runs']}, lowc_runs {d['lowc_runs']}, "
+             f"alerted_runs {d['alerted_runs']}, missed_alerts {d['missed_alerts']}, "
+             f"false_alerts {d['false_alerts']}, median_alert_lead_s "
+             f"{'n/a' if lead is None else format(lead, '.1f')}"]
+    if "brier_at_s" in d:
+        vals = [d["brier_at_s"].get(t) for t in times]
+        lines.append(f"{'Brier p_lowc':14s}" + "".join(  # n/a: no live track then
+            f"{'n/a' if v is None or not np.isfinite(v) else format(v, '.4f'):>10s}"
+            for v in vals))
+    return lines
+
+
+def daa_run_line(summary):
+    """One line on a run's DAA outcome (``cosim run``), or None without DAA."""
+    if "alert_time_s" not in summary:
+        return None
+    at = summary["alert_time_s"]
+    line = f"DAA: {'no alert' if at is None else f'alert at {at:.1f} s'}"
+    if "lowc" in summary:
+        start = summary["lowc_start_s"]
+        line += ("; truth: well clear kept" if start is None
+                 else f"; truth: loss of well clear at {start:.1f} s")
+        if summary["alert_lead_s"] is not None:
+            line += f" (lead {summary['alert_lead_s']:.1f} s)"
+        if summary["nmac"]:
+            line += f", NMAC at {summary['nmac_start_s']:.1f} s"
+    return line
 
 
 def run_summary(batch, scenario, seed):
