@@ -2,22 +2,22 @@
 
 ``track_batch`` keeps the track rules (starts, ends, health, restarts) in its one loop for any
 number of runs; what it asks of its filter each step (predict, the NIS of the prediction,
-update) is, for the batched ``filters.MscEkf`` / ``filters.Imm``, about seventy numpy calls on
-(N, M, 6, 6) arrays, whatever N. For one run (a replayed flight log, an online tracker) those
-calls are nearly all the cost. ``SingleRunMscEkf`` and ``SingleRunImm`` are the same filters
-(subclasses, built from a batched filter by ``single_run_filter``) whose steps are functions
-compiled with numba: ``ekf.predict`` / ``ekf.update``, ``filters.Imm``'s mixing, M-model
-prediction and update with log-domain mode probabilities and the combination, the 6x6
-products written out as loops. Results equal the batched path's to rounding (sums are taken in
-another order): ``tests/tracker/test_single.py``.
+update) is, for the batched ``filters.MscEkf`` / ``filters.Imm``, numpy on (N, M, 6, 6) arrays,
+a fixed number of calls whatever N. For one run (a replayed flight log, an online tracker)
+their per-call overhead is nearly all the cost (260-400 us a step). ``SingleRunMscEkf`` and
+``SingleRunImm`` are the same filters (subclasses, built from a batched filter by
+``single_run_filter``) whose steps are functions compiled with numba: ``ekf.predict`` /
+``ekf.update``, ``filters.Imm``'s mixing, M-model prediction and update with log-domain mode
+probabilities and the combination, the 6x6 products written out as loops. Results equal the
+batched path's to rounding (sums are taken in another order): ``tests/tracker/test_single.py``.
 
 Why numba (measured, docs/benchmarks.md): plain Python floats spend about 40 us on one 6x6
 ``Phi P Phi^T`` alone, and numpy for one run is bound by its per-call overhead (about 1 us a
-call); compiled, an IMM step of seven models takes a few tens of microseconds, most of it the
-call itself. This module is imported (and numba with it) only when one run is tracked, never by
-``import tracker`` or by batches of several runs, so worker start-up does not pay for it;
-compiled code is cached on disk (``cache=True``) so a process after the first loads it instead
-of compiling it.
+call); compiled, the predict of a seven-model IMM (mixing, seven predictions, the combination)
+takes 9 us, an MSC-EKF predict 1 us. This module is imported (and numba with it) only when one
+run is tracked, never by ``import tracker`` or by batches of several runs, so worker start-up
+does not pay for it; compiled code is cached on disk (``cache=True``) so a process after the
+first loads it instead of compiling it.
 """
 
 from __future__ import annotations
@@ -148,7 +148,8 @@ def _matmul(A, B, out):
 @_jit
 def _abat(A, B, tmp, out):
     """out = A B A^T (6x6) for a symmetric B: the upper triangle computed, the lower its
-    mirror."""
+    mirror. Every P here is symmetric (the starts' priors are, every step symmetrises); an
+    asymmetric P0 would part from the batched path by its asymmetry."""
     _matmul(A, B, tmp)
     for i in range(6):
         for j in range(i, 6):

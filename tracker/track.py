@@ -21,7 +21,8 @@ Track rules:
   background, so the next one can start from its prediction (``HeadOnStart``, ``ThesisStart``).
 
 Many runs sharing one time grid are tracked at once (``track_batch``); a single recorded
-encounter is a batch of one (``track_record``).
+encounter is a batch of one (``track_record``), whose filter steps are compiled
+(``tracker.single``) while the rules above stay in the same loop.
 """
 
 from __future__ import annotations
@@ -260,9 +261,10 @@ def track_batch(t, y, R, own_position, own_velocity, config: TrackerConfig, init
     ``filt`` replaces the filter the config makes (e.g. an ``MscEkf`` with a CT model).
 
     ``single_run``: one run (N = 1) steps an ``MscEkf`` or ``Imm`` through its compiled
-    counterpart (``tracker.single``), equal to the batched filter to rounding; None (default)
-    does so when numba is installed, False keeps the batched filter, True requires the
-    compiled one.
+    counterpart (``tracker.single``: a copy with the same parameters; ``filt`` itself is then
+    not stepped), equal to the batched filter to rounding; None (default) does so when numba is
+    installed, False keeps the batched filter, True requires the compiled one (a ValueError
+    if there is none: several runs, no numba, another filter class).
     """
     t = np.asarray(t, float)
     y = np.asarray(y, float)
