@@ -13,7 +13,7 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import numpy as np
-from scipy.interpolate import CubicHermiteSpline
+from scipy.interpolate import CubicSpline
 from scipy.spatial.transform import Rotation, Slerp
 
 from tracker import metrics
@@ -227,7 +227,7 @@ def kinematic_truth(scenario, t, rngs):
 
 def _jsbsim_truth_at(flight):
     """``truth_at(times)`` -> (relative position, UAV body attitude) between the 120 Hz frames
-    of a JSBSim flight: positions by cubic Hermite interpolation with the velocities, the
+    of a JSBSim flight: positions by cubic-spline interpolation, the
     attitude by slerp of JSBSim's local-level attitude, turned into the origin's frame with the
     (slowly changing) local-to-origin tilt of the nearest sample."""
 
@@ -235,10 +235,9 @@ def _jsbsim_truth_at(flight):
         fr = flight.full_rate
         tf = fr["t"]
 
-        def spline(side):
+        def spline(side):  # 120 Hz frames: a cubic spline is exact to micrometres here
             pos = np.column_stack([fr[f"{side}_{k}_m"] for k in ("north", "east", "down")])
-            vel = np.column_stack([fr[f"{side}_v_{k}_mps"] for k in ("north", "east", "down")])
-            return CubicHermiteSpline(tf, pos, vel, axis=0)
+            return CubicSpline(tf, pos, axis=0)
 
         local = Rotation.from_euler("ZYX", np.column_stack(
             [fr["uav_yaw_rad"], fr["uav_pitch_rad"], fr["uav_roll_rad"]]))

@@ -20,9 +20,10 @@ Speed: the flight costs about 1.5 times what JSBSim itself costs for the two sto
 (``scripts/bench.py encounter``). The aircraft do not interact, so each flies its whole flight
 in a tight loop of its own; commands are planned ahead (``ManeuverCommander.plan``); reads go
 through bound property-node readers into flat lists: the pose every frame (the recording's
-120 Hz poses, ``JsbsimFlight.full_rate``), the sample columns and the body attitude only on
-sample frames, the track angle only while a heading maneuver flies. The result is bit for bit
-that of stepping with ``Aircraft.state()`` every frame (``tests/cosim/truth/test_jsbsim_flight``).
+120 Hz poses, ``JsbsimFlight.full_rate``), the sample columns (with the geodetic position that
+gives the body attitude) only on sample frames, the track angle only while a heading maneuver
+flies. The result is bit for bit that of stepping with ``Aircraft.state()`` every frame, the
+attitude to 1e-10 rad (``tests/cosim/truth/test_jsbsim_flight``).
 Each flight loads its two FDMs afresh: a reset FDM does not fly the same bits (see
 docs/benchmarks.md).
 """
@@ -32,7 +33,6 @@ from __future__ import annotations
 import bisect
 import json
 import math
-import warnings
 from dataclasses import dataclass
 from functools import lru_cache
 
@@ -134,9 +134,8 @@ class JsbsimFlight:
     target_velocity: np.ndarray
     target_attitude: np.ndarray
     columns: dict  # per-sample extra columns: uav_*/target_* of SAMPLE_FIELDS
-    full_rate: dict  # 120 Hz poses: "t", "<side>_north_m", _east_m, _down_m, _v_north_mps,
-    # _v_east_mps, _v_down_mps, _roll_rad, _pitch_rad, _yaw_rad (JSBSim's local-level Euler
-    # angles) for side "uav" and "target"
+    full_rate: dict  # 120 Hz poses: "t", "<side>_north_m", _east_m, _down_m, _roll_rad,
+    # _pitch_rad, _yaw_rad (JSBSim's local-level Euler angles) for side "uav" and "target"
 
 
 def _truth_key(scenario, turbulence_seeds=None):
@@ -216,18 +215,15 @@ def _fly(key) -> JsbsimFlight:
     for side, rec in flown.items():
         pose, samples = rec.arrays()
         ned = _ned_rows(rec.c_ned0_ecef, pose[:, :3] - rec.ecef0_ft)
-        vel = _ned_rows(rec.c_ned0_ecef, pose[:, 6:9])
         for j, axis in enumerate(("north", "east", "down")):
             full_rate[f"{side}_{axis}_m"] = ned[:, j]
-            full_rate[f"{side}_v_{axis}_mps"] = vel[:, j]
         for j, name in enumerate(("roll_rad", "pitch_rad", "yaw_rad")):
             full_rate[f"{side}_{name}"] = pose[:, 3 + j]
         out[f"{side}_position"] = ned[::every]
         out[f"{side}_velocity"] = _ned_rows(rec.c_ned0_ecef, samples[:, :3])
         # Body attitude in the origin's NED frame (JSBSim's own Euler angles are relative to
         # the local level where the aircraft is, 0.5 mrad off 3 km away).
-        ecef_to_body = np.array([np.asarray(m, dtype=float) for m in rec.ecef_to_body])
-        body_to_ned = rec.c_ned0_ecef @ np.transpose(ecef_to_body, (0, 2, 1))
+        body_to_ned = rec.c_ned0_ecef @ _body_to_ecef(samples)
         out[f"{side}_attitude"] = Rotation.from_matrix(body_to_ned).as_euler("ZYX")[:, ::-1]
         for j, name in enumerate(SAMPLE_FIELDS):
             columns[f"{side}_{name}"] = samples[:, 3 + j] * _SAMPLED_SCALE.get(name, 1.0)
@@ -239,16 +235,34 @@ def _fly(key) -> JsbsimFlight:
 
 
 # What the flight reads, and when. Every frame: the pose for the recording's 120 Hz poses
-# (ECEF position, JSBSim's Euler angles) and the velocity (the camera's time-stamp errors
-# interpolate between frames with it). Every sample: the ECEF velocity, then SAMPLE_FIELDS
-# (as AircraftState names, from the properties below), and the body attitude matrix. The track
-# angle only while a heading-target maneuver flies.
-_POSE = ("ecef_x", "ecef_y", "ecef_z", "phi", "theta", "psi", "vecef_x", "vecef_y", "vecef_z")
+# (ECEF position, JSBSim's Euler angles; the camera's time-stamp errors interpolate between
+# them). Every sample: the ECEF velocity, then SAMPLE_FIELDS (as AircraftState names, from
+# the properties below), then the geodetic latitude and longitude (the body attitude in the
+# origin frame follows from them and the Euler angles). The track angle only while a
+# heading-target maneuver flies.
+_POSE = ("ecef_x", "ecef_y", "ecef_z", "phi", "theta", "psi")
 _SAMPLE_KEYS = ("vecef_x", "vecef_y", "vecef_z", "phi", "theta", "psi", "beta", "track_rate",
                 "turn_rate_cmd", "bank_cmd", "aileron_cmd", "elevator_cmd", "rudder_cmd",
                 "throttle_cmd", "vtrue", "h_sl")
 _SAMPLED_SCALE = {"airspeed_mps": FT, "altitude_m": FT}  # JSBSim's ft and ft/s to SI
-assert len(_SAMPLE_KEYS) == 3 + len(SAMPLE_FIELDS)
+_SAMPLE_KEYS += ("lat", "lon")  # with phi, theta, psi: the body's attitude to ECEF
+assert len(_SAMPLE_KEYS) == 5 + len(SAMPLE_FIELDS)
+
+
+def _body_to_ecef(samples):
+    """Body-to-ECEF rotations (N, 3, 3) from JSBSim's Euler angles (relative to its local NED
+    frame) and geodetic latitude and longitude at each sample: JSBSim's own ``Tec2b``
+    transposed, to rounding (2e-16, tested), without building a numpy.matrix per sample
+    through the binding (3.6 us each: 3 % of the flight)."""
+    phi, theta, psi = samples[:, 3], samples[:, 4], samples[:, 5]
+    lat, lon = samples[:, -2], samples[:, -1]
+    body_to_local = Rotation.from_euler("ZYX", np.column_stack([psi, theta, phi])).as_matrix()
+    sl, cl, so, co = np.sin(lat), np.cos(lat), np.sin(lon), np.cos(lon)
+    zero = np.zeros_like(lat)
+    ecef_to_local = np.stack([np.stack([-sl * co, -sl * so, cl], -1),
+                              np.stack([-so, co, zero], -1),
+                              np.stack([-cl * co, -cl * so, -sl], -1)], -2)
+    return np.swapaxes(ecef_to_local, -1, -2) @ body_to_local
 
 
 def _ned_rows(c_ned0_ecef, rows_ft):
@@ -273,13 +287,12 @@ class _Recorder:
         self.set_altitude_hold_ft = aircraft.writer("ap/altitude-hold-ft")
         self.set_climb_ff_fps = aircraft.writer("ap/climb-rate-ff-fps")
         self.run = aircraft.run_frame
-        self.get_tec2b = aircraft.ecef_to_body_getter
         self.commander = commander
         self.climb_mps = climb_mps
         (read_h,) = aircraft.readers(names["h_sl"])
         self.h0_m = read_h() * FT
         self.turn_rate_sent = aircraft.get(names["turn_rate_cmd"])
-        self.pose, self.samples, self.ecef_to_body = [], [], []
+        self.pose, self.samples = [], []
 
     def arrays(self):
         return (np.array(self.pose).reshape(-1, len(_POSE)),
@@ -292,18 +305,15 @@ def _fly_frames(flown, n_frames, every, warm_frames=0):
     turbulence's warm-up). The aircraft do not interact, so each flies its whole flight in
     turn, on the same frames, in a loop of local names: the same reads, commands and order per
     frame as ``Aircraft.state()``, ``set_turn_rate``, ``set_climb`` and ``step``."""
-    with warnings.catch_warnings():  # numpy.matrix from get_Tec2b: see aircraft._matrix
-        warnings.simplefilter("ignore", PendingDeprecationWarning)
-        for f in flown:
-            _fly_one(f, n_frames, every, warm_frames)
+    for f in flown:
+        _fly_one(f, n_frames, every, warm_frames)
 
 
 def _fly_one(f, n_frames, every, warm_frames=0):
     plan = f.commander.plan(n_frames)
-    read_x, read_y, read_z, read_phi, read_theta, read_psi, read_vx, read_vy, read_vz = \
-        f.read_pose
-    read_sample, get_tec2b, read_track = f.read_sample, f.get_tec2b, f.read_track
-    add_pose, add_sample, add_tec2b = f.pose.extend, f.samples.extend, f.ecef_to_body.append
+    read_x, read_y, read_z, read_phi, read_theta, read_psi = f.read_pose
+    read_sample, read_track = f.read_sample, f.read_track
+    add_pose, add_sample = f.pose.extend, f.samples.extend
     set_turn_rate, run, copysign = f.set_turn_rate, f.run, math.copysign
     set_altitude_hold_ft = f.set_altitude_hold_ft
     climb_mps, h0_m = f.climb_mps, f.h0_m
@@ -322,11 +332,9 @@ def _fly_one(f, n_frames, every, warm_frames=0):
         if not run():
             raise RuntimeError(f"{f.aircraft.model}: JSBSim stopped in the warm-up")
     for frame in range(n_frames + 1):
-        add_pose((read_x(), read_y(), read_z(), read_phi(), read_theta(), read_psi(), read_vx(),
-                  read_vy(), read_vz()))
+        add_pose((read_x(), read_y(), read_z(), read_phi(), read_theta(), read_psi()))
         if frame % every == 0:
             add_sample([read() for read in read_sample])
-            add_tec2b(get_tec2b())
         if frame == n_frames:
             break
         rate = plan[frame]

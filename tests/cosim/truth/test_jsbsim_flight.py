@@ -64,6 +64,7 @@ def reference_flight(sc):
 
 
 def test_the_fast_loop_flies_the_same_bits_as_the_per_frame_api():
+    """Positions, velocities and every column bit for bit; the attitude to rounding."""
     sc = resolve("jsbsim-A", OVERRIDES)
     flight = jsbsim_truth._fly_cached(jsbsim_truth._truth_key(sc))
     rows, rotations, every = reference_flight(sc)
@@ -78,8 +79,11 @@ def test_the_fast_loop_flies_the_same_bits_as_the_per_frame_api():
                                full["v_down_mps"]])[::every]
         np.testing.assert_array_equal(getattr(flight, f"{side}_position"), pos)
         np.testing.assert_array_equal(getattr(flight, f"{side}_velocity"), vel)
+        # The attitude from JSBSim's Euler angles and geodetic position (its Tec2b to rounding,
+        # without a matrix through the binding per sample): equal to 1e-10 rad (JSBSim's geodetic
+        # latitude is good to about 1e-12 rad), not bit for bit.
         att = Rotation.from_matrix(np.array(rotations[side])).as_euler("ZYX")[:, ::-1]
-        np.testing.assert_array_equal(getattr(flight, f"{side}_attitude"), att)
+        np.testing.assert_allclose(getattr(flight, f"{side}_attitude"), att, rtol=0, atol=1e-10)
         for k in jsbsim_truth.SAMPLE_FIELDS:
             np.testing.assert_array_equal(flight.columns[f"{side}_{k}"], full[k][::every],
                                           err_msg=k)
