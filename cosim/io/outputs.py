@@ -121,14 +121,15 @@ def atomic_write(path: Path, write, suffix=""):
         write(str(tmp))
         os.replace(tmp, path)
     except OSError as exc:
-        _unlink(tmp)
+        remove_quietly(tmp)
         raise OutputError(path, os_cause(exc)) from None
     except BaseException:
-        _unlink(tmp)
+        remove_quietly(tmp)
         raise
 
 
-def _unlink(p):
+def remove_quietly(p):
+    """Remove a file if it is there (best effort: cleaning up after a failed write)."""
     try:
         os.unlink(p)
     except OSError:
@@ -161,7 +162,7 @@ def ensure_folder(path, flag, label=None):
             os.write(fd, b"x")
         finally:
             os.close(fd)
-            _unlink(probe)
+            remove_quietly(probe)
     except OSError as exc:
         raise UnusableFolder(label, os_cause(exc)) from None
     return path

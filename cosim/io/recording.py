@@ -207,18 +207,11 @@ def _write_verified(path, data, recording_id, entities, fsync=False):
             raise RecordingError(path, f"the written file does not read back: {problem}")
         os.replace(tmp, path)
     except OSError as exc:
-        _unlink(tmp)
+        outputs.remove_quietly(tmp)
         raise RecordingError(path, f"{exc.strerror or exc}") from exc
     except BaseException:
-        _unlink(tmp)
+        outputs.remove_quietly(tmp)
         raise
-
-
-def _unlink(p):
-    try:
-        os.unlink(p)
-    except FileNotFoundError:
-        pass
 
 
 def _check_readable(file, recording_id, entities):
