@@ -131,4 +131,8 @@ def test_the_scenario_tracker_defaults_are_the_apis():
         cfg = engine.tracker_config(resolve(name))
         for f in dataclasses.fields(TrackerConfig):
             want = q if f.name == "sigma_q" else getattr(api, f.name)
-            assert getattr(cfg, f.name) == pytest.approx(want, rel=1e-12), f.name
+            got = getattr(cfg, f.name)
+            if isinstance(want, str):  # pytest 9's approx takes numbers only
+                assert got == want, f.name
+            else:
+                assert got == pytest.approx(want, rel=1e-12), f.name
