@@ -514,11 +514,33 @@ def _task_error(exc):
     return f"{type(exc).__name__}: {exc}"
 
 
+def _quiet_pool_manager_race(args):
+    """``threading.excepthook`` that drops one known race of CPython's own ProcessPoolExecutor
+    (3.11): when a worker dies while the pool is still spawning workers, its manager thread
+    iterates the pool's process table as the submitting thread adds to it and dies with
+    "dictionary changed size during iteration". The pool is broken either way, and
+    ``_iter_pool`` handles a broken pool (rebuild, retry, or end with the resume command); the
+    thread's traceback is noise on the user's terminal. Every other thread exception goes to
+    the hook that was there before."""
+    import concurrent.futures.process as cf_process
+
+    manager = getattr(cf_process, "_ExecutorManagerThread", None)  # private: may go away
+    if (manager is not None and isinstance(args.thread, manager)
+            and args.exc_type is RuntimeError
+            and "changed size during iteration" in str(args.exc_value)):
+        return
+    _PREVIOUS_EXCEPTHOOK(args)
+
+
+_PREVIOUS_EXCEPTHOOK = threading.excepthook
+
+
 def _iter_pool(tasks, workers, scenario):
     """Local worker processes (spawn). A worker that dies breaks the pool: its finished chunks
     are kept, the pool is rebuilt and every unfinished chunk is submitted again; the chunk that
     was running on the dead worker is charged one attempt (``ATTEMPTS`` in all)."""
     ctx = mp.get_context("spawn")
+    threading.excepthook = _quiet_pool_manager_race
     pending = {t[3]: t for t in tasks}
     attempts = dict.fromkeys(pending, 0)
     idle_breaks = 0
