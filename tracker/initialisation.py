@@ -97,6 +97,19 @@ def cartesian_prior(position, target_velocity, sigma_range_m, sigma_speed_mps,
     return P
 
 
+def velocity_frame(velocity, fallback):
+    """Speed (...,) and an orthonormal frame of a velocity (..., 3): its direction w (``fallback``
+    where the speed is zero) and two unit vectors e1, e2 across it."""
+    v = np.asarray(velocity, float)
+    speed = np.linalg.norm(v, axis=-1)
+    w = np.where(speed[..., None] > 0, v / np.where(speed > 0, speed, 1.0)[..., None], fallback)
+    helper = np.where(np.abs(w[..., 2:3]) < 0.9, np.array([0.0, 0.0, 1.0]),
+                      np.array([1.0, 0.0, 0.0]))
+    e1 = np.cross(w, helper)
+    e1 /= np.linalg.norm(e1, axis=-1, keepdims=True)
+    return speed, w, e1, np.cross(w, e1)
+
+
 def prior_at_guess(x_guess, own_velocity, R, sigma_range_m, sigma_speed_mps,
                    sigma_direction_rad):
     """P1 in MSC at any guess, with its full covariance: the guess's uncertainty (range sigma,
@@ -117,14 +130,7 @@ def prior_at_guess(x_guess, own_velocity, R, sigma_range_m, sigma_speed_mps,
     el = np.arctan2(-p[..., 2], np.hypot(p[..., 0], p[..., 1]))
     u, e_az, e_el = los_basis(az, el)
     v_t = v_rel + np.asarray(own_velocity, float)
-    speed = np.linalg.norm(v_t, axis=-1)
-    # Direction of the target's velocity, and two unit vectors across it.
-    w = np.where(speed[..., None] > 0, v_t / np.where(speed > 0, speed, 1.0)[..., None], -u)
-    helper = np.where(np.abs(w[..., 2:3]) < 0.9, np.array([0.0, 0.0, 1.0]),
-                      np.array([1.0, 0.0, 0.0]))
-    e1 = np.cross(w, helper)
-    e1 /= np.linalg.norm(e1, axis=-1, keepdims=True)
-    e2 = np.cross(w, e1)
+    speed, w, e1, e2 = velocity_frame(v_t, -u)
     # d x / d theta, theta = (r, az, el, speed, dir1, dir2)
     D = np.zeros(x.shape[:-1] + (6, 6))
     D[..., :3, 0] = u

@@ -17,7 +17,7 @@ from scipy.interpolate import CubicSpline
 from scipy.spatial.transform import Rotation, Slerp
 
 from tracker import metrics
-from tracker.initialisation import head_on_guess
+from tracker.initialisation import head_on_guess, velocity_frame
 from tracker.msc import cartesian_to_msc
 from tracker.records import BearingRecord
 from tracker.track import (
@@ -346,11 +346,7 @@ class TruthStart:
             closing = speed + err[:, 1] + np.sum(u_meas * own_velocity, axis=1)
             guess = head_on_guess(y[:, 0], y[:, 1], r, closing, own_velocity)
         else:
-            w = np.where(speed[:, None] > 0, vt / np.where(speed > 0, speed, 1.0)[:, None], -u)
-            helper = np.where(np.abs(w[:, 2:3]) < 0.9, [0.0, 0.0, 1.0], [1.0, 0.0, 0.0])
-            e1 = np.cross(w, helper)
-            e1 /= np.linalg.norm(e1, axis=1, keepdims=True)
-            e2 = np.cross(w, e1)
+            _, w, e1, e2 = velocity_frame(vt, -u)
             vt_guess = vt + err[:, 1:2] * w + speed[:, None] * (err[:, 2:3] * e1
                                                                + err[:, 3:4] * e2)
             guess = np.concatenate([r[:, None] * u, vt_guess - own_velocity], axis=1)
