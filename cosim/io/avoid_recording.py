@@ -23,6 +23,7 @@ import math
 import numpy as np
 import rerun as rr
 
+from ..truth.maneuvers import planned_heading
 from .recording import (
     MAP,
     PLOTS,
@@ -63,8 +64,6 @@ def log_avoid(rec, enc, facts, columns, scenario):
     out = []
     v = enc.uav_velocity
     track = np.degrees(np.unwrap(np.arctan2(v[:, 1], v[:, 0])))
-    from ..run.closed_loop import planned_heading
-
     planned = np.degrees(np.unwrap(planned_heading(enc.scenario, t, np.radians(track[0]))))
     held = np.full(len(t), np.nan)
     decisions = facts.get("avoid_decisions") or []

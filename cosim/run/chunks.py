@@ -21,7 +21,6 @@ chunk that cannot fit in memory.
 from __future__ import annotations
 
 import os
-import traceback
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -31,7 +30,7 @@ from tracker import metrics
 from tracker.track import MixtureSteps
 
 from . import engine, risk
-from .errors import BatchError
+from .errors import BatchError, exception_text
 
 CHUNK_RUNS = 50  # the most runs in a chunk
 FLIGHT_CHUNK_RUNS = 8  # the most where every run flies its own JSBSim flight (1-3 s of work)
@@ -44,12 +43,6 @@ _FLIGHT_NEUTRAL = ("tracker.", "sensor.fov_", "uav.nav_", "target.nav_")
 
 def run_seed(seed, run):
     return np.random.SeedSequence(seed, spawn_key=(run,))
-
-
-def _reason(exc):
-    frame = traceback.extract_tb(exc.__traceback__)[-1] if exc.__traceback__ else None
-    where = f" ({os.path.basename(frame.filename)}:{frame.lineno})" if frame else ""
-    return f"{type(exc).__name__}: {exc}{where}"
 
 
 @dataclass
@@ -143,7 +136,7 @@ def run_chunk(scenario, seed, runs, index=0, keep_arrays=False, record=None,
             encs.append(enc)
             ok.append(r)
         except Exception as exc:  # noqa: BLE001 - a run's failure is data, not a crash
-            failed[r] = _reason(exc)
+            failed[r] = exception_text(exc)
     beat()
     try:
         pairs = [(ok, encs, engine.track(scenario, encs))] if encs else []
@@ -154,7 +147,7 @@ def run_chunk(scenario, seed, runs, index=0, keep_arrays=False, record=None,
             try:
                 pairs.append(([r], [enc], engine.track(scenario, [enc])))
             except Exception as exc:  # noqa: BLE001
-                failed[r] = _reason(exc)
+                failed[r] = exception_text(exc)
     beat()
     t = engine.sample_times(scenario)
     try:
@@ -171,7 +164,7 @@ def run_chunk(scenario, seed, runs, index=0, keep_arrays=False, record=None,
                     _assemble(scenario, seed, index, t, [one], {}, False, None, False)
                     good.append(one)
                 except Exception as exc:  # noqa: BLE001
-                    failed[r] = _reason(exc)
+                    failed[r] = exception_text(exc)
         return _assemble(scenario, seed, index, t, good, failed, keep_arrays, record,
                          keep_encounters, beat)
 
@@ -190,13 +183,13 @@ def _run_loop_chunk(scenario, seed, runs, index, keep_arrays, record, keep_encou
         loop = closed_loop.fly_chunk(scenario, [run_seed(seed, r) for r in runs], runs, arm,
                                      heartbeat=beat)
     except Exception as exc:  # noqa: BLE001 - the loop's failure fails its runs
-        return ChunkResult(index, [], t, [], [], {r: _reason(exc) for r in runs})
+        return ChunkResult(index, [], t, [], [], {r: exception_text(exc) for r in runs})
     pairs = [(loop.runs, loop.encounters, loop.track)] if loop.runs else []
     try:
         return _assemble(scenario, seed, index, t, pairs, loop.failed, keep_arrays, record,
                          keep_encounters, beat, loop=loop)
     except Exception as exc:  # noqa: BLE001 - runs flown together fail together
-        why = _reason(exc)
+        why = exception_text(exc)
         return ChunkResult(index, [], t, [], [], {**loop.failed, **dict.fromkeys(loop.runs,
                                                                                  why)})
 

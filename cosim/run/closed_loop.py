@@ -40,8 +40,9 @@ from ..sensing import camera
 from ..truth import cpa, environment
 from ..truth import jsbsim as jsbsim_truth
 from ..truth.kinematic import CommandedTurnFlight, fly, target_start, unbanked_attitude
-from ..truth.maneuvers import schedule
+from ..truth.maneuvers import planned_heading_offset, schedule
 from . import engine, risk
+from .errors import exception_text
 
 ARMS = ("unmitigated", "tracker", "oracle")
 # The oracle's covariance: relative standard deviations of 1/r and range rate, and angle and
@@ -275,7 +276,7 @@ def fly_chunk(scenario, seeds, runs, arm="tracker", heartbeat=None):
                 truth = (_JsbsimRun(d, t) if d.scenario["truth"] == "jsbsim"
                          else _KinematicRun(d, t))
             except Exception as exc:  # noqa: BLE001 - a run's failure is data
-                failed[r] = _reason(exc)
+                failed[r] = exception_text(exc)
                 continue
             ok.append(r)
             draws_.append(d)
@@ -292,12 +293,6 @@ def fly_chunk(scenario, seeds, runs, arm="tracker", heartbeat=None):
 
 def _no_beat():
     pass
-
-
-def _reason(exc):
-    from .chunks import _reason as reason
-
-    return reason(exc)
 
 
 def euler_matrices(rpy):
@@ -393,7 +388,7 @@ def _loop(scenario, t, runs, draws_, truths, arm, failed, beat):
     # A mitigated arm avoids as its scenario says (daa.avoid "off": it flies unmitigated)
     avoids = arm != "unmitigated" and scenario["daa"]["avoid"] == "turn"
     av = Avoidance(n, avoid_config(scenario)) if avoids else None
-    planned_offset = np.stack([_planned_heading_offset(d.scenario, t) for d in draws_])
+    planned_offset = np.stack([planned_heading_offset(d.scenario, t) for d in draws_])
     timed = [i for i, d in enumerate(draws_)
              if d.scenario["sensor"]["timestamp_bias_s"] or
              d.scenario["sensor"]["timestamp_jitter_s"]]
@@ -511,14 +506,6 @@ def _detection_on(s):
     return s["detection_range_m"] > 0 or s["detection_probability"] < 1
 
 
-def _planned_heading_offset(scenario, t):
-    """The plan's heading change since t = 0 at every sample (its schedule's integral): the
-    planned heading is the track at t = 0 plus this."""
-    sched = schedule(scenario["uav"]["maneuvers"])
-    _, v = fly(t, np.zeros(3), np.array([1.0, 0.0, 0.0]), sched)
-    return np.unwrap(np.arctan2(v[:, 1], v[:, 0]))
-
-
 class _GuessRun:
     """What ``engine.track_start``'s thesis start reads of a run."""
 
@@ -588,10 +575,4 @@ def _avoid_outputs(av, i, t, enc, commands, modes, ret_band):
     return facts, columns
 
 
-def planned_heading(scenario, t, psi0):
-    """The planned heading (rad) at the sample times: the track at t = 0 plus the plan's
-    heading change since."""
-    return psi0 + _planned_heading_offset(scenario, t)
-
-
-__all__ = ["ARMS", "LoopResult", "fly_chunk", "oracle_estimate", "planned_heading"]
+__all__ = ["ARMS", "LoopResult", "fly_chunk", "oracle_estimate"]

@@ -1,11 +1,14 @@
 """The ways a batch ends other than done, one exception each, and the exit status the command
 gives it: ``BatchError`` bad input (2), ``BatchIncomplete`` chunks that could not be finished
 (1), ``BatchInterrupted`` SIGINT or SIGTERM (128 + the signal). Every module of a batch
-(``chunks``, ``pools``, ``parts``, ``batch``) raises these."""
+(``chunks``, ``pools``, ``parts``, ``batch``) raises these; ``exception_text`` is the one line a
+failed run records as its reason, for the open and the closed loop alike."""
 
 from __future__ import annotations
 
+import os
 import signal
+import traceback
 
 
 class BatchError(RuntimeError):
@@ -39,3 +42,11 @@ class BatchInterrupted(RuntimeError):
 def span_text(runs):
     """"run 7" or "runs 30-39": a chunk's runs in a message."""
     return f"run {runs[0]}" if len(runs) == 1 else f"runs {runs[0]}-{runs[-1]}"
+
+
+def exception_text(exc):
+    """A run's failure as its one-line reason: the exception's type and message and where it
+    was raised ("ValueError: ... (jsbsim.py:120)")."""
+    frame = traceback.extract_tb(exc.__traceback__)[-1] if exc.__traceback__ else None
+    where = f" ({os.path.basename(frame.filename)}:{frame.lineno})" if frame else ""
+    return f"{type(exc).__name__}: {exc}{where}"

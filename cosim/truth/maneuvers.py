@@ -4,6 +4,10 @@ Signs: a positive rate is a right turn (NED yaw). ``direction`` is the flying ai
 side for the first turn. An S-turn's ``duration_s`` is the whole maneuver: half one way, half
 back, so it ends on its initial heading. An SS-turn is two S-turns, the second mirrored
 (right-left-left-right for "right"), so it also ends on its initial track line.
+
+The planned heading (``planned_heading``) is the own-ship's track at t = 0 plus its schedule's
+heading change since: what the closed loop's guidance returns to after an avoidance, and what
+its recording draws as the plan.
 """
 
 from __future__ import annotations
@@ -60,3 +64,25 @@ def schedule(segments) -> TurnSchedule:
         times.append(b)
         rates.append(w)
     return TurnSchedule(np.array(times, float), np.array(rates, float))
+
+
+
+def planned_heading_offset(scenario, t):
+    """The own-ship plan's heading change since t = 0 (rad) at the sample times t, unwrapped:
+    the running integral of its schedule's rate over the times cut at the schedule's
+    breakpoints, as the direction of a unit velocity ``kinematic.fly`` turns through it (the
+    same operations, so the same values)."""
+    sched = schedule(scenario["uav"]["maneuvers"])
+    t = np.asarray(t, float)
+    edges = np.union1d(t, sched.breakpoints_between(t[0], t[-1]))
+    h = np.diff(edges)
+    psi = np.concatenate([[0.0], np.cumsum(sched.rate(0.5 * (edges[:-1] + edges[1:])) * h)])
+    c, s = np.cos(psi), np.sin(psi)
+    k = np.searchsorted(edges, t)
+    return np.unwrap(np.arctan2(s[k], c[k]))
+
+
+def planned_heading(scenario, t, psi0):
+    """The planned heading (rad) at the sample times t: the track at t = 0, ``psi0``, plus the
+    plan's heading change since."""
+    return psi0 + planned_heading_offset(scenario, t)
