@@ -101,6 +101,61 @@ def test_tracker_imports_no_cosim_jsbsim_or_rerun():
     assert found == []
 
 
+def import_graph(package):
+    """{module: the package's modules it imports} (an import of a name resolves to the module
+    that holds it)."""
+    paths = {module_name(p): p for p in sources(package)}
+    graph = {}
+    for name, path in paths.items():
+        targets = set()
+        for _, target in imports(path):
+            while target and target not in paths:
+                target = target.rpartition(".")[0]
+            if target and target != name and target != package:
+                targets.add(target)
+        graph[name] = targets
+    return graph
+
+
+def circles(graph):
+    """The import circles of ``graph``: each strongly connected set of two or more modules."""
+    index, low, stack, on, found = {}, {}, [], set(), []
+
+    def visit(v):
+        index[v] = low[v] = len(index)
+        stack.append(v)
+        on.add(v)
+        for w in sorted(graph[v]):
+            if w not in index:
+                visit(w)
+                low[v] = min(low[v], low[w])
+            elif w in on:
+                low[v] = min(low[v], index[w])
+        if low[v] == index[v]:
+            part = []
+            while True:
+                w = stack.pop()
+                on.discard(w)
+                part.append(w)
+                if w == v:
+                    break
+            if len(part) > 1:
+                found.append(sorted(part))
+
+    for v in sorted(graph):
+        if v not in index:
+            visit(v)
+    return found
+
+
+@pytest.mark.parametrize("package", ["cosim", "tracker"])
+def test_no_two_modules_import_each_other(package):
+    """No circle, direct or through others, and none hidden in a function's import: each
+    module's helpers live below it (a run's failure text in ``run.errors``, the planned
+    heading in ``truth.maneuvers``, the recording's sends in ``io.rerun_sends``)."""
+    assert circles(import_graph(package)) == []
+
+
 @pytest.mark.parametrize("text, module, expected", [
     ("from ..run.closed_loop import planned_heading", "cosim/io/avoid_recording.py",
      "cosim.run.closed_loop"),

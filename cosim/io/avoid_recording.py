@@ -24,21 +24,11 @@ import numpy as np
 import rerun as rr
 
 from ..truth.maneuvers import planned_heading
-from .recording import (
-    MAP,
-    PLOTS,
-    TIMELINE,
-    TRUE_COLOR,
-    UAV_COLOR,
-    WORLD,
-    _ns,
-    _rgba,
-    _send,
-    _series,
-    log_text_events,
-    map_xy,
-    strip_array,
-)
+from .events import log_text_events
+from .palette import TRUE_COLOR, UAV_COLOR
+from .plots import PLOTS
+from .rerun_sends import TIMELINE, line_series, ns, rgba, send, strip_array
+from .trajectories import MAP, WORLD, map_xy
 
 AVOID_PLOTS = f"{PLOTS}/avoid"
 EVENTS = "events/avoid"
@@ -72,7 +62,7 @@ def log_avoid(rec, enc, facts, columns, scenario):
         k = int(np.searchsorted(t, d["t_s"] - 1e-9))
         held[k:] = d["heading_deg"] + d["change_deg"]
     held = np.where(mode == 1, _unwrap_like(held, track), np.nan)
-    out += _series(rec, f"{AVOID_PLOTS}/heading", t, np.column_stack([track, planned, held]),
+    out += line_series(rec, f"{AVOID_PLOTS}/heading", t, np.column_stack([track, planned, held]),
                    ["track flown (deg)", "planned heading", "heading held"],
                    [UAV_COLOR, PLAN_COLOR, HOLD_COLOR], [2.0, 1.0, 2.0])
     cmd = np.degrees(np.asarray(columns["avoid_turn_rate_cmd_rad_s"], float))
@@ -89,10 +79,10 @@ def log_avoid(rec, enc, facts, columns, scenario):
         names += ["bank (deg)", "bank limit", "-bank limit"]
         colors += [TRUE_COLOR, PLAN_COLOR, PLAN_COLOR]
         widths += [1.5, 1.0, 1.0]
-    out += _series(rec, f"{AVOID_PLOTS}/turn", t, np.column_stack(cols), names, colors, widths)
+    out += line_series(rec, f"{AVOID_PLOTS}/turn", t, np.column_stack(cols), names, colors, widths)
     ret = np.asarray(columns["avoid_return_p_lowc"], float)
     clear = np.where(np.isfinite(ret), scenario["daa"]["clear_probability"], np.nan)
-    out += _series(rec, f"{AVOID_PLOTS}/return", t, np.column_stack([ret, clear]),
+    out += line_series(rec, f"{AVOID_PLOTS}/return", t, np.column_stack([ret, clear]),
                    ["return's p_lowc", "clear probability"], [HOLD_COLOR, TRUE_COLOR],
                    [2.0, 1.0])
     if decisions:
@@ -112,7 +102,7 @@ def _bands(rec, enc, t, decisions, clear_s=None):
     times = np.array([d["t_s"] for d in decisions])
     bars = np.array([d["bands"] for d in decisions], float)
     for when, row in zip(times, bars, strict=True):  # one chart per decision
-        rec.set_time(TIMELINE, duration=_ns([when])[0])
+        rec.set_time(TIMELINE, duration=ns([when])[0])
         rec.log(f"{AVOID_PLOTS}/bands", rr.BarChart(row), strict=True)
     rec.reset_time()
     points, points_map, counts, colors, radii = [], [], [], [], []
@@ -124,7 +114,7 @@ def _bands(rec, enc, t, decisions, clear_s=None):
             end = origin + RAY_M * np.array([math.cos(h), math.sin(h), 0.0])
             points.append(np.stack([origin, end]))
             points_map.append(map_xy(np.stack([origin, end])))
-            colors.append(_rgba(band_color(p)))
+            colors.append(rgba(band_color(p)))
             radii.append(6.0 if abs(change - d["change_deg"]) < 1e-9 else 1.5)
         counts.append(len(HEADING_CHANGES_DEG))
     if clear_s is not None:  # the rays go at the clear
@@ -134,10 +124,10 @@ def _bands(rec, enc, t, decisions, clear_s=None):
     colors = np.array(colors, np.uint32)
     radii = np.array([rr.Radius.ui_points(r) for r in radii], np.float32)
     two = np.full(len(points), 2)
-    _send(rec, BANDS_3D, times, rr.LineStrips3D.columns(
+    send(rec, BANDS_3D, times, rr.LineStrips3D.columns(
         strips=strip_array(np.concatenate(points), two), colors=colors,
         radii=radii).partition(counts))
-    _send(rec, BANDS_MAP, times, rr.LineStrips2D.columns(
+    send(rec, BANDS_MAP, times, rr.LineStrips2D.columns(
         strips=strip_array(np.concatenate(points_map), two), colors=colors,
         radii=radii).partition(counts))
     return [f"{AVOID_PLOTS}/bands", BANDS_3D, BANDS_MAP]
@@ -163,7 +153,7 @@ def _events(rec, t, facts, decisions, mode):
             times.append(float(t[after[0]]))
             texts.append("on the planned heading: the plan resumes")
             levels.append("INFO")
-    # each text after its time, as the run's other events (recording.log_text_events)
+    # each text after its time, as the run's other events (events.log_text_events)
     return log_text_events(rec, EVENTS, list(zip(times, levels, texts, strict=True)), t[-1])
 
 

@@ -20,20 +20,11 @@ import rerun as rr
 
 from tracker.msc import msc_to_cartesian
 
-from .recording import (
-    CLIPPED_COLOR,
-    ELLIPSOID_MAX_SEMI_AXIS_M,
-    PLOTS,
-    TARGET_COLOR,
-    TRUE_COLOR,
-    UAV_COLOR,
-    Series,
-    _rgba,
-    _send,
-    _send_strips,
-    log_series,
-    log_text_events,
-)
+from .estimates import ELLIPSOID_MAX_SEMI_AXIS_M
+from .events import log_text_events
+from .palette import CLIPPED_COLOR, TARGET_COLOR, TRUE_COLOR, UAV_COLOR
+from .plots import PLOTS
+from .rerun_sends import Series, log_series, rgba, send, send_strips
 
 DAA_PLOTS = f"{PLOTS}/daa"
 ALERT = f"{DAA_PLOTS}/alert"
@@ -126,7 +117,7 @@ def _cpa_scene(rec, enc, t, chunk_daa, i):
     intruder = own + rel[:, :3] + rel[:, 3:] * tc
     n = len(own)
     lines = np.stack([own, intruder], axis=1).reshape(-1, 3)
-    _send_strips(rec, CPA, t, lines, np.full(n, 2), ok.astype(int), TARGET_COLOR, 1.5)
+    send_strips(rec, CPA, t, lines, np.full(n, 2), ok.astype(int), TARGET_COLOR, 1.5)
     # The spread box: along the horizontal miss, across it, and vertical.
     miss = intruder - own
     h = np.hypot(miss[:, 0], miss[:, 1])
@@ -141,8 +132,8 @@ def _cpa_scene(rec, enc, t, chunk_daa, i):
                                  posinf=ELLIPSOID_MAX_SEMI_AXIS_M), 1.0,
                    ELLIPSOID_MAX_SEMI_AXIS_M)
     quats = np.column_stack([np.zeros(n), np.zeros(n), np.sin(heading / 2), np.cos(heading / 2)])
-    _send(rec, CPA_SPREAD, t, rr.Boxes3D.columns(
+    send(rec, CPA_SPREAD, t, rr.Boxes3D.columns(
         centers=intruder, half_sizes=half, quaternions=quats,
-        colors=np.where(clipped, _rgba(CLIPPED_COLOR), _rgba(SPREAD_COLOR))).partition(
+        colors=np.where(clipped, rgba(CLIPPED_COLOR), rgba(SPREAD_COLOR))).partition(
         ok.astype(int)))
     return [CPA, CPA_SPREAD]

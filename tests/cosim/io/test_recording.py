@@ -17,7 +17,7 @@ import rerun as rr
 from rerun.chunk import RrdReader
 from scipy.spatial.transform import Rotation
 
-from cosim.io import recording
+from cosim.io import blueprint, estimates, legends, palette, recording, rerun_sends, trajectories
 from cosim.io.recording import RecordingError, write_run_recording
 from cosim.run import batch, engine
 from cosim.scenario import resolve
@@ -166,7 +166,7 @@ def test_one_row_per_sample_on_a_nanosecond_duration_timeline(run):
     np.testing.assert_array_equal(rec.times("/plots/range_error"), ns(enc.t[live]))
     np.testing.assert_array_equal(rec.times("/plots/range_sigma"), ns(enc.t[live]))
     # The estimate's trail only where its range is known (the ellipsoid not clipped).
-    _, _, clipped, _ = recording.covariance_ellipsoids(res.z[0][live], res.P[0][live])
+    _, _, clipped, _ = estimates.covariance_ellipsoids(res.z[0][live], res.P[0][live])
     np.testing.assert_array_equal(rec.times("/world/trails/estimate"),
                                   ns(enc.t[live][~clipped]))
     assert clipped[:10].all() and not clipped[-10:].any()
@@ -194,7 +194,7 @@ def test_aircraft_poses_are_the_truth(run):
         np.testing.assert_allclose(p, pos, **F32)
         q = rec.one_per_row(entity, "Transform3D:quaternion")[at]
         if att is None:  # kinematic truth: the target is shown along its velocity
-            att = recording.velocity_attitude(enc.target_velocity)
+            att = trajectories.velocity_attitude(enc.target_velocity)
         want = Rotation.from_euler("ZYX", att[:, ::-1])
         angle = (Rotation.from_quat(q) * want.inv()).magnitude()
         assert angle.max() < 1e-5
@@ -229,7 +229,7 @@ def test_trails_are_the_path_so_far(run):
     strips = rec.column("/world/trails/uav", "LineStrips3D:strips")
     for k in (0, 1, 50, len(enc.t) - 1):
         (strip,) = strips[k]
-        step = max(1, -(-len(enc.t) // recording.TRAIL_MAX_POINTS))  # ceil
+        step = max(1, -(-len(enc.t) // trajectories.TRAIL_MAX_POINTS))  # ceil
         want = list(range(0, k + 1, step)) + ([k] if k % step else [])
         np.testing.assert_allclose(strip, enc.uav_position[want], **F32)
     last = rec.column("/world/trails/intruder", "LineStrips3D:strips")[-1][0]
@@ -250,7 +250,7 @@ def test_estimate_and_its_bounded_ellipsoid(run):
     np.testing.assert_allclose(got["centers"], want, **F32)
     half = np.array(got["half_sizes"])
     r_est = 1.0 / z[live, 0]
-    assert np.all(half <= np.minimum(r_est, recording.ELLIPSOID_MAX_SEMI_AXIS_M)[:, None] + 1e-3)
+    assert np.all(half <= np.minimum(r_est, estimates.ELLIPSOID_MAX_SEMI_AXIS_M)[:, None] + 1e-3)
     # Where not clipped: the 3-sigma axes of J P J^T, along its eigenvectors.
     J = jacobian_msc_to_cartesian(z[live])[:, :3]
     C = J @ P[live] @ np.swapaxes(J, 1, 2)
@@ -259,7 +259,7 @@ def test_estimate_and_its_bounded_ellipsoid(run):
     clipped = np.any(semi > r_est[:, None], axis=1)
     assert clipped.any() and (~clipped).any()  # the early range is poorly known
     colors = np.array(got["colors"])
-    np.testing.assert_array_equal(colors == recording._rgba(recording.CLIPPED_COLOR), clipped)
+    np.testing.assert_array_equal(colors == rerun_sends.rgba(palette.CLIPPED_COLOR), clipped)
     np.testing.assert_allclose(half[~clipped], semi[~clipped], rtol=1e-5, atol=1e-3)
     rot = Rotation.from_quat(np.array(got["quaternions"])[~clipped]).as_matrix()
     long_axis = rot[:, :, 2]  # the largest eigenvalue is the last
@@ -476,18 +476,18 @@ def test_quaternions_against_scipy():
     rng = np.random.default_rng(3)
     e = rng.uniform(-np.pi, np.pi, (500, 3))
     e[:, 1] /= 2.0
-    q = recording.euler_quaternions(e)
+    q = trajectories.euler_quaternions(e)
     want = Rotation.from_euler("ZYX", e[:, ::-1])
     assert (Rotation.from_quat(q) * want.inv()).magnitude().max() < 1e-12
     m = np.concatenate([Rotation.random(500, random_state=4).as_matrix(),
                         Rotation.from_rotvec(np.pi * np.eye(3)).as_matrix(), np.eye(3)[None]])
-    q = recording.matrix_quaternions(m)
+    q = estimates.matrix_quaternions(m)
     np.testing.assert_allclose(Rotation.from_quat(q).as_matrix(), m, atol=1e-12)
 
 
 def test_fov_outline_is_the_angular_limits_on_a_sphere():
     fov_az, fov_el, radius = np.deg2rad(110), np.deg2rad(15), 500.0
-    outline, meridian = recording.fov_outline(fov_az, fov_el, radius)
+    outline, meridian = trajectories.fov_outline(fov_az, fov_el, radius)
     for strip in (outline, meridian):
         np.testing.assert_allclose(np.linalg.norm(strip, axis=1), radius)
     az = np.arctan2(outline[:, 1], outline[:, 0])
@@ -501,7 +501,7 @@ def test_fov_outline_is_the_angular_limits_on_a_sphere():
 
 def test_trail_strips_bounded():
     pts = np.arange(5000.0)[:, None] * np.ones(3)
-    rows, flat, counts = recording.trail_strips(pts, max_points=100, max_rows=1000)
+    rows, flat, counts = trajectories.trail_strips(pts, max_points=100, max_rows=1000)
     assert len(rows) <= 1001 and rows[-1] == 4999 and counts.max() <= 101
     assert counts.sum() == len(flat)
     last = flat[-counts[-1]:, 0]
@@ -511,10 +511,10 @@ def test_trail_strips_bounded():
 def test_ellipsoid_clip_bounds():
     z = np.array([[1 / 2000.0, 0.1, 0.0, -0.05, 0.0, 0.0]])
     P = np.diag([(1 / 2000.0) ** 2, 1e-8, 1e-8, 1e-4, 1e-6, 1e-6])[None]  # 100 % in 1/r
-    half, _, clipped, semi = recording.covariance_ellipsoids(z, P)
+    half, _, clipped, semi = estimates.covariance_ellipsoids(z, P)
     assert clipped[0] and semi[0].max() == pytest.approx(6000.0, rel=1e-6)
     assert half[0].max() == pytest.approx(2000.0)
-    half, _, clipped, _ = recording.covariance_ellipsoids(z, P / 1e4)
+    half, _, clipped, _ = estimates.covariance_ellipsoids(z, P / 1e4)
     assert not clipped[0] and half[0].max() == pytest.approx(60.0, rel=1e-6)
 
 
@@ -720,7 +720,7 @@ def test_no_legend_covers_data(which, request):
         names = [n for e in entities for n in rec.static[e]["SeriesLines:names"]]
         # The autopilots sit in the tab area under the camera view: their plot size.
         px = plot_px_of(enc, res, v)
-        covered = recording.legend_covers(t, values, (enc.t[0], enc.t[-1]), v["y_range"],
+        covered = legends.legend_covers(t, values, (enc.t[0], enc.t[-1]), v["y_range"],
                                           names, px, CORNERS[corner])
         assert covered == 0, (v["name"], CORNERS[corner])
     assert shown == (2 if enc.full_rate else 0)  # the two autopilots' legends
@@ -728,7 +728,7 @@ def test_no_legend_covers_data(which, request):
 
 def plot_px_of(enc, res, v):
     """The plot size default_blueprint placed the view's legend for."""
-    r = recording
+    r = blueprint
     height = r.SCREEN_PX[1] - r.SCREEN_CHROME_PX
     left_w = r.SCREEN_PX[0] * r.COLUMN_SHARES[0] / sum(r.COLUMN_SHARES)
     assert "autopilot" in v["origin"]

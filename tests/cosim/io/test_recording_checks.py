@@ -7,9 +7,10 @@ import numpy as np
 import pytest
 from scipy.spatial.transform import Rotation
 
-from cosim.io import recording
+from cosim.io import estimates, rrd_file
 from cosim.io.recording import RecordingError
 from tests.cosim.io.test_recording import write_and_read
+from tracker import msc
 
 MOUNT = ["sensor.mount_yaw_deg=20", "sensor.mount_pitch_deg=-5", "sensor.mount_roll_deg=3"]
 
@@ -60,12 +61,12 @@ def test_a_file_that_does_not_read_back_is_refused_and_leaves_nothing(tmp_path, 
     for bad in (data[: len(data) // 2], data[:-40]):
         with pytest.raises(RecordingError, match=rf"^cannot write Rerun recording {target}: the "
                                                  r"written file does not read back"):
-            recording._write_verified(target, bad, rid, entities)
+            rrd_file.write_verified(target, bad, rid, entities)
         assert target.read_bytes() == b"old"
         assert sorted(p.name for p in tmp_path.iterdir()) == ["run.rrd"]
     with pytest.raises(RecordingError, match="expected recording 'another-id'"):
-        recording._write_verified(target, data, "another-id", entities)
-    recording._write_verified(target, data, rid, entities)  # the whole file is accepted
+        rrd_file.write_verified(target, data, "another-id", entities)
+    rrd_file.write_verified(target, data, rid, entities)  # the whole file is accepted
     assert target.read_bytes() == data
 
 
@@ -81,14 +82,14 @@ def test_ellipsoids_of_random_covariances_are_their_covariances():
                          rng.normal(0, 0.01, n)])
     A = rng.normal(size=(n, 6, 6)) * np.array([1e-5, 3e-3, 3e-3, 1e-3, 1e-3, 1e-3])[:, None]
     P = A @ np.swapaxes(A, 1, 2) + 1e-12 * np.eye(6)
-    half, quats, clipped, semi = recording.covariance_ellipsoids(
+    half, quats, clipped, semi = estimates.covariance_ellipsoids(
         z, P, clip_ranges=np.inf, max_semi_axis=np.inf)
     assert not clipped.any()
     R = Rotation.from_quat(quats).as_matrix()
     drawn = R @ (half[:, :, None] ** 2 * np.swapaxes(R, 1, 2))
-    J = recording.jacobian_msc_to_cartesian(z)[:, :3, :]
+    J = msc.jacobian_msc_to_cartesian(z)[:, :3, :]
     C = J @ P @ np.swapaxes(J, 1, 2)
     scale = np.linalg.norm(C, axis=(1, 2))[:, None, None]
-    np.testing.assert_allclose(drawn / scale, recording.ELLIPSOID_SIGMA ** 2 * C / scale,
+    np.testing.assert_allclose(drawn / scale, estimates.ELLIPSOID_SIGMA ** 2 * C / scale,
                                atol=1e-9)
     np.testing.assert_allclose(half, semi)
