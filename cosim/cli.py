@@ -153,9 +153,10 @@ def _run_into(claim, sc, seed, rrd):
     rr = summary["rrel_at_s"]
     say(f"{sc['name']} seed {seed}: {summary['bearings']} bearings, closest approach "
         f"{summary['miss_distance_m']:.0f} m at {summary['closest_approach_s']:.1f} s; "
-        f"rrel at 10 s {_fmt(rr.get('10'))}, at 20 s {_fmt(rr.get('20'))}")
-    if outputs.daa_run_line(summary):
-        say(outputs.daa_run_line(summary))
+        f"relative range error (rrel) at 10 s {_fmt(rr.get('10'))}, at 20 s {_fmt(rr.get('20'))}")
+    for line in (outputs.daa_run_line(summary), outputs.avoidance_run_line(summary)):
+        if line:
+            say(line)
     say(f"wrote {out / 'run.parquet'}, {out / 'record.parquet'} and {out / 'summary.json'}")
     return status
 
@@ -368,22 +369,8 @@ def _track_into(claim, args, record, sc):
             print(f"cosim track: {exc}", file=sys.stderr)
             return 1
         say(f"wrote {args.rrd} (open it with: rerun {args.rrd})")
-    if summary["track_start_s"] is None:
-        say(f"{args.file}: {summary['rows']} rows, no usable bearing: no track")
-    else:
-        last = summary["last"]
-        end = summary["track_end"] or "lived to the end"
-        lo, hi = summary["nis_band_95"]
-        nis = ("no update, so no mean NIS" if summary["mean_nis"] is None else
-               f"mean NIS {summary['mean_nis']:.2f} (95 % band {lo:.2f}-{hi:.2f})")
-        say(f"{args.file}: {summary['rows']} rows, {summary['bearings']} bearings; track "
-            f"{summary['track_start_s']:.1f}-{last['t_s']:.1f} s ({end}); last estimate: range "
-            f"{last['range_m']:.0f} m (sigma {last['sigma_range_m']:.0f}), range rate "
-            f"{last['range_rate_mps']:.1f} m/s, time to go {last['ttg_s']:.1f} s; {nis}")
-    if "daa" in summary:
-        d = summary["daa"]
-        say(f"DAA ({d['well_clear']}): " + ("no alert" if d["alert_time_s"] is None
-                                            else f"alert at {d['alert_time_s']:.1f} s"))
+    for line in outputs.track_lines(summary, args.file):
+        say(line)
     say(f"wrote {out / 'track.parquet'} and {out / 'summary.json'}")
     return 0
 

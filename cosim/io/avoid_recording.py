@@ -7,8 +7,8 @@
   bank angle with the autopilot's bank limit (deg/s, deg);
 - ``plots/avoid/return``: the return's band (p_lowc of turning back to the planned heading)
   while the avoidance heading is held, with the clear probability;
-- ``plots/avoid/bands``: the bands of the latest decision as a bar chart, one bar per heading
-  change (0, +15, -15, ... +90, -90 deg, in that order);
+- ``plots/avoid/bands``: the bands of the latest decision as a bar chart over the heading
+  change in degrees (-90 left to +90 right, a bar per 15 deg);
 - ``world/avoid/bands`` and ``map/avoid/bands``: at each decision, one ray per heading change
   from the UAV, 3 km long, coloured from green (band 0) to red (band 1), the chosen one wide,
   until the clear;
@@ -35,6 +35,7 @@ EVENTS = "events/avoid"
 BANDS_3D = f"{WORLD}/avoid/bands"
 BANDS_MAP = f"{MAP}/avoid/bands"
 RAY_M = 3000.0
+BAR_DEG = 12.0  # a band's bar in the chart: 12 of the 15 deg between heading changes
 HOLD_COLOR = (234, 67, 53)
 PLAN_COLOR = (120, 120, 120)
 
@@ -91,6 +92,15 @@ def log_avoid(rec, enc, facts, columns, scenario):
     return out
 
 
+def band_axis():
+    """The bands chart's x axis: the heading changes (deg), left to right, and the order that
+    takes a decision's bands (``HEADING_CHANGES_DEG``'s order: 0, +15, -15, ...) onto it."""
+    from tracker.avoid import HEADING_CHANGES_DEG
+
+    order = np.argsort(HEADING_CHANGES_DEG, kind="stable")
+    return np.asarray(HEADING_CHANGES_DEG, float)[order], order
+
+
 def _unwrap_like(deg, ref):
     """Angles (deg) shifted by whole turns to lie within 180 deg of ``ref``."""
     return ref + (deg - ref + 180.0) % 360.0 - 180.0
@@ -101,9 +111,12 @@ def _bands(rec, enc, t, decisions, clear_s=None):
 
     times = np.array([d["t_s"] for d in decisions])
     bars = np.array([d["bands"] for d in decisions], float)
+    changes, order = band_axis()
     for when, row in zip(times, bars, strict=True):  # one chart per decision
         rec.set_time(TIMELINE, duration=ns([when])[0])
-        rec.log(f"{AVOID_PLOTS}/bands", rr.BarChart(row), strict=True)
+        rec.log(f"{AVOID_PLOTS}/bands", rr.BarChart(row[order], abscissa=changes,
+                                                    widths=np.full(len(changes), BAR_DEG)),
+                strict=True)
     rec.reset_time()
     points, points_map, counts, colors, radii = [], [], [], [], []
     for d in decisions:

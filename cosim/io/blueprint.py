@@ -127,9 +127,17 @@ def _combined(series, entities):
     return t, values, names
 
 
+def run_window(t_range):
+    """The time axis every plot opens on: the run's window ``t_range`` (s, from its first to
+    its last sample), the same in every view (an axis the viewer fits by itself differs from
+    plot to plot, and reaches into negative time)."""
+    start, end = (rrb.TimeRangeBoundary.absolute(seconds=float(x)) for x in t_range)
+    return rrb.TimeAxis(view_range=rrb.TimeRange(start=start, end=end))
+
+
 def time_series_view(spec, series, t_range, plot_px):
-    """A TimeSeriesView of ``spec``: its legend hidden, or where it covers no data
-    (``legend_placement``, which may widen the y range)."""
+    """A TimeSeriesView of ``spec`` on the run's window ``t_range``: its legend hidden, or
+    where it covers no data (``legend_placement``, which may widen the y range)."""
     y_range, legend = spec.y_range, rrb.PlotLegend(visible=False)
     if spec.legend:
         t, values, names = _combined(series, spec.entities)
@@ -141,7 +149,8 @@ def time_series_view(spec, series, t_range, plot_px):
         origin = os.path.commonpath(spec.entities)
         contents = [f"+ {e}" for e in spec.entities]
     return rrb.TimeSeriesView(origin=origin, contents=contents, name=spec.name,
-                              axis_y=rrb.ScalarAxis(range=y_range), plot_legend=legend)
+                              axis_x=run_window(t_range), axis_y=rrb.ScalarAxis(range=y_range),
+                              plot_legend=legend)
 
 
 def default_blueprint(enc, res, i=0):
@@ -190,12 +199,12 @@ def default_blueprint(enc, res, i=0):
         hidden = rrb.PlotLegend(visible=False)
         avoid_views = [
             rrb.TimeSeriesView(origin=f"{PLOTS}/avoid/heading", name="Avoidance: heading (deg)",
-                               plot_legend=hidden),
+                               axis_x=run_window(t_range), plot_legend=hidden),
             rrb.TimeSeriesView(origin=f"{PLOTS}/avoid/turn",
                                name="Avoidance: turn rate (deg/s), bank (deg)",
-                               plot_legend=hidden),
-            rrb.BarChartView(origin=f"{PLOTS}/avoid/bands",
-                             name="Bands: p_lowc per change (0, +15, -15 .. +-90 deg)")]
+                               axis_x=run_window(t_range), plot_legend=hidden),
+            rrb.BarChartView(origin=f"{PLOTS}/avoid/bands", plot_legend=hidden,
+                             name="Bands: p_lowc per heading change (deg; - left, + right)")]
     rows = math.ceil((len(specs) + len(avoid_views)) / 2)
     plot_px = (right_w / 2 - PLOT_CHROME_PX[0], grid_h / rows - PLOT_CHROME_PX[1])
     plots = [time_series_view(s, series, t_range, plot_px) for s in specs] + avoid_views

@@ -26,7 +26,7 @@ import numpy as np
 import pyarrow as pa
 import pyarrow.parquet as pq
 
-from tracker import metrics
+from tracker import daa, metrics
 from tracker.filters import model_label
 
 from ..scenario import to_toml
@@ -320,6 +320,9 @@ def write_batch_summary(out_dir, sums, t, facts, failed, scenario, seed, runs_re
         write_table(out / "run_facts.parquet", {k: [f.get(k) for f in facts] for k in keys})
     tracks = {"started": sum(f.get("tracks", 0) for f in facts),
               "diverged": sum(f.get("diverged_tracks", 0) for f in facts)}
+    mitigated = mitigation_section(facts) if daa_doc is not None else None
+    if mitigated is not None:
+        daa_doc = dict(daa_doc, mitigated=dict(mitigated, avoid=scenario["daa"]["avoid"]))
     doc = metrics_document(sums, t, failed, scenario, seed, runs_requested, runs_ok, tracks,
                            daa_doc)
     write_json(out / "metrics.json", doc)
@@ -351,27 +354,103 @@ def summary_table(doc, times=("5", "10", "15")):
         lines.append(f"ANEES (6 dof): time mean {v['time_mean']:.2f} (ideal 6, 95 % band "
                      f"[{lo:.2f}, {hi:.2f}]): {v['verdict']}; inside its per-step band at "
                      f"{100 * inside.mean():.0f} % of {int(live.sum())} steps")
-    lines.append("(statistics over every live track)")
+    lines.append("(rrel: the relative range error (r_est - r) / r; ttg: the time to go -r/rdot; "
+                 "statistics over every live track)")
     lines.extend(daa_summary_lines(doc.get("daa"), times))
     return lines
 
 
 def daa_summary_lines(d, times):
-    """The DAA part of the batch summary: alerting against the truth, then Brier scores."""
+    """The DAA part of the batch summary, in words. Unmitigated: alerting against the truth,
+    then Brier scores. Mitigated (``d["mitigated"]``, a closed loop that avoids): the
+    avoidances, the losses and NMACs as flown, and alerting scored only on the runs that flew
+    their plan (an alert that changed its flight has no outcome to be scored against)."""
     if not d:
         return []
-    lead = d["median_alert_lead_s"]
-    lines = [f"DAA {d['well_clear']} (alert: p_lowc >= {d['alert_probability']:g} for "
-             f"{d['alert_confirm_steps']} steps): runs {d['runs']}, lowc_runs {d['lowc_runs']}, "
-             f"alerted_runs {d['alerted_runs']}, missed_alerts {d['missed_alerts']}, "
-             f"false_alerts {d['false_alerts']}, median_alert_lead_s "
-             f"{'n/a' if lead is None else format(lead, '.1f')}"]
+    rule = (f"DAA {d['well_clear']} (alert: p_lowc >= {d['alert_probability']:g} for "
+            f"{d['alert_confirm_steps']} steps)")
+    m = d.get("mitigated")
+    if m:
+        unmitigated = ("score them unmitigated: --set daa.avoid=\"off\", or cosim risk")
+        if m["unchanged_runs"]:
+            alerting = (f"alerting, on the {_runs(m['unchanged_runs'])} flown as planned: "
+                        + alerting_words(m["alerting_unchanged"]) + f"; not on the "
+                        f"{m['avoiding_runs']} whose alert changed their flight ({unmitigated})")
+        else:
+            alerting = (f"alerting not scored: every run's alert changed its flight "
+                        f"({unmitigated})")
+        return [f"{rule}, mitigated (daa.avoid = \"{m['avoid']}\"): " + mitigated_words(m),
+                alerting]
+    lines = [f"{rule}: {_runs(d['runs'])}: " + alerting_words(d)]
     if "brier_at_s" in d:
         vals = [d["brier_at_s"].get(t) for t in times]
         lines.append(f"{'Brier p_lowc':14s}" + "".join(  # n/a: no live track then
             f"{'n/a' if v is None or not np.isfinite(v) else format(v, '.4f'):>10s}"
             for v in vals))
     return lines
+
+
+def _runs(n):
+    return f"{n} run" + ("" if n == 1 else "s")
+
+
+def alerting_words(f):
+    """The alerting figures (``tracker.daa.alerting_figures``) as words."""
+    lead = f["median_alert_lead_s"]
+    return (f"{f['lowc_runs']} lost well clear, {f['alerted_runs']} alerted; "
+            f"{f['missed_alerts']} of the losses missed (no alert before it began), "
+            f"{f['false_alerts']} false alerts (alerted, well clear kept); median alert lead "
+            + ("n/a" if lead is None else f"{lead:.1f} s"))
+
+
+def mitigated_words(m):
+    """A mitigated batch's avoidances and outcomes as flown, as a sentence."""
+    sep = m["closest_approach_m"]
+    text = (f"{_runs(m['runs'])}, {m['avoiding_runs']} flew an avoidance and "
+            f"{m['avoided_runs']} of them kept well clear; as flown {m['lowc_runs']} lost well "
+            f"clear and {m['nmac_runs']} had an NMAC")
+    if sep["median"] is not None:
+        text += f"; closest approach median {sep['median']:.0f} m, least {sep['least']:.0f} m"
+    return text
+
+
+def mitigation_section(facts):
+    """metrics.json's ``daa.mitigated`` of a batch flown with avoidance (its runs' facts carry
+    ``avoid_start_s``), or None: the runs that flew an avoidance and those of them that kept
+    well clear, the losses and NMACs as flown, the closest approaches, and the alerting figures
+    of the runs that flew their plan (no avoidance), the only ones an alert did not change."""
+    ok = [f for f in facts if "avoid_start_s" in f and "lowc" in f]
+    if not ok:
+        return None
+    avoiding = [f for f in ok if f["avoid_start_s"] is not None]
+    unchanged = [f for f in ok if f["avoid_start_s"] is None]
+    miss = np.array([f["miss_distance_m"] for f in ok], float)
+
+    def alerting(runs):
+        return daa.alerting_figures(
+            [f["lowc"] for f in runs],
+            [np.nan if f["lowc_start_s"] is None else f["lowc_start_s"] for f in runs],
+            [np.nan if f["alert_time_s"] is None else f["alert_time_s"] for f in runs])
+
+    return {
+        "runs": len(ok),
+        "avoiding_runs": len(avoiding),
+        "avoided_runs": sum(not f["lowc"] for f in avoiding),
+        "lowc_runs": sum(bool(f["lowc"]) for f in ok),
+        "nmac_runs": sum(bool(f["nmac"]) for f in ok),
+        "max_heading_change_deg": {"median": _median_or_none(
+            [f["max_heading_change_deg"] for f in avoiding])},
+        "closest_approach_m": {"median": _median_or_none(miss),
+                               "least": float(miss.min()) if miss.size else None},
+        "unchanged_runs": len(unchanged),
+        "alerting_unchanged": alerting(unchanged),
+    }
+
+
+def _median_or_none(values):
+    v = np.asarray(values, float)
+    v = v[np.isfinite(v)]
+    return float(np.median(v)) if v.size else None
 
 
 def daa_run_line(summary):
@@ -389,6 +468,70 @@ def daa_run_line(summary):
         if summary["nmac"]:
             line += f", NMAC at {summary['nmac_start_s']:.1f} s"
     return line
+
+
+def _turn_words(d):
+    change = d["change_deg"]
+    to = (d["heading_deg"] + change) % 360.0
+    if abs(change) < 1e-9:
+        return f"held its heading ({to:.0f} deg) at {d['t_s']:.1f} s"
+    side = "right" if change > 0 else "left"
+    return f"turned {side} {abs(change):.0f} deg at {d['t_s']:.1f} s (to {to:.0f} deg)"
+
+
+def avoidance_run_line(summary):
+    """One line on what a mitigated run's avoidance did (``cosim run``): when it turned and by
+    how much, when it was clear, and the separation kept; None for a run that flew no closed
+    loop with avoidance."""
+    if "avoid_start_s" not in summary:
+        return None
+    if summary["avoid_start_s"] is None:
+        return "avoidance: none flown" + (" (no alert)" if summary.get("alert_time_s") is None
+                                          else "")
+    turns = [_turn_words(d) for d in summary.get("avoid_decisions") or []]
+    text = "avoidance: " + ", then ".join(turns)
+    text += f"; the track turned at most {summary['max_heading_change_deg']:.0f} deg"
+    end = summary["avoid_end_s"]
+    text += (f"; clear at {end:.1f} s, then back to the plan" if end is not None
+             else "; not clear by the run's end")
+    if summary.get("hmd_m") is not None:
+        text += (f"; separation kept: {summary['hmd_m']:.0f} m horizontally and "
+                 f"{abs(summary['vmd_m']):.0f} m vertically at {summary['t_cpa_s']:.1f} s")
+    return text
+
+
+def nis_verdict(mean_nis, band):
+    """A mean NIS against its 95 % band in one word: "consistent" inside, "overconfident" above
+    (the innovations are larger than the filter predicts), "underconfident" below; None without
+    an update."""
+    if mean_nis is None or band[0] is None:
+        return None
+    lo, hi = band
+    return "consistent" if lo <= mean_nis <= hi else ("overconfident" if mean_nis > hi
+                                                      else "underconfident")
+
+
+def track_lines(summary, source):
+    """What ``cosim track`` prints of its summary.json: the track's life, its last estimate and
+    the mean NIS with its verdict; the DAA's alert."""
+    if summary["track_start_s"] is None:
+        lines = [f"{source}: {summary['rows']} rows, no usable bearing: no track"]
+    else:
+        last = summary["last"]
+        end = summary["track_end"] or "lived to the end"
+        lo, hi = summary["nis_band_95"]
+        nis = ("no update, so no mean NIS" if summary["mean_nis"] is None else
+               f"mean NIS {summary['mean_nis']:.2f} (95 % band {lo:.2f}-{hi:.2f}): "
+               f"{nis_verdict(summary['mean_nis'], summary['nis_band_95'])}")
+        lines = [f"{source}: {summary['rows']} rows, {summary['bearings']} bearings; track "
+                 f"{summary['track_start_s']:.1f}-{last['t_s']:.1f} s ({end}); last estimate: "
+                 f"range {last['range_m']:.0f} m (sigma {last['sigma_range_m']:.0f}), range "
+                 f"rate {last['range_rate_mps']:.1f} m/s, time to go {last['ttg_s']:.1f} s; {nis}"]
+    if "daa" in summary:
+        d = summary["daa"]
+        lines.append(f"DAA ({d['well_clear']}): " + ("no alert" if d["alert_time_s"] is None
+                                                     else f"alert at {d['alert_time_s']:.1f} s"))
+    return lines
 
 
 def _mean_or_none(values):

@@ -36,6 +36,7 @@ class Rec:
     """A recording read back: per entity its static values and its time-sorted rows."""
 
     def __init__(self, path):
+        self.path = path
         reader = RrdReader(path)
         self.stores = reader.recordings()
         self.blueprints = reader.blueprints()
@@ -331,6 +332,43 @@ def test_properties_name_and_ids(run):
     assert props == {"scenario": [name], "truth": [enc.scenario["truth"]],
                      "filter": ["msc-ekf"], "seed": [1], "run": [0]}
     assert rec.static["/__properties"]["RecordingInfo:name"] == [f"{name} run 0 seed 1"]
+
+
+def plot_windows(path):
+    """{view id: (kind, start ns, kind, end ns)} of each view's time axis as stored, and the
+    ids of the time-series views (kinds: rerun's TimeRangeBoundary union codes, 2 absolute)."""
+    reader = RrdReader(path)
+    axes, series = {}, set()
+    for store in reader.blueprints():
+        for chunk in reader.stream(store=store):
+            b = chunk.to_record_batch()
+            view = chunk.entity_path.strip("/").split("/")
+            if "TimeAxis:view_range" in b.schema.names:
+                r = b.column("TimeAxis:view_range").values
+                start, end = r.field("start"), r.field("end")
+                axes[view[1]] = (start.type_codes[0].as_py(), start[0].as_py(),
+                                 end.type_codes[0].as_py(), end[0].as_py())
+            if "ViewBlueprint:class_identifier" in b.schema.names and b.column(
+                    "ViewBlueprint:class_identifier").to_pylist()[0] == ["TimeSeries"]:
+                series.add(view[1])
+    return axes, series
+
+
+ABSOLUTE = 2  # rerun's TimeRangeBoundary.absolute, in the stored union
+
+
+def assert_one_window(path, t):
+    """Every time-series view of the recording at ``path`` opens on the run's window, from its
+    first sample to its last, as absolute times: none on a window of its own, none in negative
+    time."""
+    axes, series = plot_windows(path)
+    assert series and set(axes) == series
+    assert set(axes.values()) == {(ABSOLUTE, int(ns(t[0])), ABSOLUTE, int(ns(t[-1])))}
+
+
+def test_every_plot_opens_on_the_runs_window(run, imm):
+    for enc, _, rec, _ in (run, imm):
+        assert_one_window(rec.path, enc.t)
 
 
 def test_default_blueprint_is_embedded(run):

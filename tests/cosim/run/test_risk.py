@@ -95,7 +95,7 @@ def test_metrics_daa_section_and_summary(collision_batch):
     lines = outputs.summary_table(doc)
     cfg = DaaConfig()
     assert any(line.startswith(f"DAA do365-noncoop (alert: p_lowc >= {cfg.alert_probability:g} for "
-                               f"{cfg.alert_confirm_steps} steps): runs 6,")
+                               f"{cfg.alert_confirm_steps} steps): 6 runs: 6 lost well clear, ")
                for line in lines)
     assert any(line.startswith("Brier p_lowc") for line in lines)
 
@@ -190,5 +190,5 @@ def test_summary_says_n_a_where_no_track_was_live():
          "lowc_runs": 0, "alerted_runs": 0, "missed_alerts": 0, "false_alerts": 0,
          "median_alert_lead_s": None, "brier_at_s": {"5": 0.01, "10": float("nan")}}
     lines = outputs.daa_summary_lines(d, ("5", "10", "15"))
-    assert lines[0].endswith("median_alert_lead_s n/a")
+    assert lines[0].endswith("median alert lead n/a")
     assert lines[1].split()[2:] == ["0.0100", "n/a", "n/a"]
