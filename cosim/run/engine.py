@@ -140,7 +140,7 @@ def simulate(scenario, seed_sequence) -> Encounter:
     if sen["timestamp_bias_s"] or sen["timestamp_jitter_s"]:
         realism["capture_offset_s"] = offsets
     if sen["detection_range_m"] > 0 or sen["detection_probability"] < 1:
-        realism["in_fov"] = valid  # in the field of view; in_view: and detected
+        realism["in_fov"] = valid  # in the field of view; valid: and detected
         valid = valid & seen
         az, el = np.where(valid, az, np.nan), np.where(valid, el, np.nan)
     errors = initial_errors(trk, rngs["initial_errors"])
@@ -450,23 +450,34 @@ def _cpa_facts(enc):
     return out
 
 
+AXES = ("north", "east", "down")
+# The navigation the tracker was given, under record.parquet's names (its own-ship columns).
+RECORD_NAMES = {**{f"nav_{a}_m": f"{a}_m" for a in AXES},
+                **{f"nav_v_{a}_mps": f"v{a[0]}_mps" for a in AXES}}
+
+
 def run_table_columns(enc: Encounter, res: TrackResult, i: int, nees_row):
-    """Per-sample columns of run i: truth, bearing, estimate, sigma, model probabilities."""
+    """Per-sample columns of run i: truth, bearing, estimate, sigma, model probabilities, in
+    the run tables' vocabulary (docs/tables.md): a tracker's estimate ends ``_est`` before its
+    unit and the truth of a quantity only ever estimated ``_true`` (``z1_est``, ``z1_true``);
+    the aircraft's flown states are ``uav_*`` and ``target_*``; the bearings and the own-ship
+    navigation the tracker was given carry record.parquet's names (``az_rad``, ``valid``,
+    ``north_m``, ``vn_mps``)."""
     cols = {"t_s": enc.t}
     for j in range(6):
-        cols[f"true_z{j + 1}"] = enc.z_true[:, j]
-    for j, axis in enumerate("ned"):
+        cols[f"z{j + 1}_true"] = enc.z_true[:, j]
+    for j, axis in enumerate(AXES):
         cols[f"uav_{axis}_m"] = enc.uav_position[:, j]
         cols[f"target_{axis}_m"] = enc.target_position[:, j]
     if not enc.columns:  # JSBSim truth brings its own attitude columns
         cols["uav_yaw_rad"] = enc.uav_attitude[:, 2]
-    cols["az_cam_rad"], cols["el_cam_rad"], cols["in_view"] = enc.az, enc.el, enc.valid
+    cols["az_rad"], cols["el_rad"], cols["valid"] = enc.az, enc.el, enc.valid
     if enc.realism_columns:
-        cols.update(enc.realism_columns)
+        cols.update({RECORD_NAMES.get(k, k): v for k, v in enc.realism_columns.items()})
     cols["live"], cols["updated"] = res.live[i], res.updated[i]
     cols["track_id"] = res.track_id[i]
     for j in range(6):
-        cols[f"est_z{j + 1}"] = res.z[i, :, j]
+        cols[f"z{j + 1}_est"] = res.z[i, :, j]
     for j in range(6):
         cols[f"sigma_z{j + 1}"] = np.sqrt(res.P[i, :, j, j])
     cols["rrel"] = metrics.relative_range_error(res.z[i], enc.z_true)

@@ -99,23 +99,24 @@ def track_daa(record, res, scenario):
 
 
 def track_columns(record, res, i=0):
-    """track.parquet: one row per record row."""
+    """track.parquet: one row per record row, in the run tables' vocabulary (docs/tables.md):
+    every estimate ends ``_est`` before its unit, as in run.parquet."""
     z, P = res.z[i], res.P[i]
     live = np.asarray(res.live[i], bool)
     cols = {"t_s": record.t, "track_id": metrics.track_ids(res)[i].astype(np.int64), "live": live,
             "updated": np.asarray(res.updated[i], bool)}
     for j in range(6):
-        cols[f"z{j + 1}"] = z[:, j]
+        cols[f"z{j + 1}_est"] = z[:, j]
     for j in range(6):
         cols[f"sigma_z{j + 1}"] = np.sqrt(P[:, j, j])
     with np.errstate(divide="ignore", invalid="ignore"):
-        cols["range_m"] = 1.0 / z[:, 0]
+        cols["range_est_m"] = 1.0 / z[:, 0]
         cols["sigma_range_m"] = np.sqrt(P[:, 0, 0]) / z[:, 0] ** 2  # first order
-        cols["range_rate_mps"] = z[:, 3] / z[:, 0]
-        cols["ttg_s"] = metrics.time_to_go(z)
+        cols["range_rate_est_mps"] = z[:, 3] / z[:, 0]
+        cols["ttg_est_s"] = metrics.time_to_go(z)
         rel = msc_to_cartesian(np.where(live[:, None], z, np.nan))
-    for j, axis in enumerate("ned"):
-        cols[f"target_{axis}_m"] = record.position[:, j] + rel[:, j]
+    for j, axis in enumerate(("north", "east", "down")):
+        cols[f"target_{axis}_est_m"] = record.position[:, j] + rel[:, j]
     cols["nis"] = res.nis[i]
     for j in range(res.model_probabilities.shape[2]):
         cols[f"mu{j + 1}"] = res.model_probabilities[i, :, j]
@@ -152,9 +153,10 @@ def track_summary(record, res, scenario, init, source, i=0):
         "nis_band_95": [float(b) if b is not None else None for b in band],
     }
     out["nis_consistent"] = None if not nis.size else bool(band[0] <= out["mean_nis"] <= band[1])
-    if last is not None:
-        out["last"] = {k: float(cols[k][last]) for k in
-                       ("t_s", "range_m", "sigma_range_m", "range_rate_mps", "ttg_s")}
+    if last is not None:  # the last estimate (summary.json's names: no truth to tell apart)
+        out["last"] = {k: float(cols[c][last]) for k, c in (
+            ("t_s", "t_s"), ("range_m", "range_est_m"), ("sigma_range_m", "sigma_range_m"),
+            ("range_rate_mps", "range_rate_est_mps"), ("ttg_s", "ttg_est_s"))}
     if getattr(res, "daa", None) is not None:
         d = res.daa
         out["daa"] = {"well_clear": d.cfg.well_clear, "lookahead_s": d.cfg.lookahead_s,

@@ -37,7 +37,7 @@ def test_run_writes_its_table_and_summary(tmp_path, capsys):
     assert main(["run", "thesis-A", "--seed", "3", "--out", str(out)]) == 0
     table = pq.read_table(out / "run.parquet")
     assert table.num_rows == 251  # 25 s at 10 Hz, both ends
-    for col in ("t_s", "true_z1", "az_cam_rad", "in_view", "est_z1", "sigma_z6", "mu1", "nees"):
+    for col in ("t_s", "z1_true", "az_rad", "valid", "z1_est", "sigma_z6", "mu1", "nees"):
         assert col in table.column_names
     summary = json.loads((out / "summary.json").read_text())
     assert summary["seed"] == 3 and summary["leaves_view_s"] == pytest.approx(18.5, abs=0.15)
@@ -45,8 +45,8 @@ def test_run_writes_its_table_and_summary(tmp_path, capsys):
     assert main(["batch", "thesis-A", "--runs", "1", "--seed", "3", "--out",
                  str(tmp_path / "b"), "--workers", "1"]) == 0
     runs = pq.read_table(tmp_path / "b" / "runs.parquet")
-    np.testing.assert_array_equal(runs.column("est_z1").to_numpy(),
-                                  table.column("est_z1").to_numpy())
+    np.testing.assert_array_equal(runs.column("z1_est").to_numpy(),
+                                  table.column("z1_est").to_numpy())
 
 
 def test_batch_bytes_do_not_depend_on_the_number_of_workers(tmp_path):

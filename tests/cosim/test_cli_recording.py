@@ -57,7 +57,7 @@ def test_batch_records_the_chosen_runs_and_the_inconsistent_ones(tmp_path):
     for r in range(8):
         m = runs == r
         t = np.array(table["t_s"])[m]
-        if failure_reasons(t, facts["track_list"][r], np.array(table["in_view"])[m],
+        if failure_reasons(t, facts["track_list"][r], np.array(table["valid"])[m],
                            np.array(table["nees"], float)[m]):
             expect.add(r)
     assert expect == recorded

@@ -18,6 +18,7 @@ from cosim.scenario import resolve_table
 from tracker import load_record, track_record
 
 G = 9.80665
+AXES = ("north", "east", "down")
 
 
 def rotation(roll, pitch, yaw):
@@ -92,15 +93,16 @@ def test_the_estimate_finds_the_truth_that_wrote_the_record(tracked):
     r_true = np.linalg.norm(tgt - own, axis=1)
     live = np.array(cols["live"])
     assert live.all()  # a 1 s gap is coasted through
-    rng = np.array(cols["range_m"])
+    rng = np.array(cols["range_est_m"])
     rel_err = np.abs(rng / r_true - 1.0)
     assert rel_err[0] > 0.2  # no guess: the first estimate is the prior's (500-5000 m)
     late = t >= 15
     assert rel_err[late].max() < 0.03, rel_err[late].max()
-    est = np.column_stack([cols[f"target_{a}_m"] for a in "ned"])
+    est = np.column_stack([cols[f"target_{a}_est_m"] for a in AXES])
     assert np.linalg.norm(est[late] - tgt[late], axis=1).max() < 0.03 * r_true[late].min()
     rdot_true = np.sum((tgt - own)[1:] * np.diff(tgt - own, axis=0), axis=1) / r_true[1:] / 0.1
-    assert np.abs(np.array(cols["range_rate_mps"])[1:][late[1:]] - rdot_true[late[1:]]).max() < 10
+    rdot = np.array(cols["range_rate_est_mps"])
+    assert np.abs(rdot[1:][late[1:]] - rdot_true[late[1:]]).max() < 10
     # Where the record has no bearing, the track only predicts.
     upd = np.array(cols["updated"])
     assert not upd[(t >= 12) & (t < 13)].any() and upd[t < 12].all()
@@ -121,7 +123,7 @@ def test_the_python_api_gives_the_same_numbers(tracked):
     sc = resolve_table({}, ["sensor.sigma_az_mrad=0.2", "sensor.sigma_el_mrad=0.2"])
     res = track_record(load_record(path), engine.tracker_config(sc))
     for j in range(6):
-        np.testing.assert_array_equal(np.array(cols[f"z{j + 1}"]), res.z[0, :, j])
+        np.testing.assert_array_equal(np.array(cols[f"z{j + 1}_est"]), res.z[0, :, j])
         np.testing.assert_array_equal(np.array(cols[f"sigma_z{j + 1}"]),
                                       np.sqrt(res.P[0, :, j, j]))
     np.testing.assert_array_equal(np.array(cols["nis"], float), res.nis[0])
@@ -177,7 +179,7 @@ def test_a_guess_narrows_the_prior(tracked, tmp_path):
     assert main(["track", str(path), "--out", str(tmp_path / "g"), "--init-range-m", "3500",
                  "--set", "sensor.sigma_az_mrad=0.2", "--set", "sensor.sigma_el_mrad=0.2"]) == 0
     cols = pq.read_table(tmp_path / "g" / "track.parquet").to_pydict()
-    assert cols["range_m"][0] == pytest.approx(3500.0, rel=0.03)
+    assert cols["range_est_m"][0] == pytest.approx(3500.0, rel=0.03)
     summary = json.loads((tmp_path / "g" / "summary.json").read_text())
     assert summary["start"]["narrowed_by_range_m"] == [3500.0, 300.0]
 
@@ -223,8 +225,8 @@ def test_a_runs_own_record_tracked_with_its_scenario_gives_its_estimates(tmp_pat
             a, b, rtol=0, atol=1e-12 * scale, equal_nan=True)
 
     for j in range(1, 7):
-        assert same(run[f"est_z{j}"], trk[f"z{j}"]), j
+        assert same(run[f"z{j}_est"], trk[f"z{j}_est"]), j
         assert same(run[f"sigma_z{j}"], trk[f"sigma_z{j}"]), j
     assert same(run["p_lowc"], trk["p_lowc"])
     assert run["track_id"] == trk["track_id"]
-    assert np.isfinite(np.array(run["est_z1"], float)).sum() > 200
+    assert np.isfinite(np.array(run["z1_est"], float)).sum() > 200

@@ -80,7 +80,7 @@ def test_a_mitigated_run_says_when_it_turned_how_far_when_clear_and_the_separati
     k0, k1 = (int(np.argmin(np.abs(t - x))) for x in (first["t_s"], s["avoid_end_s"]))
     assert np.sign(yaw[k1] - yaw[k0]) == np.sign(first["change_deg"])
     k = int(np.argmin(np.abs(t - s["t_cpa_s"])))
-    uav, tgt = (np.column_stack([table[f"{who}_{a}_m"] for a in "ne"])
+    uav, tgt = (np.column_stack([table[f"{who}_{a}_m"] for a in ("north", "east")])
                 for who in ("uav", "target"))
     assert np.hypot(*(tgt[k] - uav[k])) == pytest.approx(s["hmd_m"], abs=15.0)
 

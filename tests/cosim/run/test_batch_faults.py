@@ -521,7 +521,7 @@ def test_streamed_metrics_equal_tracker_metrics_on_the_same_runs(tmp_path, chunk
     table = pq.read_table(tmp_path / "X" / "runs.parquet")
     run = np.asarray(table.column("run"))
     assert np.all(np.diff(run) >= 0) and sorted(set(run)) == res.runs
-    np.testing.assert_array_equal(np.asarray(table.column("est_z1")), np.concatenate(
-        [c["est_z1"] for c in res.columns]))
+    np.testing.assert_array_equal(np.asarray(table.column("z1_est")), np.concatenate(
+        [c["z1_est"] for c in res.columns]))
     assert [r for r in pq.read_table(tmp_path / "X" / "run_facts.parquet").column("run")
             .to_pylist()] == res.runs

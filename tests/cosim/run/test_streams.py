@@ -13,15 +13,23 @@ from cosim.run import engine
 ORIGINAL_STREAMS = ("uav", "target", "sensor", "initial_errors", "sampling", "navigation")
 
 
+# The hashed columns under the names they had when the hash was taken (the run table's
+# vocabulary changed since; docs/tables.md).
+HASHED_AS = {**{f"z{j}_true": f"true_z{j}" for j in range(1, 7)},
+             **{f"{who}_{axis}_m": f"{who}_{axis[0]}_m" for who in ("uav", "target")
+                for axis in ("north", "east", "down")},
+             "az_rad": "az_cam_rad", "el_rad": "el_cam_rad", "valid": "in_view"}
+
+
 def truth_and_bearing_hash(path):
     """sha256 over the run table's truth and camera columns (the tracker's are left out: its
     defaults may change without changing what the runs draw)."""
     table = pq.read_table(path)
-    cols = [c for c in table.column_names if c in ("run", "t_s") or c.startswith(
-        ("true_z", "uav_", "target_", "az_cam", "el_cam", "in_view"))]
+    cols = [c for c in table.column_names if c in ("run", "t_s") or c in HASHED_AS
+            or c.startswith(("uav_", "target_"))]
     h = hashlib.sha256()
     for c in cols:
-        h.update(c.encode())
+        h.update(HASHED_AS.get(c, c).encode())
         h.update(np.ascontiguousarray(table.column(c).to_numpy()).tobytes())
     return h.hexdigest()
 

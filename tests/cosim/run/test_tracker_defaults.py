@@ -67,7 +67,7 @@ def test_a_target_lost_in_a_bank_comes_back_as_a_new_track():
     res = batch.run_batch(sc, 1, 1, workers=1)
     tracks = res.facts[0]["track_list"]
     cols = res.columns[0]
-    t, seen = cols["t_s"], np.asarray(cols["in_view"], bool)
+    t, seen = cols["t_s"], np.asarray(cols["valid"], bool)
     back = t[1:][seen[1:] & ~seen[:-1]]
     assert len(tracks) == res.facts[0]["tracks"] >= 3
     assert [tr["end_reason"] for tr in tracks[:-1]] == ["no-measurement"] * (len(tracks) - 1)

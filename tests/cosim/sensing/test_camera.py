@@ -130,7 +130,7 @@ def test_per_frame_draws_are_in_the_run_table():
     res = engine.track(sc, [e])
     cols = engine.run_table_columns(e, res, 0, np.zeros(len(e.t)))
     assert cols["capture_offset_s"].std() == pytest.approx(0.01, rel=0.3)
-    assert (cols["in_view"] <= cols["in_fov"]).all() and (cols["in_view"] != cols["in_fov"]).any()
+    assert (cols["valid"] <= cols["in_fov"]).all() and (cols["valid"] != cols["in_fov"]).any()
     plain = encounter("thesis-A")
     cols = engine.run_table_columns(plain, engine.track(sc, [plain]), 0, np.zeros(len(e.t)))
     assert "capture_offset_s" not in cols and "in_fov" not in cols

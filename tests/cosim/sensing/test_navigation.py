@@ -30,9 +30,9 @@ def test_navigation_errors_reach_the_tracker_and_not_the_truth():
     np.testing.assert_array_equal(truth.record().position, truth.uav_position)
     res = engine.track(e.scenario, [e])
     cols = engine.run_table_columns(e, res, 0, np.zeros(len(e.t)))
-    np.testing.assert_array_equal(cols["nav_east_m"], rec.position[:, 1])
-    np.testing.assert_array_equal(cols["nav_v_down_mps"], rec.velocity[:, 2])
-    assert "nav_east_m" not in engine.run_table_columns(truth, res, 0, np.zeros(len(e.t)))
+    np.testing.assert_array_equal(cols["east_m"], rec.position[:, 1])
+    np.testing.assert_array_equal(cols["vd_mps"], rec.velocity[:, 2])
+    assert "east_m" not in engine.run_table_columns(truth, res, 0, np.zeros(len(e.t)))
 
 
 def test_the_bias_is_per_run_and_drawn_from_its_sigma():
