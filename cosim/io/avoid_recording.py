@@ -153,7 +153,7 @@ def _events(rec, t, facts, decisions, mode):
         side = "right" if d["change_deg"] > 0 else "left" if d["change_deg"] < 0 else "straight"
         times.append(d["t_s"])
         texts.append(f"avoid: turn {side} {abs(d['change_deg']):.0f} deg to "
-                     f"{d['heading_deg'] + d['change_deg']:.0f} deg (its band p_lowc "
+                     f"{(d['heading_deg'] + d['change_deg']) % 360:.0f} deg (its band p_lowc "
                      f"{bands[_index(d)]:.3f}; straight on {bands[0]:.3f})")
         levels.append("WARN")
     if facts.get("avoid_end_s") is not None:

@@ -204,7 +204,7 @@ def default_blueprint(enc, res, i=0):
                                name="Avoidance: turn rate (deg/s), bank (deg)",
                                axis_x=run_window(t_range), plot_legend=hidden),
             rrb.BarChartView(origin=f"{PLOTS}/avoid/bands", plot_legend=hidden,
-                             name="Bands: p_lowc per heading change (deg; - left, + right)")]
+                             name="Bands: p_lowc per turn (deg, + right)")]
     rows = math.ceil((len(specs) + len(avoid_views)) / 2)
     plot_px = (right_w / 2 - PLOT_CHROME_PX[0], grid_h / rows - PLOT_CHROME_PX[1])
     plots = [time_series_view(s, series, t_range, plot_px) for s in specs] + avoid_views
