@@ -37,8 +37,6 @@ def encounter_bounds(enc):
 
 
 @dataclass
-
-
 class PlotSpec:
     """One time-series view: its title, the plot entities it shows, its y range and whether
     it has a legend (``legend=False``: the title names the series and their colours)."""

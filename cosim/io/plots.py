@@ -26,8 +26,6 @@ AUTOPILOT_SERIES = (
 
 
 @functools.lru_cache(maxsize=8)
-
-
 def _chi2_band(dof):
     return tuple(metrics.chi2_band(1, dof)[0])
 

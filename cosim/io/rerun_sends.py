@@ -75,8 +75,6 @@ def send_strips(rec, entity, t, points, point_counts, strips_per_row, color, wid
 
 
 @dataclass
-
-
 class Series:
     """Line series that share one plot entity: values (n, m) on the times t (n,), NaN where a
     series has no value; one name, colour and width per series; ``step``: drawn as steps (the
@@ -115,8 +113,6 @@ def log_series(rec, series):
 
 
 @functools.lru_cache(maxsize=64)
-
-
 def series_style(names, colors, widths, step=False):
     return rr.SeriesLines(names=list(names), colors=list(colors), widths=list(widths),
                           interpolation_mode="StepAfter" if step else None)

@@ -21,8 +21,6 @@ def has_truth(enc):
 
 
 @dataclass
-
-
 class RecordScene:
     """A recorded file's own-ship and bearings in the shape ``log_run`` reads, without truth:
     the intruder, the true state and everything that needs them are left out."""

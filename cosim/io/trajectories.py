@@ -209,8 +209,6 @@ def trail_strips(points, max_points=TRAIL_MAX_POINTS, max_rows=TRAIL_MAX_ROWS):
 
 
 @functools.lru_cache(maxsize=32)
-
-
 def _aircraft_marker(size, color, label):
     model = aircraft_model(size)
     return rr.LineStrips3D(model, colors=color, radii=rr.Radius.ui_points(2.5),
@@ -218,8 +216,6 @@ def _aircraft_marker(size, color, label):
 
 
 @functools.lru_cache(maxsize=32)
-
-
 def _camera(mounting, fov_az, fov_el, radius):
     return (rr.Transform3D(quaternion=euler_quaternions(mounting)[0]),
             rr.LineStrips3D(fov_outline(fov_az, fov_el, radius), colors=FOV_COLOR,
