@@ -247,6 +247,30 @@ def cmd_risk(args):
     return 0 if doc["runs"]["in_every_arm"] else 1
 
 
+def cmd_encounters(args):
+    from .run import encounters
+
+    sc = _scenario(args)
+    if args.runs < 1 or args.runs > MAX_RUNS:
+        raise UsageError(f"--runs: got {args.runs}; allowed: an integer in [1, {MAX_RUNS}]")
+    if args.seed < 0:
+        raise UsageError("--seed: allowed: an integer >= 0")
+    config = encounters.check_scenario(sc)
+    out = _out_dir(args.out)
+    job = folders.job_digest("encounters", sc, args.runs, args.seed,
+                             encounters.file_digest(config.model_file))
+    with folders.claim_folder(out, "encounters", job,
+                              f"{sc['name']}, {args.runs} runs, seed {args.seed}",
+                              overwrite=args.overwrite, rerun=True) as claim:
+        doc = encounters.write_encounters(claim.path, sc, args.runs, args.seed)
+        claim.finish()
+    for f in doc["failed"]:
+        print(f"  run {f['run']} failed: {f['reason']}", file=sys.stderr)
+    say(f"{sc['name']} seed {args.seed}: {doc['runs_ok']} of {args.runs} encounters; wrote "
+        f"{out}/encounters.json, geometry.csv, scenario.toml and tracks/run-NNNNNN.csv")
+    return 0 if not doc["failed"] else 1
+
+
 def _record_spec(args, runs):
     if not args.rrd_dir:
         if args.rrd_runs or args.rrd_failed:
@@ -533,6 +557,28 @@ def build_parser():
     job_options(sp, "encounters", "the study", "replace another job's files in --out DIR "
                 "(otherwise a folder that holds another study, batch, run or track is refused)")
     sp.set_defaults(func=cmd_risk)
+    sp = sub.add_parser("encounters", help="the encounters of an encounter-model scenario, "
+                                           "sampled, not flown: tracks and weights as CSV",
+                        description="Sample the encounters of a geometry.kind = \"uncor\" "
+                                    "scenario (MIT LL's uncorrelated encounter model, paired as "
+                                    "its encounter generation tool pairs tracks; run i as a "
+                                    "batch with this seed draws it) without flying them, and "
+                                    "write DIR/tracks/run-NNNNNN.csv (per aircraft and second: "
+                                    "position, altitude, airspeed, heading, vertical rate, turn "
+                                    "rate, acceleration), DIR/geometry.csv (per encounter: the "
+                                    "miss distances, the weight), DIR/encounters.json and "
+                                    "DIR/scenario.toml (docs/traffic.md).",
+                        epilog="example:\n  cosim encounters daa-uncor --runs 5 --seed 1 --out D",
+                        formatter_class=argparse.RawDescriptionHelpFormatter)
+    common(sp)
+    need = sp.add_argument_group("required")
+    need.add_argument("--runs", type=int, metavar="N", required=True, help="encounters")
+    need.add_argument("--seed", type=int, metavar="S", required=True, help="root seed")
+    need.add_argument("--out", metavar="DIR", required=True, help="output folder")
+    sp.add_argument("--overwrite", action="store_true",
+                    help="replace another job's files in --out DIR (otherwise a folder that "
+                         "holds another job is refused)")
+    sp.set_defaults(func=cmd_encounters)
     sp = sub.add_parser("track", help="track your own bearings: track.parquet, summary.json",
                         description="Track a recorded file of bearings and own-ship navigation "
                                     "(CSV or Parquet, docs/record-format.md) with the "

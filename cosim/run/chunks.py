@@ -358,10 +358,13 @@ def _physical_memory():
 
 
 def check_fits(scenario, runs, workers, chunk_runs):
-    """Refuse up front a batch whose every run would fail: values the tracker cannot use, or
-    chunks that cannot be held in this machine's memory at once (MemoryError in each)."""
+    """Refuse up front a batch whose every run would fail: a scenario that cannot be flown yet,
+    values the tracker cannot use, or chunks that cannot be held in this machine's memory at
+    once (MemoryError in each)."""
     from ..scenario.schema import check_trackable
+    from ..traffic import check_flyable
 
+    check_flyable(scenario)
     check_trackable(scenario)
     memory = _physical_memory()
     if not memory:

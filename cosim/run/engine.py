@@ -5,7 +5,8 @@ root seed; ``cosim run --seed S`` is run 0 of a batch with seed S). The run's se
 independent streams for the UAV's process noise, the target's, the camera noise and the
 initial errors, so adding draws to one never shifts the others. Streams added later come last
 in ``STREAMS`` (children are positional): JSBSim's turbulence seeds, the camera's detections,
-its time-stamp errors and misalignment, and the navigation position and velocity errors.
+its time-stamp errors and misalignment, the navigation position and velocity errors, and the
+encounter model's traffic (``geometry.kind = "uncor"``, cosim/traffic).
 """
 
 from __future__ import annotations
@@ -41,7 +42,15 @@ from ..truth.kinematic import fly, target_start, unbanked_attitude
 from ..truth.maneuvers import schedule
 
 STREAMS = ("uav", "target", "sensor", "initial_errors", "sampling", "navigation",
-           "turbulence", "detection", "timing", "misalignment", "nav_position", "nav_velocity")
+           "turbulence", "detection", "timing", "misalignment", "nav_position", "nav_velocity",
+           "traffic")
+
+
+def run_streams(seed_sequence):
+    """The run's random streams by name: the children of its (fresh) SeedSequence, in the
+    order of STREAMS."""
+    return dict(zip(STREAMS, (np.random.default_rng(s) for s in
+                              seed_sequence.spawn(len(STREAMS))), strict=True))
 
 
 def sample_times(scenario):
@@ -96,8 +105,7 @@ class Encounter:
 
 def simulate(scenario, seed_sequence) -> Encounter:
     """Truth (kinematic or JSBSim), camera bearings and navigation of one run."""
-    rngs = dict(zip(STREAMS, (np.random.default_rng(s) for s in
-                              seed_sequence.spawn(len(STREAMS))), strict=True))
+    rngs = run_streams(seed_sequence)
     base = scenario
     scenario, drawn = draw(scenario, scenario["sample"], rngs["sampling"])
     scenario = cpa.with_start_geometry(scenario)
@@ -164,11 +172,16 @@ def simulate(scenario, seed_sequence) -> Encounter:
                      realism_columns=realism or None)
 
 
-def run_weight(base, scenario, drawn):
+def run_weight(base, scenario, drawn, encounter=None):
     """The run's importance weight: its draws' nominal / proposal density ratio, times the
     encounter's relative speed with ``weight.relative_speed`` (MIT LL's uncorrelated encounter
-    weights: encounters happen at a rate proportional to the relative speed)."""
+    weights: encounters happen at a rate proportional to the relative speed). With an
+    encounter from the traffic stage (``geometry.kind = "uncor"``): times its miss distances'
+    weight and, with ``weight.relative_speed``, its relative speed averaged over the relative
+    heading it was drawn with (``cosim.traffic.pairing.Encounter.weight``)."""
     w = sampling.likelihood_ratio(base, drawn)
+    if encounter is not None:
+        return float(w * encounter.weight(base["weight"]["relative_speed"]))
     if base["weight"]["relative_speed"]:
         w *= cpa.relative_speed(scenario["geometry"])
     return float(w)

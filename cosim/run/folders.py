@@ -64,6 +64,7 @@ COMMAND_FILES = {
     "run": ("run.parquet", "record.parquet", "summary.json"),
     "track": ("track.parquet", "summary.json"),
     "risk": ("study.json", "unmitigated", "tracker", "oracle", "risk.json"),
+    "encounters": ("encounters.json", "tracks", "geometry.csv", "scenario.toml"),
 }
 
 

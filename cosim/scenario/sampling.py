@@ -109,6 +109,7 @@ def likelihood_ratio(scenario, drawn):
 
 
 def weighted(scenario):
-    """Whether the scenario's runs carry an importance weight (run_facts.weight)."""
-    return scenario["weight"]["relative_speed"] or any(
+    """Whether the scenario's runs carry an importance weight (run_facts.weight): always for
+    the encounter model's (``geometry.kind = "uncor"``)."""
+    return scenario["weight"]["relative_speed"] or scenario["geometry"]["kind"] == "uncor" or any(
         "nominal" in spec for spec in scenario["sample"].values())

@@ -92,7 +92,9 @@ DEFAULTS = {
     "truth": "kinematic",
     "geometry": {
         # "start": the thesis's start geometry below; "cpa": defined at the closest approach
-        # (t_cpa_s, hmd_m, vmd_m, relative_heading_deg; the start keys are then derived)
+        # (t_cpa_s, hmd_m, vmd_m, relative_heading_deg; the start keys are then derived);
+        # "uncor": the intruder from the encounter model ([traffic]), the UAV's speed,
+        # heading and altitude below
         "kind": "start",
         "range_m": 3000.0,
         "az0_deg": 0.0,
@@ -149,6 +151,31 @@ DEFAULTS = {
         "misalignment_sigma_mrad": 0.0,  # per-run camera misalignment, per axis, unknown
     },
     "tracker": _tracker_defaults(),
+    # The intruders of geometry.kind = "uncor": MIT LL's uncorrelated encounter model, paired
+    # as its encounter generation tool pairs tracks (cosim/traffic, docs/traffic.md); in the
+    # tool's units (ft, NM, kt) and with its defaults (Example_Inputs/UncorVsUncor.ini).
+    "traffic": {
+        "model_file": "auto",  # the parameter file; "auto": $AEM_DIR_BAYES/model/...
+        "prior": 0.0,  # Dirichlet pseudo-count added to every count (the tools add 0)
+        "ownship": "plan",  # "plan": our UAV on its plan; "model": sampled within envelope
+        "t_cpa_s": 150.0,  # the closest approach, s after the encounter's start
+        "duration_s": 180.0,  # the encounter's length (its tracks, 1 s apart)
+        "geographic_domain": 1,  # G fixed as the tool fixes it (1: CONUS); 0: drawn
+        "airspace_class": 4,  # A fixed (4: other than B, C, D); 0: drawn
+        "altitude_layers_ft": [500.0, 1200.0, 3000.0, 5000.0, 18000.0],  # L's edges, AGL
+        "hmd_edges_ft": [-18240.0, -1500.0, -500.0, 0.0, 500.0, 1500.0, 18240.0],
+        "hmd_proportions": [1 / 1.5, 1 / 1.25, 1.0, 1.0, 1 / 1.25, 1 / 1.5],
+        "vmd_edges_ft": [-1500.0, -500.0, -100.0, 0.0, 100.0, 500.0, 1500.0],
+        "vmd_proportions": [1 / 2, 1 / 1.5, 1.0, 1.0, 1 / 1.5, 1 / 2],
+        "min_initial_vertical_ft": 800.0,  # a start closer than both is refused
+        "min_initial_horizontal_nm": 1.5,
+        # the envelope a sampled own-ship stays within (the c172x our UAV flies: 1.3 stall
+        # speeds to its cruise, the model's floor to its ceiling), the intruders' filters
+        "ownship_speed_kt": [60.0, 120.0],
+        "ownship_altitude_ft": [500.0, 13000.0],
+        "intruder_speed_kt": [30.0, 300.0],
+        "intruder_altitude_ft": [0.0, 60000.0],
+    },
     "sample": {},  # per-run distributions of keys: see cosim/sampling.py
     # Each run's importance weight (run_facts.weight): the product of its draws' nominal /
     # proposal densities (the [sample] entries with a nominal), times the encounter's relative
@@ -325,7 +352,7 @@ SCHEMA = {
     "duration_s": Num(0.0, 3600.0, lo_open=True),
     "truth": Choice(("kinematic", "jsbsim")),
     "geometry": {
-        "kind": Choice(("start", "cpa")),
+        "kind": Choice(("start", "cpa", "uncor")),
         "range_m": Num(0.0, 1e6, lo_open=True),
         "az0_deg": Num(-180.0, 180.0),
         "el0_deg": Num(-90.0, 90.0, lo_open=True, hi_open=True),
@@ -407,6 +434,26 @@ SCHEMA = {
         "health_nis_window": Num(1, 10000, integer=True),
         "health_nis_probability": Num(0.0, 0.5, lo_open=True),
         "health_range_clips": Num(1, 10000, integer=True),
+    },
+    "traffic": {
+        "model_file": Text(),
+        "prior": Num(0.0, 1e9),
+        "ownship": Choice(("plan", "model")),
+        "t_cpa_s": Num(1.0, 3600.0),
+        "duration_s": Num(1.0, 3600.0),
+        "geographic_domain": Num(0, 64, integer=True),
+        "airspace_class": Num(0, 64, integer=True),
+        "altitude_layers_ft": "edges",
+        "hmd_edges_ft": "edges",
+        "hmd_proportions": "proportions",
+        "vmd_edges_ft": "edges",
+        "vmd_proportions": "proportions",
+        "min_initial_vertical_ft": Num(0.0, 1e5),
+        "min_initial_horizontal_nm": Num(0.0, 1e3),
+        "ownship_speed_kt": Interval(Num(0.0, 2000.0, lo_open=True)),
+        "ownship_altitude_ft": Interval(Num(-2000.0, 1e5)),
+        "intruder_speed_kt": Interval(Num(0.0, 2000.0, lo_open=True)),
+        "intruder_altitude_ft": Interval(Num(-2000.0, 1e5)),
     },
     "sample": "samples",
     "weight": {"relative_speed": Bool()},
@@ -521,6 +568,10 @@ def validate(raw, schema=SCHEMA, prefix=""):
             out[k] = _check_segments(key, v)
         elif rule == "samples":
             out[k] = copy.deepcopy(v)  # checked against the whole scenario in resolve()
+        elif rule == "edges":
+            out[k] = _check_list(key, v, Num(-1e6, 1e6), increasing=True, min_len=2)
+        elif rule == "proportions":
+            out[k] = _check_list(key, v, Num(0.0, 1e6))
         else:
             out[k] = rule.check(key, v)
     for k, rule in schema.items():
@@ -706,11 +757,37 @@ def check_combinations(scenario):
                 f"geometry.t_cpa_s: got {g['t_cpa_s']:g} with duration_s "
                 f"{scenario['duration_s']:g}; allowed with kind = \"cpa\": a closest approach "
                 "within the run (t_cpa_s <= duration_s)")
+    _check_traffic(scenario)
     _check_above_ground(scenario)
     _check_imm_sojourn(scenario)
     _check_initial_guess(scenario)
     _check_prior(scenario)
     _check_avoidance(scenario)
+
+
+def _check_traffic(sc):
+    """The [traffic] keys between themselves, and the run within the encounter (kind =
+    "uncor"): whole seconds (the tracks' grid), one proportion per bin (not all 0), the
+    closest approach inside the encounter, the run no longer than the encounter."""
+    tr = sc["traffic"]
+    for key in ("t_cpa_s", "duration_s"):
+        if tr[key] != round(tr[key]):
+            raise ScenarioError(f"traffic.{key}: got {tr[key]:g}; allowed: whole seconds (the "
+                                "tracks are 1 s apart)")
+    if not tr["t_cpa_s"] < tr["duration_s"]:
+        raise ScenarioError(f"traffic.t_cpa_s: got {tr['t_cpa_s']:g} with duration_s "
+                            f"{tr['duration_s']:g}; allowed: a closest approach before the "
+                            "encounter ends")
+    for name in ("hmd", "vmd"):
+        edges, props = tr[f"{name}_edges_ft"], tr[f"{name}_proportions"]
+        if len(props) != len(edges) - 1 or not any(p > 0 for p in props):
+            raise ScenarioError(f"traffic.{name}_proportions: got {len(props)} for "
+                                f"{len(edges) - 1} bins of {name}_edges_ft; allowed: one per "
+                                "bin, >= 0, not all 0")
+    if sc["geometry"]["kind"] == "uncor" and sc["duration_s"] > tr["duration_s"]:
+        raise ScenarioError(f"duration_s: got {sc['duration_s']:g} with traffic.duration_s "
+                            f"{tr['duration_s']:g}; allowed with geometry.kind = \"uncor\": a "
+                            "run within the encounter (duration_s <= traffic.duration_s)")
 
 
 def _check_avoidance(sc):
@@ -769,6 +846,8 @@ def _check_above_ground(sc):
     target_speed_mps * sin(beta), so it is lowest at the start or the end; a "cpa" target
     flies level, vmd_m above the UAV."""
     g = sc["geometry"]
+    if g["kind"] == "uncor":
+        return  # the traffic stage keeps its tracks within traffic.*_altitude_ft
     if g["kind"] == "cpa":
         lowest, when = g["altitude_m"] + g["vmd_m"], 0.0
         key = "geometry.vmd_m"

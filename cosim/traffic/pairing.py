@@ -1,0 +1,506 @@
+"""Encounters as MIT LL's encounter generation tool forms them (em-pairing-uncor-
+importancesampling: ``generateDAAEncounterSet.m``, ``initializeUncorrelatedEncounter.m``,
+``Example_Inputs/UncorVsUncor.ini``), with the scenario's ``[traffic]`` keys.
+
+One encounter is drawn in trials; a trial:
+
+1. takes the next intruder track from the model (``sampler``) that passes its filters: the
+   geographic domain and airspace class fixed (the tool's 1 and 4), the initial altitude
+   uniform within its layer (``altitude_layers_ft``), the airspeed above the vertical rate at
+   the start, airspeed and altitude within ``intruder_speed_kt`` and ``intruder_altitude_ft``
+   over the whole encounter; and the own-ship: our UAV on its plan (``ownship = "plan"``:
+   ``geometry.uav_speed_mps`` level at ``geometry.altitude_m``, heading
+   ``geometry.uav_heading_deg`` turning as planned), or the next model track that stays within
+   the UAV's envelope (``ownship = "model"``: ``ownship_speed_kt``, ``ownship_altitude_ft``);
+2. keeps the pair's vertical miss distance (the intruder's altitude minus the own-ship's at
+   ``t_cpa_s``) by rejection: with probability ``vmd_proportions`` / their largest in its bin
+   of ``vmd_edges_ft``, never outside them;
+3. draws the intruder's heading relative to the own-ship's at the closest approach with
+   probability proportional to their relative speed there, and the horizontal miss distance
+   from the piecewise-uniform proposal (``hmd_edges_ft``, bin shares ``hmd_proportions``);
+4. turns the intruder's track about its point at ``t_cpa_s`` to that heading and moves it so
+   that it passes the own-ship there at that miss distance, perpendicular to the relative
+   velocity (so the horizontal range is at a minimum there);
+5. refuses the pair where the aircraft start within ``min_initial_horizontal_nm`` and
+   ``min_initial_vertical_ft`` of each other, or where the closest approach flown is not the
+   drawn one (more than 500 ft off horizontally or 20 ft vertically, the tool's tolerances).
+
+The importance weight of the miss distances is the nominal density over the proposal's: for
+the horizontal miss, uniform over the proposal's range (the tool's nominal) over the
+proposal's density; for the vertical miss, the share of the pair's bin among the pairs the
+model gives (no rejection), over the rejection's share, ``nominal_vmd_bin_shares``. The
+relative-speed factor is the relative speed at the closest approach averaged over the
+relative heading (the normalizer of step 3): encounters happen at a rate proportional to the
+relative speed. See docs/traffic.md for where this differs from the tool's code.
+"""
+
+from __future__ import annotations
+
+import functools
+import math
+import os
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+from scipy.special import ellipe
+
+from ..scenario import ScenarioError
+from ..scenario.sampling import piecewise_uniform, piecewise_uniform_density
+from . import sampler
+from .model import EncounterModel, read_model
+from .tracks import Track, horizontal_speed, integrate, wrap
+
+FT = 0.3048
+KT = 1852.0 / 3600.0
+NM = 1852.0
+FPM = FT / 60.0
+DEG = math.pi / 180.0
+
+# The tool's check that the closest approach flown is the drawn one (generateDAAEncounterSet)
+CPA_TOLERANCE_HMD_FT = 500.0
+CPA_TOLERANCE_VMD_FT = 20.0
+# Candidate tracks are drawn this many at a time; an encounter gives up after MAX_TRIALS.
+BLOCK = 8
+MAX_TRIALS = 20000
+# The labels of the uncorrelated models' initial variables
+LABELS = {"G": "G", "A": "A", "L": "L", "v": "v", "vdot": "\\dot v", "hdot": "\\dot h",
+          "psidot": "\\dot \\psi"}
+# The pairs behind the nominal vertical-miss shares: a fixed draw of its own
+REFERENCE_ENTROPY = 0x7AFF1C_2025
+REFERENCE_TRACKS = 4096
+AEM_DIR_VARIABLE = "AEM_DIR_BAYES"
+
+
+class EncounterError(RuntimeError):
+    """No encounter within MAX_TRIALS: the filters or bins leave (almost) no pair."""
+
+
+@dataclass(frozen=True)
+class TrafficConfig:
+    """The ``[traffic]`` keys of a scenario, and what the plan own-ship needs."""
+
+    model_file: str
+    prior: float
+    ownship: str
+    t_cpa_s: int
+    duration_s: int
+    geographic_domain: int
+    airspace_class: int
+    altitude_layers_ft: tuple
+    hmd_edges_ft: tuple
+    hmd_proportions: tuple
+    vmd_edges_ft: tuple
+    vmd_proportions: tuple
+    min_initial_vertical_ft: float
+    min_initial_horizontal_nm: float
+    ownship_speed_kt: tuple
+    ownship_altitude_ft: tuple
+    intruder_speed_kt: tuple
+    intruder_altitude_ft: tuple
+    uav_speed_mps: float
+    uav_heading_deg: float
+    uav_altitude_m: float
+
+    @classmethod
+    def of(cls, scenario):
+        tr, g = scenario["traffic"], scenario["geometry"]
+        return cls(
+            model_file=model_path(tr["model_file"]), prior=tr["prior"], ownship=tr["ownship"],
+            t_cpa_s=int(tr["t_cpa_s"]), duration_s=int(tr["duration_s"]),
+            geographic_domain=tr["geographic_domain"], airspace_class=tr["airspace_class"],
+            **{k: tuple(tr[k]) for k in (
+                "altitude_layers_ft", "hmd_edges_ft", "hmd_proportions", "vmd_edges_ft",
+                "vmd_proportions", "ownship_speed_kt", "ownship_altitude_ft",
+                "intruder_speed_kt", "intruder_altitude_ft")},
+            min_initial_vertical_ft=tr["min_initial_vertical_ft"],
+            min_initial_horizontal_nm=tr["min_initial_horizontal_nm"],
+            uav_speed_mps=g["uav_speed_mps"], uav_heading_deg=g["uav_heading_deg"],
+            uav_altitude_m=g["altitude_m"])
+
+
+def model_path(value):
+    """``traffic.model_file``: a path, or "auto": MIT LL's own convention, the parameter file
+    in the em-model-manned-bayes folder named by $AEM_DIR_BAYES (model/uncor_1200code_v2p1.txt).
+    ScenarioError where neither gives a file."""
+    if value != "auto":
+        path = Path(value).expanduser()
+        if not path.is_file():
+            raise ScenarioError(f"traffic.model_file: {value!r} is not a file; allowed: the path "
+                                "of an encounter model parameter file (uncor_1200code_v2p1.txt "
+                                "from MIT LL's em-model-manned-bayes, model/), or \"auto\"")
+        return str(path.resolve())
+    root = os.environ.get(AEM_DIR_VARIABLE)
+    if not root:
+        raise ScenarioError("traffic.model_file: \"auto\" needs $AEM_DIR_BAYES (the folder of "
+                            "MIT LL's em-model-manned-bayes, holding model/uncor_1200code_v2p1."
+                            "txt); allowed: set it, or --set traffic.model_file=\"PATH\"")
+    path = Path(root).expanduser() / "model" / "uncor_1200code_v2p1.txt"
+    if not path.is_file():
+        raise ScenarioError(f"traffic.model_file: \"auto\" found no {path} ($AEM_DIR_BAYES = "
+                            f"{root}); allowed: an em-model-manned-bayes folder, or --set "
+                            "traffic.model_file=\"PATH\"")
+    return str(path.resolve())
+
+
+@functools.lru_cache(maxsize=8)
+def _load(path, mtime_ns, prior):
+    model = read_model(path)
+    for label in LABELS.values():
+        model.index(label)  # the uncorrelated models' variables, or ModelFileError
+    return model, sampler.tables(model, prior)
+
+
+def load(config: TrafficConfig):
+    """(model, sampling tables) of the configuration's parameter file (cached per process)."""
+    path = config.model_file
+    return _load(path, os.stat(path).st_mtime_ns, config.prior)
+
+
+@dataclass
+class Candidate:
+    """A model track in its own frame (start at north = east = 0, heading 0) and the model's
+    initial values (its units: kt, kt/s, ft/min, deg/s; G, A, L as their bin numbers from 1)."""
+
+    track: Track
+    initial: dict
+
+
+def fixed_categories(config, idx):
+    """The initial variables the tool fixes: the geographic domain and the airspace class
+    (0: drawn from the model)."""
+    return {idx[key]: value - 1 for key, value in (("G", config.geographic_domain),
+                                                   ("A", config.airspace_class)) if value > 0}
+
+
+def _candidates(config, model, tab, n, rng, speed_kt, altitude_ft):
+    """n drawn candidates (a block) and which pass the filters (see the module)."""
+    idx = {k: model.index(v) for k, v in LABELS.items()}
+    d = sampler.draw(tab, n, config.duration_s, rng, fixed_categories(config, idx))
+    slot = {int(i): j for j, i in enumerate(tab.dyn_t)}
+    layers = np.asarray(config.altitude_layers_ft)
+    L = d.initial_bins[:, idx["L"]]
+    h0_ft = layers[L] + d.altitude_u * (layers[L + 1] - layers[L])
+    v0_kt = d.initial_values[:, idx["v"]]
+    vdot = d.values[:, :, slot[idx["vdot"]]]
+    hdot = d.values[:, :, slot[idx["hdot"]]]
+    psidot = d.values[:, :, slot[idx["psidot"]]]
+    v_kt = v0_kt[:, None] + np.concatenate([np.zeros((n, 1)), np.cumsum(vdot, axis=1)], axis=1)
+    h_ft = h0_ft[:, None] + np.concatenate([np.zeros((n, 1)), np.cumsum(hdot / 60.0, axis=1)],
+                                           axis=1)
+    hdot_held = np.concatenate([hdot, hdot[:, -1:]], axis=1)
+    ok = v0_kt * KT > np.abs(hdot[:, 0]) * FPM  # the tool's airspeed above the climb rate
+    ok &= np.all(v_kt * KT > np.abs(hdot_held) * FPM, axis=1)  # a flight path angle exists
+    ok &= np.all((v_kt >= speed_kt[0]) & (v_kt <= speed_kt[1]), axis=1)
+    ok &= np.all((h_ft >= altitude_ft[0]) & (h_ft <= altitude_ft[1]), axis=1)
+    out = []
+    for s in range(n):
+        if not ok[s]:
+            out.append(None)
+            continue
+        trk = integrate(v0_kt[s] * KT, 0.0, 0.0, 0.0, h0_ft[s] * FT, vdot[s] * KT,
+                        hdot[s] * FPM, psidot[s] * DEG)
+        initial = {"G": int(d.initial_bins[s, idx["G"]]) + 1,
+                   "A": int(d.initial_bins[s, idx["A"]]) + 1, "L": int(L[s]) + 1,
+                   "v_kt": float(v0_kt[s]), "vdot_kt_s": float(vdot[s, 0]),
+                   "hdot_ft_min": float(hdot[s, 0]), "psidot_deg_s": float(psidot[s, 0]),
+                   "altitude_ft": float(h0_ft[s])}
+        out.append(Candidate(trk, initial))
+    return out
+
+
+class _Queue:
+    """Candidates passing their filters, drawn BLOCK at a time from ``rng``."""
+
+    def __init__(self, config, model, tab, rng, speed_kt, altitude_ft):
+        self.args = (config, model, tab, BLOCK, rng, speed_kt, altitude_ft)
+        self.items, self.drawn, self.refused = [], 0, 0
+
+    def next(self):
+        while not self.items:
+            block = _candidates(*self.args)
+            self.drawn += len(block)
+            self.refused += sum(c is None for c in block)
+            self.items = [c for c in block if c is not None][::-1]
+        return self.items.pop()
+
+
+def plan_track(config: TrafficConfig, turn_rate_dps=None) -> Track:
+    """Our UAV on its plan: its speed, level at its altitude, its heading turning at the plan's
+    turn rate per second (``turn_rate_dps`` (T,), the mean over each second; None: straight)."""
+    T = config.duration_s
+    w = np.zeros(T) if turn_rate_dps is None else np.asarray(turn_rate_dps, float) * DEG
+    if w.shape != (T,):
+        raise ValueError(f"plan_track: {w.shape[0]} turn rates for {T} seconds")
+    return integrate(config.uav_speed_mps, config.uav_heading_deg * DEG, 0.0, 0.0,
+                     config.uav_altitude_m, np.zeros(T), np.zeros(T), w)
+
+
+# ------------------------------------------------------------------------------- the geometry
+
+def mean_relative_speed(v1, v2, dh1, dh2):
+    """The relative speed |V2 - V1| of two aircraft (horizontal speeds v1, v2, vertical rates
+    dh1, dh2) averaged over their relative heading: (2 / pi) sqrt(A) E(m), A = (v1 + v2)^2 +
+    (dh2 - dh1)^2, m = 4 v1 v2 / A (E: the complete elliptic integral of the second kind)."""
+    a = (v1 + v2) ** 2 + (dh2 - dh1) ** 2
+    if a <= 0:
+        return 0.0
+    return float(2.0 / math.pi * math.sqrt(a) * ellipe(4.0 * v1 * v2 / a))
+
+
+def draw_relative_heading(v1, v2, dh1, dh2, rng):
+    """The intruder's heading relative to the own-ship's (rad, in [-pi, pi)), drawn with
+    probability proportional to the relative speed (the tool's rejection)."""
+    top = math.sqrt((v1 + v2) ** 2 + (dh2 - dh1) ** 2)
+    while True:
+        u1, u2 = rng.random(2)
+        psi = (u1 - 0.5) * 2.0 * math.pi
+        speed = math.sqrt((math.cos(psi) * v2 - v1) ** 2 + (math.sin(psi) * v2) ** 2
+                          + (dh2 - dh1) ** 2)
+        if u2 * top <= speed:
+            return psi
+
+
+def miss_axis(heading, v_rel):
+    """The horizontal unit vector (north, east) across the relative velocity along which a
+    positive miss distance lies: towards the own-ship's right (cosim.truth.cpa's sign)."""
+    speed = math.hypot(v_rel[0], v_rel[1])
+    n = np.array([-v_rel[1], v_rel[0]]) / speed
+    right = np.array([-math.sin(heading), math.cos(heading)])
+    fwd = np.array([math.cos(heading), math.sin(heading)])
+    side = float(n @ right)
+    if side < -1e-12 or (abs(side) <= 1e-12 and float(n @ fwd) < 0):
+        n = -n
+    return n
+
+
+def closest_approach(own: Track, intruder: Track):
+    """The horizontal closest approach flown: (time s, horizontal miss m, vertical miss m
+    (intruder above)), refined between the seconds with the relative velocity there."""
+    dn = intruder.north_m - own.north_m
+    de = intruder.east_m - own.east_m
+    k = int(np.argmin(np.hypot(dn, de)))
+    v = intruder.horizontal_velocity(k) - own.horizontal_velocity(k)
+    r = np.array([dn[k], de[k]])
+    dt = -float(r @ v) / float(v @ v) if v @ v > 0 else 0.0
+    dt = float(np.clip(dt, -1.0 if k > 0 else 0.0, 1.0 if k < len(dn) - 1 else 0.0))
+    if dt < 0:  # before t_k: the relative velocity of the second before
+        v = intruder.horizontal_velocity(k - 1) - own.horizontal_velocity(k - 1)
+    t = own.t_s[k] + dt
+    dh = np.interp(t, own.t_s, intruder.altitude_m - own.altitude_m)
+    return float(t), float(np.hypot(*(r + v * dt))), float(dh)
+
+
+@dataclass
+class Encounter:
+    """One encounter: both tracks on the encounter's grid, the drawn geometry at ``t_cpa_s``
+    (``hmd_m`` signed: positive with the intruder on the own-ship's right; ``vmd_m``: the
+    intruder above), the weights and how it was drawn."""
+
+    ownship: Track
+    intruder: Track
+    t_cpa_s: float
+    hmd_m: float
+    vmd_m: float
+    relative_heading_deg: float
+    weight_hmd: float
+    weight_vmd: float
+    relative_speed_mps: float
+    flown_t_cpa_s: float
+    flown_hmd_m: float
+    flown_vmd_m: float
+    initial_horizontal_m: float
+    initial_vertical_m: float
+    intruder_initial: dict
+    ownship_initial: dict | None
+    trials: int
+    refused: dict = field(default_factory=dict)
+
+    @property
+    def weight_miss(self):
+        """The importance weight of the miss distances (nominal over proposal)."""
+        return self.weight_hmd * self.weight_vmd
+
+    def weight(self, relative_speed=True):
+        """The run's importance weight: that of the miss distances, times the relative-speed
+        factor with ``weight.relative_speed``."""
+        return self.weight_miss * (self.relative_speed_mps if relative_speed else 1.0)
+
+
+def _vmd_acceptance(config):
+    p = np.asarray(config.vmd_proportions, float)
+    return p / p.max()
+
+
+def sample_encounter(config: TrafficConfig, rng, plan_turn_rate_dps=None) -> Encounter:
+    """One encounter from ``rng`` (the run's traffic stream); see the module."""
+    model, tab = load(config)
+    k = config.t_cpa_s
+    intruders = _Queue(config, model, tab, rng, config.intruder_speed_kt,
+                       config.intruder_altitude_ft)
+    owns = None if config.ownship == "plan" else _Queue(
+        config, model, tab, rng, config.ownship_speed_kt, config.ownship_altitude_ft)
+    plan = plan_track(config, plan_turn_rate_dps) if owns is None else None
+    edges_v = np.asarray(config.vmd_edges_ft, float)
+    accept_v = _vmd_acceptance(config)
+    refused = {"vmd_outside": 0, "vmd_rejected": 0, "initial_separation": 0,
+               "closest_approach": 0}
+    for trial in range(1, MAX_TRIALS + 1):
+        intr = intruders.next()
+        own_c = None if owns is None else owns.next()
+        own = plan if own_c is None else own_c.track
+        dh_ft = (intr.track.altitude_m[k] - own.altitude_m[k]) / FT
+        j = int(np.searchsorted(edges_v, dh_ft, side="right")) - 1
+        if not 0 <= j < len(accept_v):
+            refused["vmd_outside"] += 1
+            continue
+        if rng.random() >= accept_v[j]:
+            refused["vmd_rejected"] += 1
+            continue
+        if own_c is not None:  # the sampled own-ship flies the UAV's heading at the CPA
+            own = own.moved(config.uav_heading_deg * DEG - own.heading_rad[k], 0, (0.0, 0.0))
+        v1 = float(horizontal_speed(own.airspeed_mps[k], own.vertical_rate_mps[k]))
+        v2 = float(horizontal_speed(intr.track.airspeed_mps[k], intr.track.vertical_rate_mps[k]))
+        dh1, dh2 = float(own.vertical_rate_mps[k]), float(intr.track.vertical_rate_mps[k])
+        psi_rel = draw_relative_heading(v1, v2, dh1, dh2, rng)
+        hmd_ft = piecewise_uniform(config.hmd_edges_ft, config.hmd_proportions, rng)
+        psi_own = float(own.heading_rad[k])
+        v_rel = v2 * np.array([math.cos(psi_own + psi_rel), math.sin(psi_own + psi_rel)]) - \
+            v1 * np.array([math.cos(psi_own), math.sin(psi_own)])
+        if math.hypot(*v_rel) < 1e-9:
+            refused["closest_approach"] += 1
+            continue
+        at = own.position(k)[:2] + hmd_ft * FT * miss_axis(psi_own, v_rel)
+        intruder = intr.track.moved(psi_own + psi_rel - float(intr.track.heading_rad[k]), k, at)
+        r0 = math.hypot(intruder.north_m[0] - own.north_m[0], intruder.east_m[0] - own.east_m[0])
+        h0 = abs(intruder.altitude_m[0] - own.altitude_m[0])
+        if h0 < config.min_initial_vertical_ft * FT and \
+                r0 < config.min_initial_horizontal_nm * NM:
+            refused["initial_separation"] += 1
+            continue
+        t_f, hmd_f, vmd_f = closest_approach(own, intruder)
+        if abs(hmd_f - abs(hmd_ft) * FT) >= CPA_TOLERANCE_HMD_FT * FT or \
+                abs(abs(vmd_f) - abs(dh_ft) * FT) >= CPA_TOLERANCE_VMD_FT * FT:
+            refused["closest_approach"] += 1
+            continue
+        lo, hi = config.hmd_edges_ft[0], config.hmd_edges_ft[-1]
+        w_h = (1.0 / (hi - lo)) / float(piecewise_uniform_density(
+            config.hmd_edges_ft, config.hmd_proportions, hmd_ft))
+        w_v = vmd_normalizer(config) / accept_v[j]
+        refused.update(intruder_filtered=intruders.refused,
+                       ownship_filtered=0 if owns is None else owns.refused)
+        return Encounter(
+            own, intruder, float(k), hmd_ft * FT, dh_ft * FT,
+            math.degrees((psi_rel + math.pi) % (2 * math.pi) - math.pi), w_h, w_v,
+            mean_relative_speed(v1, v2, dh1, dh2), t_f, hmd_f, vmd_f, r0, h0,
+            intr.initial, None if own_c is None else own_c.initial, trial, refused)
+    raise EncounterError(f"no encounter in {MAX_TRIALS} trials ({refused}); allowed: filters "
+                         "and bins that leave pairs (traffic.*_speed_kt, *_altitude_ft, "
+                         "vmd_edges_ft)")
+
+
+# --------------------------------------------------------------- the nominal vertical misses
+
+def _ramp(x):
+    return 0.5 * np.square(np.maximum(x, 0.0))
+
+
+def difference_probability(a_lo, a_hi, b_lo, b_hi, x_lo, x_hi):
+    """P(x_lo <= A - B < x_hi) for independent A ~ U[a_lo, a_hi], B ~ U[b_lo, b_hi] (arrays
+    broadcast; a zero-width interval is a point)."""
+    wa, wb = a_hi - a_lo, b_hi - b_lo
+
+    def cdf(x):
+        both = (_ramp(x - a_lo + b_hi) - _ramp(x - a_hi + b_hi) - _ramp(x - a_lo + b_lo)
+                + _ramp(x - a_hi + b_lo)) / np.where((wa > 0) & (wb > 0), wa * wb, 1.0)
+        only_a = np.clip((x + b_lo - a_lo) / np.where(wa > 0, wa, 1.0), 0.0, 1.0)
+        only_b = np.clip((b_hi - (a_lo - x)) / np.where(wb > 0, wb, 1.0), 0.0, 1.0)
+        point = (a_lo - b_lo <= x).astype(float)
+        return np.where(wa > 0, np.where(wb > 0, both, only_a), np.where(wb > 0, only_b, point))
+
+    return cdf(x_hi) - cdf(x_lo)
+
+
+def _reference_profiles(config, model, tab, rng, n, speed_kt, altitude_ft):
+    """For n model tracks (their speed filters applied; altitudes left to the caller): the
+    interval of initial altitudes (ft) that keeps each within ``altitude_ft`` (its layer
+    clipped; empty where none), its layer's width, and its climb at t_cpa_s (ft)."""
+    idx = {k: model.index(v) for k, v in LABELS.items()}
+    d = sampler.draw(tab, n, config.duration_s, rng, fixed_categories(config, idx))
+    slot = {int(i): j for j, i in enumerate(tab.dyn_t)}
+    layers = np.asarray(config.altitude_layers_ft)
+    L = d.initial_bins[:, idx["L"]]
+    lo, hi = layers[L], layers[L + 1]
+    v0 = d.initial_values[:, idx["v"]]
+    vdot, hdot = d.values[:, :, slot[idx["vdot"]]], d.values[:, :, slot[idx["hdot"]]]
+    v = v0[:, None] + np.concatenate([np.zeros((n, 1)), np.cumsum(vdot, axis=1)], axis=1)
+    climb = np.concatenate([np.zeros((n, 1)), np.cumsum(hdot / 60.0, axis=1)], axis=1)
+    held = np.concatenate([hdot, hdot[:, -1:]], axis=1)
+    ok = v0 * KT > np.abs(hdot[:, 0]) * FPM
+    ok &= np.all(v * KT > np.abs(held) * FPM, axis=1)
+    ok &= np.all((v >= speed_kt[0]) & (v <= speed_kt[1]), axis=1)
+    f_lo = np.maximum(lo, altitude_ft[0] - climb.min(axis=1))
+    f_hi = np.minimum(hi, altitude_ft[1] - climb.max(axis=1))
+    keep = ok & (f_hi > f_lo)
+    return f_lo[keep], f_hi[keep], (hi - lo)[keep], climb[keep, config.t_cpa_s], int(ok.sum())
+
+
+@functools.lru_cache(maxsize=32)
+def nominal_vmd_bin_shares(config: TrafficConfig):
+    """The share of each ``vmd_edges_ft`` bin among the vertical misses of pairs as the model
+    gives them (the filters applied, no rejection on the miss), given that the miss lies
+    within the edges: over a fixed draw of REFERENCE_TRACKS tracks per aircraft, each track's
+    probability over its uniform initial altitude exactly (so the shares carry little noise)."""
+    model, tab = load(config)
+    rng = np.random.default_rng(np.random.SeedSequence(REFERENCE_ENTROPY))
+    edges = np.asarray(config.vmd_edges_ft, float)
+    n = REFERENCE_TRACKS
+    a_lo, a_hi, a_w, a_c, a_n = _reference_profiles(config, model, tab, rng, n,
+                                                    config.intruder_speed_kt,
+                                                    config.intruder_altitude_ft)
+    if config.ownship == "plan":
+        h = config.uav_altitude_m / FT
+        b_lo = b_hi = np.array([h])
+        b_w, b_c, b_n = np.array([1.0]), np.array([0.0]), 1
+        b_frac = np.array([1.0])
+    else:
+        m = n // 4  # own-ship tracks: every pair of the two draws counts
+        b_lo, b_hi, b_w, b_c, b_n = _reference_profiles(config, model, tab, rng, m,
+                                                        config.ownship_speed_kt,
+                                                        config.ownship_altitude_ft)
+        b_frac = (b_hi - b_lo) / b_w
+    a_frac = (a_hi - a_lo) / a_w
+    # P(miss in bin j) for pair (i, o): A - B with A the intruder's altitude at the CPA
+    # (initial + climb), B the own-ship's, weighted by the chance both pass their altitudes.
+    shares = np.zeros(len(edges) - 1)
+    for o in range(len(b_lo)):
+        x_shift = a_c - b_c[o]
+        for j in range(len(shares)):
+            p = difference_probability(a_lo, a_hi, b_lo[o], b_hi[o], edges[j] - x_shift,
+                                       edges[j + 1] - x_shift)
+            shares[j] += float(np.sum(p * a_frac * b_frac[o]))
+    if shares.sum() <= 0:
+        raise EncounterError("no pair of the model's tracks passes within the vmd_edges_ft")
+    del a_n, b_n
+    return tuple(shares / shares.sum())
+
+
+def vmd_normalizer(config: TrafficConfig):
+    """The rejection's acceptance of a pair within the edges, sum_j nominal_j * accept_j: the
+    vertical-miss weight of bin j is this over accept_j (their mean over the encounters is 1)."""
+    return float(np.dot(nominal_vmd_bin_shares(config), _vmd_acceptance(config)))
+
+
+def draw_encounters(config: TrafficConfig, rngs, plan_turn_rate_dps=None):
+    """Encounters of several runs (one Generator each), for studies; see sample_encounter."""
+    return [sample_encounter(config, r, plan_turn_rate_dps) for r in rngs]
+
+
+def model_of(config: TrafficConfig) -> EncounterModel:
+    return load(config)[0]
+
+
+__all__ = ["Encounter", "EncounterError", "TrafficConfig", "closest_approach",
+           "difference_probability", "draw_relative_heading", "mean_relative_speed",
+           "model_path", "nominal_vmd_bin_shares", "plan_track", "sample_encounter",
+           "vmd_normalizer", "wrap"]
