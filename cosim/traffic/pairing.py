@@ -68,7 +68,7 @@ LABELS = {"G": "G", "A": "A", "L": "L", "v": "v", "vdot": "\\dot v", "hdot": "\\
           "psidot": "\\dot \\psi"}
 # The pairs behind the nominal vertical-miss shares: a fixed draw of its own
 REFERENCE_ENTROPY = 0x7AFF1C_2025
-REFERENCE_TRACKS = 4096
+REFERENCE_TRACKS = 2048  # per aircraft and altitude layer
 AEM_DIR_VARIABLE = "AEM_DIR_BAYES"
 
 
@@ -159,11 +159,21 @@ def load(config: TrafficConfig):
 
 @dataclass
 class Candidate:
-    """A model track in its own frame (start at north = east = 0, heading 0) and the model's
+    """A model track in its own frame (start at north = east = 0, heading 0), integrated when
+    first asked for (most candidates are refused on their altitude alone), and the model's
     initial values (its units: kt, kt/s, ft/min, deg/s; G, A, L as their bin numbers from 1)."""
 
-    track: Track
+    commands: tuple  # airspeed0 m/s, altitude0 m, acceleration, vertical rate, turn rate (T,)
+    altitude_m: np.ndarray  # (T + 1,), as the track has it
     initial: dict
+    _track: Track | None = None
+
+    @property
+    def track(self) -> Track:
+        if self._track is None:
+            v0, h0, a, hdot, w = self.commands
+            self._track = integrate(v0, 0.0, 0.0, 0.0, h0, a, hdot, w)
+        return self._track
 
 
 def fixed_categories(config, idx):
@@ -198,30 +208,38 @@ def _candidates(config, model, tab, n, rng, speed_kt, altitude_ft):
         if not ok[s]:
             out.append(None)
             continue
-        trk = integrate(v0_kt[s] * KT, 0.0, 0.0, 0.0, h0_ft[s] * FT, vdot[s] * KT,
-                        hdot[s] * FPM, psidot[s] * DEG)
+        climb = hdot[s] * FPM
+        commands = (v0_kt[s] * KT, h0_ft[s] * FT, vdot[s] * KT, climb, psidot[s] * DEG)
+        altitude = commands[1] + np.concatenate([[0.0], np.cumsum(climb)])  # as integrate's
         initial = {"G": int(d.initial_bins[s, idx["G"]]) + 1,
                    "A": int(d.initial_bins[s, idx["A"]]) + 1, "L": int(L[s]) + 1,
                    "v_kt": float(v0_kt[s]), "vdot_kt_s": float(vdot[s, 0]),
                    "hdot_ft_min": float(hdot[s, 0]), "psidot_deg_s": float(psidot[s, 0]),
                    "altitude_ft": float(h0_ft[s])}
-        out.append(Candidate(trk, initial))
+        out.append(Candidate(commands, altitude, initial))
     return out
 
 
 class _Queue:
     """Candidates passing their filters, drawn BLOCK at a time from ``rng``."""
 
-    def __init__(self, config, model, tab, rng, speed_kt, altitude_ft):
+    def __init__(self, config, model, tab, rng, speed_kt, altitude_ft, who):
         self.args = (config, model, tab, BLOCK, rng, speed_kt, altitude_ft)
-        self.items, self.drawn, self.refused = [], 0, 0
+        self.items, self.drawn, self.refused, self.who = [], 0, 0, who
 
     def next(self):
+        in_a_row = 0
         while not self.items:
             block = _candidates(*self.args)
             self.drawn += len(block)
             self.refused += sum(c is None for c in block)
             self.items = [c for c in block if c is not None][::-1]
+            in_a_row += len(block)
+            if not self.items and in_a_row >= MAX_TRIALS:
+                raise EncounterError(
+                    f"no {self.who} track in {in_a_row} of the model's passes its filters; "
+                    f"allowed: traffic.{self.who}_speed_kt and {self.who}_altitude_ft that "
+                    "the model's tracks can keep")
         return self.items.pop()
 
 
@@ -337,9 +355,10 @@ def sample_encounter(config: TrafficConfig, rng, plan_turn_rate_dps=None) -> Enc
     model, tab = load(config)
     k = config.t_cpa_s
     intruders = _Queue(config, model, tab, rng, config.intruder_speed_kt,
-                       config.intruder_altitude_ft)
+                       config.intruder_altitude_ft, "intruder")
     owns = None if config.ownship == "plan" else _Queue(
-        config, model, tab, rng, config.ownship_speed_kt, config.ownship_altitude_ft)
+        config, model, tab, rng, config.ownship_speed_kt, config.ownship_altitude_ft,
+        "ownship")
     plan = plan_track(config, plan_turn_rate_dps) if owns is None else None
     edges_v = np.asarray(config.vmd_edges_ft, float)
     accept_v = _vmd_acceptance(config)
@@ -348,8 +367,8 @@ def sample_encounter(config: TrafficConfig, rng, plan_turn_rate_dps=None) -> Enc
     for trial in range(1, MAX_TRIALS + 1):
         intr = intruders.next()
         own_c = None if owns is None else owns.next()
-        own = plan if own_c is None else own_c.track
-        dh_ft = (intr.track.altitude_m[k] - own.altitude_m[k]) / FT
+        own_alt = plan.altitude_m if own_c is None else own_c.altitude_m
+        dh_ft = (intr.altitude_m[k] - own_alt[k]) / FT
         j = int(np.searchsorted(edges_v, dh_ft, side="right")) - 1
         if not 0 <= j < len(accept_v):
             refused["vmd_outside"] += 1
@@ -357,6 +376,7 @@ def sample_encounter(config: TrafficConfig, rng, plan_turn_rate_dps=None) -> Enc
         if rng.random() >= accept_v[j]:
             refused["vmd_rejected"] += 1
             continue
+        own = plan if own_c is None else own_c.track
         if own_c is not None:  # the sampled own-ship flies the UAV's heading at the CPA
             own = own.moved(config.uav_heading_deg * DEG - own.heading_rad[k], 0, (0.0, 0.0))
         v1 = float(horizontal_speed(own.airspeed_mps[k], own.vertical_rate_mps[k]))
@@ -415,22 +435,22 @@ def difference_probability(a_lo, a_hi, b_lo, b_hi, x_lo, x_hi):
                 + _ramp(x - a_hi + b_lo)) / np.where((wa > 0) & (wb > 0), wa * wb, 1.0)
         only_a = np.clip((x + b_lo - a_lo) / np.where(wa > 0, wa, 1.0), 0.0, 1.0)
         only_b = np.clip((b_hi - (a_lo - x)) / np.where(wb > 0, wb, 1.0), 0.0, 1.0)
-        point = (a_lo - b_lo <= x).astype(float)
+        point = np.asarray(a_lo - b_lo <= x, float)
         return np.where(wa > 0, np.where(wb > 0, both, only_a), np.where(wb > 0, only_b, point))
 
     return cdf(x_hi) - cdf(x_lo)
 
 
-def _reference_profiles(config, model, tab, rng, n, speed_kt, altitude_ft):
-    """For n model tracks (their speed filters applied; altitudes left to the caller): the
-    interval of initial altitudes (ft) that keeps each within ``altitude_ft`` (its layer
-    clipped; empty where none), its layer's width, and its climb at t_cpa_s (ft)."""
+def _stratum(config, model, tab, rng, n, layer, speed_kt, altitude_ft):
+    """n model tracks that start in altitude layer ``layer`` (the tool's fixed categories too):
+    per track that passes the speed filters and can keep within ``altitude_ft``, the interval
+    of its altitudes at t_cpa_s over the initial altitudes that keep it there (ft), and the
+    share of its layer that does."""
     idx = {k: model.index(v) for k, v in LABELS.items()}
-    d = sampler.draw(tab, n, config.duration_s, rng, fixed_categories(config, idx))
+    start = {**fixed_categories(config, idx), idx["L"]: layer}
+    d = sampler.draw(tab, n, config.duration_s, rng, start)
     slot = {int(i): j for j, i in enumerate(tab.dyn_t)}
-    layers = np.asarray(config.altitude_layers_ft)
-    L = d.initial_bins[:, idx["L"]]
-    lo, hi = layers[L], layers[L + 1]
+    lo, hi = config.altitude_layers_ft[layer], config.altitude_layers_ft[layer + 1]
     v0 = d.initial_values[:, idx["v"]]
     vdot, hdot = d.values[:, :, slot[idx["vdot"]]], d.values[:, :, slot[idx["hdot"]]]
     v = v0[:, None] + np.concatenate([np.zeros((n, 1)), np.cumsum(vdot, axis=1)], axis=1)
@@ -442,46 +462,82 @@ def _reference_profiles(config, model, tab, rng, n, speed_kt, altitude_ft):
     f_lo = np.maximum(lo, altitude_ft[0] - climb.min(axis=1))
     f_hi = np.minimum(hi, altitude_ft[1] - climb.max(axis=1))
     keep = ok & (f_hi > f_lo)
-    return f_lo[keep], f_hi[keep], (hi - lo)[keep], climb[keep, config.t_cpa_s], int(ok.sum())
+    c = climb[keep, config.t_cpa_s]
+    return f_lo[keep] + c, f_hi[keep] + c, (f_hi - f_lo)[keep] / (hi - lo)
+
+
+class UniformMixture:
+    """A weighted sum of uniform distributions on intervals [lo_i, hi_i] (weights need not
+    sum to 1): its CDF F and the integral of its CDF G, exactly, from prefix sums over the
+    intervals' ends (O(log n) a point)."""
+
+    def __init__(self, lo, hi, weight):
+        lo, hi, weight = (np.asarray(x, float) for x in (lo, hi, weight))
+        slope = weight / (hi - lo)
+        t = np.concatenate([lo, hi])
+        c = np.concatenate([slope, -slope])
+        order = np.argsort(t, kind="stable")
+        self.t, c = t[order], c[order]
+        self.s = [np.concatenate([[0.0], np.cumsum(c * self.t ** k)]) for k in range(3)]
+
+    def _sums(self, x):
+        i = np.searchsorted(self.t, x, side="left")
+        return (s[i] for s in self.s)
+
+    def cdf(self, x):
+        x = np.asarray(x, float)
+        s0, s1, _ = self._sums(x)
+        return x * s0 - s1
+
+    def cdf_integral(self, x):
+        x = np.asarray(x, float)
+        s0, s1, s2 = self._sums(x)
+        return 0.5 * (x * x * s0 - 2.0 * x * s1 + s2)
+
+
+def _altitudes_at_cpa(config, model, tab, rng, speed_kt, altitude_ft):
+    """The altitude at t_cpa_s of the model's tracks that pass the filters, as a
+    UniformMixture over layers stratified with the model's exact layer probabilities (so that
+    the draw's layer counts add no noise), each layer REFERENCE_TRACKS tracks."""
+    idx = {k: model.index(v) for k, v in LABELS.items()}
+    p_layer = sampler.initial_marginals(model, tab.prior, fixed_categories(config, idx))[
+        idx["L"]]
+    parts = []
+    for layer, p in enumerate(p_layer):
+        if p <= 0:
+            continue
+        lo, hi, share = _stratum(config, model, tab, rng, REFERENCE_TRACKS, layer, speed_kt,
+                                 altitude_ft)
+        parts.append((lo, hi, share * p / REFERENCE_TRACKS))
+    lo, hi, w = (np.concatenate([x[i] for x in parts]) for i in range(3))
+    return UniformMixture(lo, hi, w), (lo, hi, w)
 
 
 @functools.lru_cache(maxsize=32)
 def nominal_vmd_bin_shares(config: TrafficConfig):
     """The share of each ``vmd_edges_ft`` bin among the vertical misses of pairs as the model
     gives them (the filters applied, no rejection on the miss), given that the miss lies
-    within the edges: over a fixed draw of REFERENCE_TRACKS tracks per aircraft, each track's
-    probability over its uniform initial altitude exactly (so the shares carry little noise)."""
+    within the edges: over a fixed draw of tracks per aircraft and altitude layer, each track
+    counted with its uniform initial altitude exactly (UniformMixture), the pairs of the two
+    draws all counted."""
     model, tab = load(config)
     rng = np.random.default_rng(np.random.SeedSequence(REFERENCE_ENTROPY))
     edges = np.asarray(config.vmd_edges_ft, float)
-    n = REFERENCE_TRACKS
-    a_lo, a_hi, a_w, a_c, a_n = _reference_profiles(config, model, tab, rng, n,
-                                                    config.intruder_speed_kt,
-                                                    config.intruder_altitude_ft)
-    if config.ownship == "plan":
+    intruder, _ = _altitudes_at_cpa(config, model, tab, rng, config.intruder_speed_kt,
+                                    config.intruder_altitude_ft)
+    if config.ownship == "plan":  # the own-ship at its level altitude: P(A - h in the bin)
         h = config.uav_altitude_m / FT
-        b_lo = b_hi = np.array([h])
-        b_w, b_c, b_n = np.array([1.0]), np.array([0.0]), 1
-        b_frac = np.array([1.0])
-    else:
-        m = n // 4  # own-ship tracks: every pair of the two draws counts
-        b_lo, b_hi, b_w, b_c, b_n = _reference_profiles(config, model, tab, rng, m,
-                                                        config.ownship_speed_kt,
-                                                        config.ownship_altitude_ft)
-        b_frac = (b_hi - b_lo) / b_w
-    a_frac = (a_hi - a_lo) / a_w
-    # P(miss in bin j) for pair (i, o): A - B with A the intruder's altitude at the CPA
-    # (initial + climb), B the own-ship's, weighted by the chance both pass their altitudes.
-    shares = np.zeros(len(edges) - 1)
-    for o in range(len(b_lo)):
-        x_shift = a_c - b_c[o]
-        for j in range(len(shares)):
-            p = difference_probability(a_lo, a_hi, b_lo[o], b_hi[o], edges[j] - x_shift,
-                                       edges[j + 1] - x_shift)
-            shares[j] += float(np.sum(p * a_frac * b_frac[o]))
-    if shares.sum() <= 0:
+        cdf = intruder.cdf(h + edges)
+    else:  # P(A - B in [e1, e2]) = E_B[F_A(B + e2) - F_A(B + e1)], B a mixture of uniforms
+        _, (b_lo, b_hi, b_w) = _altitudes_at_cpa(config, model, tab, rng,
+                                                 config.ownship_speed_kt,
+                                                 config.ownship_altitude_ft)
+        g = intruder.cdf_integral
+        cdf = np.array([np.sum(b_w * (g(b_hi + e) - g(b_lo + e)) / (b_hi - b_lo))
+                        for e in edges])
+    shares = np.diff(cdf)
+    if not shares.sum() > 0:
         raise EncounterError("no pair of the model's tracks passes within the vmd_edges_ft")
-    del a_n, b_n
     return tuple(shares / shares.sum())
 
 

@@ -300,3 +300,47 @@ def first_step_marginals(model: EncounterModel, prior=0.0, start=None):
             col += grid[parent] * stride
         out.append(probs[:, col] @ p)
     return out
+
+
+def dynamic_marginals(model: EncounterModel, steps, prior=0.0, start=None):
+    """The chain's own numbers, exactly from the counts, for networks whose variables at t+1
+    have parents at t only (the uncorrelated models): per second t = 0..steps, per dynamic
+    variable, its bin marginal, and the probability that its bin changes from t to t + 1.
+    Returns (marginals [t][j] (r_j,), change [t][j]) (change at t = steps not computed)."""
+    net, tr = model.initial, model.transition
+    dyn = [a for a, _ in model.temporal_map]
+    static = [i for i in range(net.n) if i not in dyn]
+    joint = initial_joint(model, prior, start)
+    order = static + dyn
+    P = np.transpose(joint, order)
+    s_shape, d_shape = P.shape[:len(static)], P.shape[len(static):]
+    S, D = int(np.prod(s_shape)), int(np.prod(d_shape))
+    P = P.reshape(S, D)
+    grid = np.indices(s_shape + d_shape).reshape(net.n, S, D)  # in ``order``'s axes
+    axis_of = {v: a for a, v in enumerate(order)}
+    conds, stay = [], []
+    for j, (probs, (a, b)) in enumerate(zip(transition_probabilities(model, prior),
+                                            model.temporal_map, strict=True)):
+        parents = tr.parents(b)
+        if np.any(parents >= net.n):
+            raise ValueError("dynamic_marginals: a variable at t+1 has a parent at t+1")
+        col = np.zeros((S, D), np.int64)
+        for parent, stride in zip(parents, tr.strides(b), strict=True):
+            col += grid[axis_of[parent]] * stride
+        c = probs[:, col]  # (r_j, S, D)
+        conds.append(c)
+        cur = grid[axis_of[a]]
+        stay.append(np.take_along_axis(c, cur[None], axis=0)[0])  # P(same bin next)
+        del j
+    letters = "abcdefgh"[:len(dyn)]
+    spec = "sd," + ",".join(f"{x}sd" for x in letters) + "->s" + letters
+    marginals, change = [], []
+    for t in range(steps + 1):
+        full = P.reshape(S, *d_shape)
+        marginals.append([full.sum(axis=tuple(a for a in range(full.ndim) if a != 1 + j))
+                          for j in range(len(dyn))])
+        if t == steps:
+            break
+        change.append([float(np.sum(P * (1.0 - st))) for st in stay])
+        P = np.einsum(spec, P, *conds, optimize=True).reshape(S, D)
+    return marginals, change
