@@ -29,6 +29,8 @@ COVERED = {
     "risk_figure.py": "tests/cosim/run/test_risk_study.py::"
                       "test_the_study_writes_its_arms_ratios_and_table",
     "track_example.py": "tests/test_scripts.py::test_track_example",
+    "traffic_sampler.py": "tests/cosim/traffic/test_traffic_scripts.py::test_sampler_script_quick",
+    "traffic_weights.py": "tests/cosim/traffic/test_traffic_scripts.py::test_weights_script_quick",
     "tune_tracker.py": "tests/test_scripts.py::test_tune_tracker",
 }
 

@@ -121,7 +121,8 @@ def test_the_relative_heading_is_drawn_in_proportion_to_the_relative_speed():
         return math.sqrt((v2 * math.cos(p) - v1) ** 2 + (v2 * math.sin(p)) ** 2 + 9.0)
 
     total = quad(speed, -math.pi, math.pi)[0]
-    p = np.array([quad(speed, a, b)[0] / total for a, b in zip(edges[:-1], edges[1:])])
+    p = np.array([quad(speed, a, b)[0] / total
+                  for a, b in zip(edges[:-1], edges[1:], strict=True)])
     assert np.all(np.abs(counts / 20000 - p) < 5 * np.sqrt(p * (1 - p) / 20000))
 
 
