@@ -89,6 +89,29 @@ def test_a_sampled_own_ship_stays_within_the_uav_envelope(sampled):
         assert enc.ownship_initial is not None
 
 
+def test_pairs_whose_closest_approach_is_not_the_drawn_one_are_refused(plan):
+    """A UAV circling at 12 deg/s passes the intruder closer at other times than at t_cpa_s:
+    such pairs are refused, and the kept ones fly their drawn miss distances."""
+    refused = 0
+    for seed in range(8):
+        enc = pairing.sample_encounter(plan, np.random.default_rng(seed),
+                                       np.full(plan.duration_s, 12.0))
+        refused += enc.refused["closest_approach"]
+        check_geometry(plan, enc)
+    assert refused > 0
+
+
+def test_pairs_that_start_too_close_are_refused(model_file):
+    cfg = config_of(model_file, "traffic.min_initial_horizontal_nm=7.0",
+                    "traffic.min_initial_vertical_ft=50000")
+    refused = 0
+    for seed in range(10):
+        enc = pairing.sample_encounter(cfg, np.random.default_rng(seed))
+        refused += enc.refused["initial_separation"]
+        assert enc.initial_horizontal_m >= 7.0 * NM
+    assert refused > 0
+
+
 def test_the_same_stream_gives_the_same_encounter(plan):
     a = pairing.sample_encounter(plan, np.random.default_rng(7))
     b = pairing.sample_encounter(plan, np.random.default_rng(7))
