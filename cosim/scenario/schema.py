@@ -169,6 +169,9 @@ DEFAULTS = {
         "vmd_proportions": [1 / 2, 1 / 1.5, 1.0, 1.0, 1 / 1.5, 1 / 2],
         "min_initial_vertical_ft": 800.0,  # a start closer than both is refused
         "min_initial_horizontal_nm": 1.5,
+        # a pair whose closest approach flown is farther from the drawn miss is refused
+        "cpa_tolerance_hmd_ft": 500.0,
+        "cpa_tolerance_vmd_ft": 20.0,
         # the envelope a sampled own-ship stays within (the c172x our UAV flies: 1.3 stall
         # speeds to its cruise, the model's floor to its ceiling), the intruders' filters
         "ownship_speed_kt": [60.0, 120.0],
@@ -450,6 +453,8 @@ SCHEMA = {
         "vmd_proportions": "proportions",
         "min_initial_vertical_ft": Num(0.0, 1e5),
         "min_initial_horizontal_nm": Num(0.0, 1e3),
+        "cpa_tolerance_hmd_ft": Num(0.0, 1e9, lo_open=True),
+        "cpa_tolerance_vmd_ft": Num(0.0, 1e9, lo_open=True),
         "ownship_speed_kt": Interval(Num(0.0, 2000.0, lo_open=True)),
         "ownship_altitude_ft": Interval(Num(-2000.0, 1e5)),
         "intruder_speed_kt": Interval(Num(0.0, 2000.0, lo_open=True)),

@@ -23,7 +23,8 @@ One encounter is drawn in trials; a trial:
    velocity (so the horizontal range is at a minimum there);
 5. refuses the pair where the aircraft start within ``min_initial_horizontal_nm`` and
    ``min_initial_vertical_ft`` of each other, or where the closest approach flown is not the
-   drawn one (more than 500 ft off horizontally or 20 ft vertically, the tool's tolerances).
+   drawn one (more than ``cpa_tolerance_hmd_ft`` off horizontally or ``cpa_tolerance_vmd_ft``
+   vertically; the tool's 500 ft and 20 ft).
 
 The importance weight of the miss distances is the nominal density over the proposal's: for
 the horizontal miss, uniform over the proposal's range (the tool's nominal) over the
@@ -57,9 +58,6 @@ NM = 1852.0
 FPM = FT / 60.0
 DEG = math.pi / 180.0
 
-# The tool's check that the closest approach flown is the drawn one (generateDAAEncounterSet)
-CPA_TOLERANCE_HMD_FT = 500.0
-CPA_TOLERANCE_VMD_FT = 20.0
 # Candidate tracks are drawn this many at a time; an encounter gives up after MAX_TRIALS.
 BLOCK = 8
 MAX_TRIALS = 20000
@@ -94,6 +92,8 @@ class TrafficConfig:
     vmd_proportions: tuple
     min_initial_vertical_ft: float
     min_initial_horizontal_nm: float
+    cpa_tolerance_hmd_ft: float
+    cpa_tolerance_vmd_ft: float
     ownship_speed_kt: tuple
     ownship_altitude_ft: tuple
     intruder_speed_kt: tuple
@@ -115,6 +115,8 @@ class TrafficConfig:
                 "intruder_speed_kt", "intruder_altitude_ft")},
             min_initial_vertical_ft=tr["min_initial_vertical_ft"],
             min_initial_horizontal_nm=tr["min_initial_horizontal_nm"],
+            cpa_tolerance_hmd_ft=tr["cpa_tolerance_hmd_ft"],
+            cpa_tolerance_vmd_ft=tr["cpa_tolerance_vmd_ft"],
             uav_speed_mps=g["uav_speed_mps"], uav_heading_deg=g["uav_heading_deg"],
             uav_altitude_m=g["altitude_m"])
 
@@ -333,6 +335,9 @@ class Encounter:
     ownship_initial: dict | None
     trials: int
     refused: dict = field(default_factory=dict)
+    # the trials refused after their miss distances were drawn (a start too close, a closest
+    # approach off the drawn one): (reason, hmd_ft, vmd_ft, weight_hmd, weight_vmd) each
+    refused_draws: list = field(default_factory=list)
 
     @property
     def weight_miss(self):
@@ -364,6 +369,7 @@ def sample_encounter(config: TrafficConfig, rng, plan_turn_rate_dps=None) -> Enc
     accept_v = _vmd_acceptance(config)
     refused = {"vmd_outside": 0, "vmd_rejected": 0, "initial_separation": 0,
                "closest_approach": 0}
+    refused_draws = []
     for trial in range(1, MAX_TRIALS + 1):
         intr = intruders.next()
         own_c = None if owns is None else owns.next()
@@ -390,6 +396,10 @@ def sample_encounter(config: TrafficConfig, rng, plan_turn_rate_dps=None) -> Enc
         if math.hypot(*v_rel) < 1e-9:
             refused["closest_approach"] += 1
             continue
+        lo, hi = config.hmd_edges_ft[0], config.hmd_edges_ft[-1]
+        w_h = (1.0 / (hi - lo)) / float(piecewise_uniform_density(
+            config.hmd_edges_ft, config.hmd_proportions, hmd_ft))
+        w_v = vmd_normalizer(config) / accept_v[j]
         at = own.position(k)[:2] + hmd_ft * FT * miss_axis(psi_own, v_rel)
         intruder = intr.track.moved(psi_own + psi_rel - float(intr.track.heading_rad[k]), k, at)
         r0 = math.hypot(intruder.north_m[0] - own.north_m[0], intruder.east_m[0] - own.east_m[0])
@@ -397,23 +407,22 @@ def sample_encounter(config: TrafficConfig, rng, plan_turn_rate_dps=None) -> Enc
         if h0 < config.min_initial_vertical_ft * FT and \
                 r0 < config.min_initial_horizontal_nm * NM:
             refused["initial_separation"] += 1
+            refused_draws.append(("initial_separation", hmd_ft, dh_ft, w_h, w_v))
             continue
         t_f, hmd_f, vmd_f = closest_approach(own, intruder)
-        if abs(hmd_f - abs(hmd_ft) * FT) >= CPA_TOLERANCE_HMD_FT * FT or \
-                abs(abs(vmd_f) - abs(dh_ft) * FT) >= CPA_TOLERANCE_VMD_FT * FT:
+        if abs(hmd_f - abs(hmd_ft) * FT) >= config.cpa_tolerance_hmd_ft * FT or \
+                abs(abs(vmd_f) - abs(dh_ft) * FT) >= config.cpa_tolerance_vmd_ft * FT:
             refused["closest_approach"] += 1
+            refused_draws.append(("closest_approach", hmd_ft, dh_ft, w_h, w_v))
             continue
-        lo, hi = config.hmd_edges_ft[0], config.hmd_edges_ft[-1]
-        w_h = (1.0 / (hi - lo)) / float(piecewise_uniform_density(
-            config.hmd_edges_ft, config.hmd_proportions, hmd_ft))
-        w_v = vmd_normalizer(config) / accept_v[j]
         refused.update(intruder_filtered=intruders.refused,
                        ownship_filtered=0 if owns is None else owns.refused)
         return Encounter(
             own, intruder, float(k), hmd_ft * FT, dh_ft * FT,
             math.degrees((psi_rel + math.pi) % (2 * math.pi) - math.pi), w_h, w_v,
             mean_relative_speed(v1, v2, dh1, dh2), t_f, hmd_f, vmd_f, r0, h0,
-            intr.initial, None if own_c is None else own_c.initial, trial, refused)
+            intr.initial, None if own_c is None else own_c.initial, trial, refused,
+            refused_draws)
     raise EncounterError(f"no encounter in {MAX_TRIALS} trials ({refused}); allowed: filters "
                          "and bins that leave pairs (traffic.*_speed_kt, *_altitude_ft, "
                          "vmd_edges_ft)")

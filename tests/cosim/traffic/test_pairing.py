@@ -197,16 +197,19 @@ def test_the_nominal_vertical_miss_shares_match_plain_sampling(model_file, ownsh
 
 
 def test_the_weights_give_back_the_nominal_miss_distances(model_file):
-    """Over encounters drawn as a batch draws them: the mean weight of the miss distances is 1,
-    and the weighted shares of the HMD bins are the nominal's (uniform) and of the VMD bins the
-    pairs' own (plain sampling), within 4 standard errors of their means."""
+    """Over every pair that passed the vertical rejection (the encounters, and the pairs the
+    checks after the draw refused), drawn as a batch draws them: the mean weight of the miss
+    distances is 1, and the weighted shares of the HMD bins are the nominal's (uniform) and of
+    the VMD bins the pairs' own (plain sampling), within 4 standard errors of their means."""
     cfg = config_of(model_file, *SHORT)
-    n = 1500
-    encs = [pairing.sample_encounter(cfg, np.random.default_rng([5, i])) for i in range(n)]
-    w = np.array([e.weight_miss for e in encs])
+    encs = [pairing.sample_encounter(cfg, np.random.default_rng([5, i])) for i in range(1500)]
+    draws = np.array([(e.hmd_m / FT, e.vmd_m / FT, e.weight_hmd, e.weight_vmd) for e in encs]
+                     + [d[1:] for e in encs for d in e.refused_draws])
+    n = len(draws)
+    assert n > len(encs)  # some pairs were refused after their draw
+    w = draws[:, 2] * draws[:, 3]
     assert abs(w.mean() - 1) < 4 * w.std() / math.sqrt(n), (w.mean(), w.std())
-    hmd = np.array([e.hmd_m for e in encs]) / FT
-    vmd = np.array([e.vmd_m for e in encs]) / FT
+    hmd, vmd = draws[:, 0], draws[:, 1]
     e_h = np.asarray(cfg.hmd_edges_ft)
     nominal_h = np.diff(e_h) / (e_h[-1] - e_h[0])
     nominal_v, _ = natural_vmd_shares(cfg, 60_000, 23)
