@@ -574,7 +574,9 @@ def validate(raw, schema=SCHEMA, prefix=""):
         elif rule == "samples":
             out[k] = copy.deepcopy(v)  # checked against the whole scenario in resolve()
         elif rule == "edges":
-            out[k] = _check_list(key, v, Num(-1e6, 1e6), increasing=True, min_len=2)
+            out[k] = _check_list(key, v, Num(-1e6, 1e6), min_len=2)
+            if any(b <= a for a, b in zip(out[k], out[k][1:], strict=False)):
+                raise ScenarioError(f"{key}: got {v!r}; allowed: strictly increasing bin edges")
         elif rule == "proportions":
             out[k] = _check_list(key, v, Num(0.0, 1e6))
         else:
