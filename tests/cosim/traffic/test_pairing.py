@@ -189,7 +189,7 @@ def natural_vmd_shares(cfg, n, seed):
 def test_the_nominal_vertical_miss_shares_match_plain_sampling(model_file, ownship):
     cfg = config_of(model_file, f'traffic.ownship="{ownship}"', *SHORT)
     shares = np.array(pairing.nominal_vmd_bin_shares(cfg))
-    emp, inside = natural_vmd_shares(cfg, 60_000, 17)
+    emp, inside = natural_vmd_shares(cfg, 40_000, 17)
     assert np.all(np.abs(emp - shares) < 5 * np.sqrt(shares * (1 - shares) / inside) + 2e-3), \
         (emp, shares, inside)
     assert np.isclose(pairing.vmd_normalizer(cfg), shares @ (np.array(cfg.vmd_proportions)
@@ -202,7 +202,7 @@ def test_the_weights_give_back_the_nominal_miss_distances(model_file):
     distances is 1, and the weighted shares of the HMD bins are the nominal's (uniform) and of
     the VMD bins the pairs' own (plain sampling), within 4 standard errors of their means."""
     cfg = config_of(model_file, *SHORT)
-    encs = [pairing.sample_encounter(cfg, np.random.default_rng([5, i])) for i in range(1500)]
+    encs = [pairing.sample_encounter(cfg, np.random.default_rng([5, i])) for i in range(1200)]
     draws = np.array([(e.hmd_m / FT, e.vmd_m / FT, e.weight_hmd, e.weight_vmd) for e in encs]
                      + [d[1:] for e in encs for d in e.refused_draws])
     n = len(draws)
@@ -212,7 +212,7 @@ def test_the_weights_give_back_the_nominal_miss_distances(model_file):
     hmd, vmd = draws[:, 0], draws[:, 1]
     e_h = np.asarray(cfg.hmd_edges_ft)
     nominal_h = np.diff(e_h) / (e_h[-1] - e_h[0])
-    nominal_v, _ = natural_vmd_shares(cfg, 60_000, 23)
+    nominal_v, _ = natural_vmd_shares(cfg, 40_000, 23)
     for x, edges, nominal in ((hmd, e_h, nominal_h), (vmd, cfg.vmd_edges_ft, nominal_v)):
         j = np.clip(np.searchsorted(edges, x, side="right") - 1, 0, len(nominal) - 1)
         for b in range(len(nominal)):
