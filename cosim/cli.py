@@ -30,6 +30,7 @@ EPILOG_MAIN = """examples:
   cosim run jsbsim-A --seed 1 --rrd encounter.rrd      # then: rerun encounter.rrd
   cosim batch thesis-A --runs 30 --seed 1 --out out/A --set tracker.filter="imm"
   cosim track flight.csv --out out/track --init-range-m 3000 --init-closing-speed-mps 150
+  cosim encounters daa-uncor --runs 5 --seed 1 --out out/enc   # sampled, not flown
 
 built-in scenarios: {names} (cosim list describes them)
 """
