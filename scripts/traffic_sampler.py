@@ -146,7 +146,7 @@ def figure(model, emp, exact, rows, args):
     ax.set_ylabel("mean s between changes within a bin")
     ax.legend(fontsize=8)
     fig.suptitle("The encounter-model sampler against the model's own numbers "
-                 "(uncor_1200code_v2p1)", fontsize=11)
+                 f"({Path(model.source).name})", fontsize=11)
     fig.tight_layout()
     Path(args.out).parent.mkdir(parents=True, exist_ok=True)
     fig.savefig(args.out, dpi=110)
