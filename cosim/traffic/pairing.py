@@ -430,26 +430,6 @@ def sample_encounter(config: TrafficConfig, rng, plan_turn_rate_dps=None) -> Enc
 
 # --------------------------------------------------------------- the nominal vertical misses
 
-def _ramp(x):
-    return 0.5 * np.square(np.maximum(x, 0.0))
-
-
-def difference_probability(a_lo, a_hi, b_lo, b_hi, x_lo, x_hi):
-    """P(x_lo <= A - B < x_hi) for independent A ~ U[a_lo, a_hi], B ~ U[b_lo, b_hi] (arrays
-    broadcast; a zero-width interval is a point)."""
-    wa, wb = a_hi - a_lo, b_hi - b_lo
-
-    def cdf(x):
-        both = (_ramp(x - a_lo + b_hi) - _ramp(x - a_hi + b_hi) - _ramp(x - a_lo + b_lo)
-                + _ramp(x - a_hi + b_lo)) / np.where((wa > 0) & (wb > 0), wa * wb, 1.0)
-        only_a = np.clip((x + b_lo - a_lo) / np.where(wa > 0, wa, 1.0), 0.0, 1.0)
-        only_b = np.clip((b_hi - (a_lo - x)) / np.where(wb > 0, wb, 1.0), 0.0, 1.0)
-        point = np.asarray(a_lo - b_lo <= x, float)
-        return np.where(wa > 0, np.where(wb > 0, both, only_a), np.where(wb > 0, only_b, point))
-
-    return cdf(x_hi) - cdf(x_lo)
-
-
 def _stratum(config, model, tab, rng, n, layer, speed_kt, altitude_ft):
     """n model tracks that start in altitude layer ``layer`` (the tool's fixed categories too):
     per track that passes the speed filters and can keep within ``altitude_ft``, the interval
@@ -566,6 +546,6 @@ def model_of(config: TrafficConfig) -> EncounterModel:
 
 
 __all__ = ["Encounter", "EncounterError", "TrafficConfig", "closest_approach",
-           "difference_probability", "draw_relative_heading", "mean_relative_speed",
+           "UniformMixture", "draw_relative_heading", "mean_relative_speed",
            "model_path", "nominal_vmd_bin_shares", "plan_track", "sample_encounter",
            "vmd_normalizer", "wrap"]

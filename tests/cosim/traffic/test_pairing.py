@@ -149,18 +149,26 @@ def test_the_relative_heading_is_drawn_in_proportion_to_the_relative_speed():
     assert np.all(np.abs(counts / 20000 - p) < 5 * np.sqrt(p * (1 - p) / 20000))
 
 
-def test_the_difference_of_uniforms_probability_matches_sampling():
+def test_a_mixture_of_uniforms_gives_its_cdf_and_the_misses_of_two_mixtures_exactly():
+    """UniformMixture's CDF and, through its integral, P(A - B in [x1, x2]) for A and B
+    mixtures of uniforms (the nominal vertical misses), against sampling."""
     rng = np.random.default_rng(3)
-    a = rng.uniform(0, 1000, 200_000)
-    b = rng.uniform(300, 2500, 200_000)
-    for x_lo, x_hi in ((-3000, -1000), (-1000, -100), (-100, 0), (0, 700), (700, 5000)):
-        p = pairing.difference_probability(0.0, 1000.0, 300.0, 2500.0, x_lo, x_hi)
-        emp = np.mean((a - b >= x_lo) & (a - b < x_hi))
-        assert abs(p - emp) < 5 * math.sqrt(max(p * (1 - p), 1e-6) / 2e5) + 1e-9
-    # a point for B (the UAV on its plan): A within the shifted window
-    p = pairing.difference_probability(np.array([0.0]), np.array([1000.0]), 400.0, 400.0,
-                                       -100.0, 100.0)
-    assert np.isclose(p[0], 0.2)
+    lo_a, hi_a, w_a = np.array([0.0, 500.0, 800.0]), np.array([1000.0, 600.0, 4000.0]), \
+        np.array([0.5, 0.2, 0.3])
+    lo_b, hi_b, w_b = np.array([300.0, 2000.0]), np.array([2500.0, 2100.0]), np.array([0.7, 0.3])
+    n = 400_000
+    ka, kb = rng.choice(3, n, p=w_a), rng.choice(2, n, p=w_b)
+    a = rng.uniform(lo_a[ka], hi_a[ka])
+    b = rng.uniform(lo_b[kb], hi_b[kb])
+    mix = pairing.UniformMixture(lo_a, hi_a, w_a)
+    for x in (-10.0, 250.0, 550.0, 900.0, 3999.0, 5000.0):
+        assert abs(mix.cdf(x) - np.mean(a <= x)) < 5 * 0.5 / math.sqrt(n)
+    g = mix.cdf_integral
+    for x1, x2 in ((-3000, -1000), (-1000, -100), (-100, 0), (0, 700), (700, 5000)):
+        p = sum(wb * (g(hb + e) - g(lb + e)) / (hb - lb) * (1 if e == x2 else -1)
+                for lb, hb, wb in zip(lo_b, hi_b, w_b, strict=True) for e in (x2, x1))
+        emp = np.mean((a - b >= x1) & (a - b < x2))
+        assert abs(p - emp) < 5 * math.sqrt(max(p * (1 - p), 1e-6) / n) + 1e-9, (x1, x2, p, emp)
 
 
 def natural_vmd_shares(cfg, n, seed):
