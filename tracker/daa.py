@@ -347,9 +347,67 @@ def _assess_block(z, P, cfg: DaaConfig, xi):
     return (tc0, hmd0, vmd0, tc_lo, tc_hi, hmd_lo, hmd_hi, vmd_lo, vmd_hi, p_nmac, p_lowc)
 
 
+def _compiled():
+    """The compiled kernel (``tracker.daa_compiled``) where numba is installed, else None."""
+    global _COMPILED
+    if _COMPILED is None:
+        import importlib.util
+
+        if importlib.util.find_spec("numba") is None:
+            _COMPILED = False
+        else:
+            from .daa_compiled import kernel
+
+            _COMPILED = kernel
+    return _COMPILED or None
+
+
+_COMPILED = None
+
+
+def _compiled_mixture():
+    """The compiled mixture kernel where numba is installed, else None."""
+    if _compiled() is None:
+        return None
+    from .daa_compiled import mixture_kernel
+
+    return mixture_kernel
+
+
+def _mixture_call(kernel, step, logw, cz, cP, n_steps, xi, cfg, lowc_only):
+    """``daa_compiled.mixture_kernel`` of components rows (their steps ``step`` < n_steps)."""
+    v, n = cfg.volume, NMAC
+    return kernel(np.ascontiguousarray(step, np.int64), np.ascontiguousarray(logw, float),
+                  np.ascontiguousarray(cz, float), np.ascontiguousarray(cP, float), n_steps,
+                  np.ascontiguousarray(xi, float), v.dthr_m, v.zthr_m, v.tthr_s,
+                  float(cfg.lookahead_s), n.dthr_m, n.zthr_m, v == n, lowc_only, DECIDED,
+                  MIXTURE_MIN_SAMPLES)
+
+
 def _kernel(z, P, cfg: DaaConfig, xi, lowc_only=False):
     """p_nmac, p_lowc (S,) and the samples' CPA time, horizontal and vertical miss (S, M) of S
-    Gaussians z (S, 6), P (S, 6, 6); with ``lowc_only`` p_lowc alone (the same bits)."""
+    Gaussians z (S, 6), P (S, 6, 6); with ``lowc_only`` p_lowc alone (the same bits, and
+    None for the rest). Compiled where numba is installed (``tracker.daa_compiled``: each
+    state's numbers depend on that state alone), else ``_kernel_numpy``."""
+    kernel = _compiled()
+    if kernel is None:
+        return _kernel_numpy(z, P, cfg, xi, lowc_only)
+    v, n = cfg.volume, NMAC
+    p_nmac, p_lowc, tc, hmd, vmd = kernel(
+        np.ascontiguousarray(z, float), np.ascontiguousarray(P, float),
+        np.ascontiguousarray(xi, float), v.dthr_m, v.zthr_m, v.tthr_s, float(cfg.lookahead_s),
+        n.dthr_m, n.zthr_m, v == n, lowc_only, DECIDED)
+    if lowc_only:
+        return p_lowc
+    return p_nmac, p_lowc, tc, hmd, vmd
+
+
+def _kernel_numpy(z, P, cfg: DaaConfig, xi, lowc_only=False):
+    """The kernel in numpy (the reference of the compiled one, and where numba is not
+    installed): p_nmac, p_lowc (S,) and the samples' CPA time, horizontal and vertical miss
+    (S, M) of S Gaussians z (S, 6), P (S, 6, 6); with ``lowc_only`` p_lowc alone (the same
+    bits). A block with a matrix that is not numerically positive definite takes the
+    eigenvalue floor for all its states (the compiled kernel: for that state alone)."""
     T = cfg.lookahead_s
     L = _conditional_factor(P)
     mu = z[:, _ORDER]
@@ -452,6 +510,15 @@ def _assess_mixture(components, mixed, z_mean, cols, cfg, xi, block):
         & np.all(np.isfinite(c.P), axis=(-1, -2)) & (c.z[:, 0] > 0)
     rows = np.flatnonzero(good)
     step = c.index[rows]
+    steps = np.flatnonzero(mixed)
+    kernel = _compiled_mixture()
+    if kernel is not None:  # the compiled kernel: the same bits as lowc_probability's
+        w, counts, p_nmac, p_lowc, samples = _mixture_call(
+            kernel, step, c.logw[rows], c.z[rows], c.P[rows], mixed.size, xi, cfg, False)
+        cols[9][steps] = np.nan_to_num(p_nmac[steps], nan=0.0)
+        cols[10][steps] = np.nan_to_num(p_lowc[steps], nan=0.0)
+        _mixture_spreads(cols, cfg, z_mean, steps, step, w, counts, samples)
+        return
     w = np.exp(c.logw[rows])
     m = xi.shape[0]
     # Samples in proportion to the weight: a component of weight w takes the first 2^j
@@ -476,12 +543,16 @@ def _assess_mixture(components, mixed, z_mean, cols, cfg, xi, block):
                                                                                        vmd))
     # Weighted sums over each step's components, in row order (a component with no valid
     # state counts as no conflict, as a Gaussian's mass at z1 <= 0 does).
-    steps = np.flatnonzero(mixed)
     total = np.bincount(step, weights=w, minlength=mixed.size)
     with np.errstate(invalid="ignore", divide="ignore"):
         for col_i, p in ((9, p_nmac), (10, p_lowc)):
             acc = np.bincount(step, weights=w * p, minlength=mixed.size)
             cols[col_i][steps] = np.where(total[steps] > 0, acc[steps] / total[steps], 0.0)
+    _mixture_spreads(cols, cfg, z_mean, steps, step, w, counts, samples)
+
+
+def _mixture_spreads(cols, cfg, z_mean, steps, step, w, counts, samples):
+    """The mixture steps' CPA at their mean and the weighted percentiles of their samples."""
     tc0, hmd0, vmd0 = closest_approach(msc_to_cartesian(z_mean[steps]), cfg.lookahead_s)
     cols[0][steps], cols[1][steps], cols[2][steps] = tc0, hmd0, vmd0
     lo, hi = _weighted_percentiles(samples, np.repeat(step, counts),
@@ -546,8 +617,7 @@ def lowc_probability(z, P, live, config: DaaConfig = DaaConfig(), mixture=None):
     z = np.asarray(z, float)
     P = np.asarray(P, float)
     n = z.shape[0]
-    ok = np.asarray(live, bool) & np.all(np.isfinite(z), axis=-1) \
-        & np.all(np.isfinite(P), axis=(-1, -2)) & (z[:, 0] > 0)
+    ok = lowc_defined(z, P, live)
     out = np.full(n, np.nan)
     xi = standard_normal_points(config.samples)
     block = max(1, BLOCK_SAMPLES // config.samples)
@@ -559,23 +629,9 @@ def lowc_probability(z, P, live, config: DaaConfig = DaaConfig(), mixture=None):
         good = mixed[run] & np.all(np.isfinite(cz), axis=-1) \
             & np.all(np.isfinite(cP), axis=(-1, -2)) & (cz[:, 0] > 0)
         rows = np.flatnonzero(good)
-        step = np.asarray(run)[rows]
-        w = np.exp(np.asarray(logw)[rows])
-        # Each component's share of the sample set, as _assess_mixture gives it
-        m = xi.shape[0]
-        counts = _sample_counts(w, m)
-        p = np.empty(rows.size)
-        for mc in np.unique(counts):
-            sub = np.flatnonzero(counts == mc)
-            blk = max(1, BLOCK_SAMPLES // mc)
-            for a in range(0, sub.size, blk):
-                sl = sub[a:a + blk]
-                p[sl] = _kernel(cz[rows[sl]], cP[rows[sl]], config, xi[:mc], lowc_only=True)
         steps = np.flatnonzero(mixed)
-        total = np.bincount(step, weights=w, minlength=n)
-        with np.errstate(invalid="ignore", divide="ignore"):
-            acc = np.bincount(step, weights=w * p, minlength=n)
-            out[steps] = np.where(total[steps] > 0, acc[steps] / total[steps], 0.0)
+        out[steps] = _mixture_lowc(np.asarray(run)[rows], np.asarray(logw)[rows], cz[rows],
+                                   cP[rows], n, xi, config)[steps]
     idx = np.flatnonzero(ok & ~mixed)
     for a in range(0, idx.size, block):
         sel = idx[a:a + block]
@@ -583,7 +639,103 @@ def lowc_probability(z, P, live, config: DaaConfig = DaaConfig(), mixture=None):
     return out
 
 
+def _mixture_lowc(step, logw, cz, cP, n, xi, config):
+    """p_lowc (n,) of mixture steps from their components' rows (their steps ``step``), as
+    ``_assess_mixture`` weighs them (0 at a step without rows)."""
+    kernel = _compiled_mixture()
+    if kernel is not None:
+        p = _mixture_call(kernel, step, logw, cz, cP, n, xi, config, True)[3]
+        return np.nan_to_num(p, nan=0.0)
+    w = np.exp(logw)
+    counts = _sample_counts(w, xi.shape[0])
+    p = np.empty(step.size)
+    for mc in np.unique(counts):
+        sub = np.flatnonzero(counts == mc)
+        blk = max(1, BLOCK_SAMPLES // mc)
+        for a in range(0, sub.size, blk):
+            sl = sub[a:a + blk]
+            p[sl] = _kernel(cz[sl], cP[sl], config, xi[:mc], lowc_only=True)
+    total = np.bincount(step, weights=w, minlength=n)
+    with np.errstate(invalid="ignore", divide="ignore"):
+        acc = np.bincount(step, weights=w * p, minlength=n)
+        return np.where(total > 0, acc / total, 0.0)
+
+
+def lowc_defined(z, P, live):
+    """(N,) where ``lowc_probability`` (and ``assess``) give a p_lowc: a live track with a
+    finite estimate at a positive 1/r; elsewhere NaN. (A mixture whose components all fail
+    these tests has p_lowc 0: defined.)"""
+    z = np.asarray(z, float)
+    return np.asarray(live, bool) & np.all(np.isfinite(z), axis=-1) \
+        & np.all(np.isfinite(P), axis=(-1, -2)) & (z[:, 0] > 0)
+
+
 # ------------------------------------------------------------------ alerting
+
+
+class FrameAlerts:
+    """The alert rule of N runs frame by frame (``alert_step``'s alerts, exactly), with
+    p_lowc evaluated only where it can change an alert.
+
+    An alert at frame k needs the last ``alert_confirm_steps`` (c) frames all at or above the
+    threshold, so one frame known below it settles every alert of the c frames from it on, and
+    the frames before it never matter again. ``step`` keeps the inputs of the last c frames and
+    evaluates them lazily, newest first: nothing while a frame of the window is known below
+    the threshold, else the frames not yet evaluated until one is below (a run whose p_lowc
+    stays low costs one evaluation every c frames; one at or above the threshold, one a frame).
+    An evaluation is ``lowc_probability`` of that frame, the same bits as ``assess`` gives
+    it; where p_lowc is defined is known without evaluating (``lowc_defined``).
+
+    ``values()`` (N, K): the p_lowc evaluated, NaN where it was not needed."""
+
+    def __init__(self, n, config: DaaConfig):
+        self.n, self.config = n, config
+        self.confirm = config.alert_confirm_steps
+        self.threshold = config.alert_probability
+        self.k = 0
+        self._inputs = {}  # frame -> (z, P, defined, mixture) for the last c frames
+        self._hit = {}  # frame -> (N,) 1 at or above, 0 below, -1 not yet evaluated
+        self._values = []  # per frame (N,) the p_lowc evaluated, NaN elsewhere
+
+    def step(self, z, P, live, mixture=None):
+        """Frame k's tracks (as ``lowc_probability`` takes them) -> (alert (N,), defined
+        (N,)) at frame k."""
+        k, c = self.k, self.confirm
+        defined = lowc_defined(z, P, live)
+        self._inputs[k] = (z, P, defined, mixture)
+        # undefined is below the threshold (NaN breaks the run), known without evaluating
+        self._hit[k] = np.where(defined, -1, 0)
+        self._values.append(np.full(self.n, np.nan))
+        self._inputs.pop(k - c, None)
+        self._hit.pop(k - c, None)
+        window = range(k, max(k - c, -1), -1)  # newest first
+        settled = np.zeros(self.n, bool)  # a frame of the window is below the threshold
+        for j in window:
+            settled |= self._hit[j] == 0
+        alert = np.zeros(self.n, bool)
+        if k + 1 >= c:
+            need = ~settled
+            for j in window:
+                todo = need & (self._hit[j] == -1)
+                if todo.any():
+                    self._evaluate(j, todo)
+                need &= self._hit[j] == 1
+                if not need.any():
+                    break
+            alert = need
+        self.k += 1
+        return alert, defined
+
+    def _evaluate(self, j, runs):
+        z, P, defined, mixture = self._inputs[j]
+        p = lowc_probability(z, P, defined & runs, self.config, mixture)
+        self._values[j][runs] = p[runs]
+        hit = np.nan_to_num(p, nan=-1.0) >= self.threshold
+        self._hit[j] = np.where(runs, hit.astype(int), self._hit[j])
+
+    def values(self):
+        return np.stack(self._values, axis=1) if self._values else np.zeros((self.n, 0))
+
 
 
 def alerts(p_lowc, threshold, confirm_steps):

@@ -242,18 +242,34 @@ class LoopResult:
     runs: list
     encounters: list
     track: object  # TrackResult
-    p_lowc: np.ndarray  # (N, K) the p_lowc the loop acted on
+    acted_p_lowc: np.ndarray  # (N, K) the p_lowc the loop evaluated (NaN where no alert
+    # depended on it: daa.FrameAlerts)
     alert: np.ndarray  # (N, K) its confirmed alerts
     estimate: tuple  # (z, P, live, components) the DAA read: the track's, or the oracle's
     facts: list  # per run: avoidance facts
     columns: list  # per run: per-sample avoidance columns
     failed: dict
+    defined: np.ndarray | None = None  # (N, K) where p_lowc is defined (the guidance's live)
+    config: object = None  # the daa.DaaConfig
+
+    @property
+    def p_lowc(self):
+        """(N, K) p_lowc of every frame of ``estimate`` (``daa.assess``, computed on first use),
+        the values the loop evaluated at its frames."""
+        if not hasattr(self, "_p_lowc"):
+            z, P, live, comps = self.estimate
+            t = self.encounters[0].t
+            self._p_lowc = daa.assess(t, z, P, live, self.config, comps).p_lowc
+        return self._p_lowc
 
     def check_daa(self, assessed):
         """The outputs' DAA (``daa.assess`` of ``estimate``, every frame at once) is the one the
-        loop acted on: the kernel depends only on each state, so the same bits."""
-        if not (np.array_equal(assessed.p_lowc, self.p_lowc, equal_nan=True)
-                and np.array_equal(assessed.alert, self.alert)):
+        loop acted on: the same alerts, p_lowc defined at the same frames, and at every frame
+        the loop evaluated the same p_lowc bits (the kernel depends only on each state)."""
+        acted = np.isfinite(self.acted_p_lowc)
+        if not (np.array_equal(assessed.alert, self.alert)
+                and np.array_equal(np.isfinite(assessed.p_lowc), self.defined)
+                and np.array_equal(assessed.p_lowc[acted], self.acted_p_lowc[acted])):
             raise RuntimeError("the DAA of the whole run differs from the frames' (a kernel "
                                "that depends on its batch)")
 
@@ -398,8 +414,8 @@ def _loop(scenario, t, runs, draws_, truths, arm, failed, beat):
              if d.scenario["sensor"]["timestamp_bias_s"] or
              d.scenario["sensor"]["timestamp_jitter_s"]]
     offsets = np.stack([d.offsets for d in draws_])
-    p_lowc = np.full((n, n_k), np.nan)
-    count = np.zeros(n, int)
+    rule = daa.FrameAlerts(n, dcfg)  # the alert rule, p_lowc where an alert needs it
+    defined = np.zeros((n, n_k), bool)
     alert = np.zeros((n, n_k), bool)
     commands = np.full((n, n_k), np.nan)
     modes = np.zeros((n, n_k), int)
@@ -441,13 +457,11 @@ def _loop(scenario, t, runs, draws_, truths, arm, failed, beat):
                 logw_k, zc_k, Pc_k = mix.logw, mix.z, mix.P
                 r_i, s_i = np.nonzero(loop.filt.alive & live_k[:, None])
                 rows = (r_i, mix.logw[r_i, s_i], mix.z[r_i, s_i], mix.P[r_i, s_i])
-        p_lowc[:, k] = daa.lowc_probability(z_k, P_k, live_k, dcfg, rows)
-        count, alert[:, k] = daa.alert_step(count, p_lowc[:, k], dcfg.alert_probability,
-                                            dcfg.alert_confirm_steps)
+        alert[:, k], defined[:, k] = rule.step(z_k.copy(), P_k.copy(), live_k, rows)
         if psi0 is None:
             psi0 = np.arctan2(nav_vel[:, 0, 1], nav_vel[:, 0, 0])
         if av is not None:
-            ok = live_k & np.isfinite(p_lowc[:, k])
+            ok = live_k & defined[:, k]  # where p_lowc is finite
             cmd = av.step(t[k], ok, logw_k, zc_k, Pc_k, alert[:, k], nav_vel[:, k],
                           psi0 + planned_offset[:, k])
             commands[:, k] = cmd
@@ -469,8 +483,8 @@ def _loop(scenario, t, runs, draws_, truths, arm, failed, beat):
         f, c = _avoid_outputs(av, i, t, enc, commands[i], modes[i], ret_band[i])
         facts.append(f)
         columns.append(c)
-    return LoopResult(list(runs), encounters, result, p_lowc, alert, estimate, facts, columns,
-                      failed)
+    return LoopResult(list(runs), encounters, result, rule.values(), alert, estimate, facts,
+                      columns, failed, defined, dcfg)
 
 
 class _Navigation:
