@@ -81,13 +81,36 @@ class BearingRecord:
                               sigma_az, sigma_el)
 
 
+def euler_matrices(rpy):
+    """Rotation matrices (K, 3, 3) of roll, pitch, yaw rows (K, 3), Z-Y-X (body to frame, as
+    scipy's ``Rotation.from_euler("ZYX", [yaw, pitch, roll])``), element by element: a row's
+    matrix is the same bits whatever rows it is computed with."""
+    rpy = np.asarray(rpy, float)
+    cr, sr = np.cos(rpy[:, 0]), np.sin(rpy[:, 0])
+    cp, sp = np.cos(rpy[:, 1]), np.sin(rpy[:, 1])
+    cy, sy = np.cos(rpy[:, 2]), np.sin(rpy[:, 2])
+    out = np.empty((rpy.shape[0], 3, 3))
+    out[:, 0, 0], out[:, 0, 1], out[:, 0, 2] = cy * cp, cy * sp * sr - sy * cr, \
+        cy * sp * cr + sy * sr
+    out[:, 1, 0], out[:, 1, 1], out[:, 1, 2] = sy * cp, sy * sp * sr + cy * cr, \
+        sy * sp * cr - cy * sr
+    out[:, 2, 0], out[:, 2, 1], out[:, 2, 2] = -sp, cp * sr, cp * cr
+    return out
+
+
+def rotate_rows(M, v):
+    """M (K, 3, 3) applied to the vectors v (K, 3), row by row."""
+    return (M @ v[:, :, None])[:, :, 0]
+
+
 def level_bearings(az, el, valid, attitude, mounting, sigma_az, sigma_el):
     """Camera bearings (rows: az, el (K,), valid (K,)) converted to the level (NED) frame, with
     the body attitude and the camera mounting as roll, pitch, yaw rows (K, 3): y (K, 2) with NaN
-    where there is no measurement, and R (K, 2, 2) (``level_through``)."""
-    rot = (Rotation.from_euler("ZYX", np.asarray(attitude, float)[:, ::-1])
-           * Rotation.from_euler("ZYX", np.asarray(mounting, float)[:, ::-1]))
-    return level_through(az, el, valid, rot.apply, sigma_az, sigma_el)
+    where there is no measurement, and R (K, 2, 2) (``level_through``). Row by row (the
+    simulator converts a closed loop's frames with it, one frame's rows at a time, and a
+    whole run's record at once: the same bits)."""
+    rot = euler_matrices(attitude) @ euler_matrices(mounting)
+    return level_through(az, el, valid, lambda v: rotate_rows(rot, v), sigma_az, sigma_el)
 
 
 def level_through(az, el, valid, rotate, sigma_az, sigma_el):

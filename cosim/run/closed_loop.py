@@ -32,6 +32,7 @@ import numpy as np
 from tracker import daa
 from tracker.avoid import Avoidance, AvoidConfig
 from tracker.msc import cartesian_to_msc
+from tracker.records import euler_matrices, level_through, rotate_rows
 from tracker.track import TrackLoop
 
 from ..scenario import sampling
@@ -76,11 +77,8 @@ class RunDraws:
     drawn: dict
     draws: dict
     turbulence_seeds: tuple | None
-    offsets: np.ndarray  # (K,) capture offsets
-    misalignment: np.ndarray | None
-    noise_az: np.ndarray  # (K,)
-    noise_el: np.ndarray
-    detect_u: np.ndarray  # (K,)
+    camera: camera.Camera  # the run's camera
+    shots: camera.CameraDraws  # and what it drew
     errors: np.ndarray  # (MAX_TRACKS, 4)
     nav_att_noise: np.ndarray | float
     nav_bias_att: np.ndarray
@@ -109,13 +107,9 @@ def run_draws(base, seed_sequence, n):
         for side in ("uav", "target"):  # as kinematic.fly draws them
             noise[side] = (rngs[side].standard_normal((n - 1, 2, 3))
                            if scenario[side]["process_noise_mps2"] > 0 and n > 1 else None)
-    offsets = camera.capture_offsets(n, sen["timestamp_bias_s"], sen["timestamp_jitter_s"],
-                                     rngs["timing"])
-    mis, facts = camera.run_misalignment(sen["misalignment_sigma_mrad"], rngs["misalignment"])
-    draws.update(facts)
-    noise_az = rngs["sensor"].normal(0.0, sen["sigma_az_mrad"] * 1e-3, n)
-    noise_el = rngs["sensor"].normal(0.0, sen["sigma_el_mrad"] * 1e-3, n)
-    detect_u = rngs["detection"].uniform(size=n)
+    cam = camera.Camera.from_sensor(sen)
+    shots = cam.draw(n, rngs)
+    draws.update(shots.facts)
     errors = engine.initial_errors(scenario["tracker"], rngs["initial_errors"])
     sigma_att = 1e-3 * uav["nav_attitude_noise_mrad"]
     att_noise = rngs["navigation"].normal(0.0, sigma_att, (n, 3)) if sigma_att > 0 else 0.0
@@ -127,9 +121,9 @@ def run_draws(base, seed_sequence, n):
     if uav["nav_position_bias_sigma_m"] > 0:
         draws.update({f"nav_bias_{a}_m": float(b) for a, b in zip(
             "ned", uav["nav_position_bias_sigma_m"] * unit_bias, strict=True)})
-    return RunDraws(scenario, drawn, draws, seeds, offsets, mis, noise_az, noise_el, detect_u,
-                    errors, att_noise, bias_att, unit_bias, unit_position, unit_velocity,
-                    noise.get("uav"), noise.get("target"))
+    return RunDraws(scenario, drawn, draws, seeds, cam, shots, errors, att_noise, bias_att,
+                    unit_bias, unit_position, unit_velocity, noise.get("uav"),
+                    noise.get("target"))
 
 
 # ------------------------------------------------------------------ truth, flown frame by frame
@@ -316,77 +310,17 @@ def _reason(exc):
     return reason(exc)
 
 
-def euler_matrices(rpy):
-    """Body-to-NED rotation matrices (N, 3, 3) of roll, pitch, yaw rows (N, 3): Z-Y-X, as
-    scipy's ``Rotation.from_euler("ZYX", [yaw, pitch, roll])``."""
-    rpy = np.asarray(rpy, float)
-    cr, sr = np.cos(rpy[:, 0]), np.sin(rpy[:, 0])
-    cp, sp = np.cos(rpy[:, 1]), np.sin(rpy[:, 1])
-    cy, sy = np.cos(rpy[:, 2]), np.sin(rpy[:, 2])
-    out = np.empty((rpy.shape[0], 3, 3))
-    out[:, 0, 0], out[:, 0, 1], out[:, 0, 2] = cy * cp, cy * sp * sr - sy * cr, \
-        cy * sp * cr + sy * sr
-    out[:, 1, 0], out[:, 1, 1], out[:, 1, 2] = sy * cp, sy * sp * sr + cy * cr, \
-        sy * sp * cr - cy * sr
-    out[:, 2, 0], out[:, 2, 1], out[:, 2, 2] = -sp, cp * sr, cp * cr
-    return out
-
-
 def level_rows(az, el, valid, attitude, cam_to_body, sigma_az, sigma_el):
-    """``tracker.records.level_bearings`` for rows of different runs at one frame, with the
-    rotations as matrices (cheaper for one frame than the scipy rotations that function
-    uses; the two agree to the last bits, 1e-12 of each estimate's scale after a whole track):
-    y (N, 2) (NaN where none) and R (N, 2, 2)."""
-    from tracker.records import level_through
-
+    """``tracker.records.level_bearings`` of one frame's rows (a run each): the nominal
+    camera-to-body rotations (N, 3, 3) given as matrices."""
     rot = euler_matrices(attitude) @ cam_to_body
-    return level_through(az, el, valid, lambda v: np.einsum("nij,nj->ni", rot, v), sigma_az,
-                         sigma_el)
-
-
-class _Camera:
-    """The chunk's cameras, frame by frame: each run's field of view, noise, detection and
-    misalignment (``camera.camera_bearings`` and ``camera.detected`` on one frame's rows)."""
-
-    def __init__(self, draws_, mounting):
-        sens = [d.scenario["sensor"] for d in draws_]
-        self.fov_az = np.deg2rad([s["fov_az_deg"] for s in sens])
-        self.fov_el = np.deg2rad([s["fov_el_deg"] for s in sens])
-        self.det_range = np.array([s["detection_range_m"] for s in sens])
-        self.det_p = np.array([s["detection_probability"] for s in sens])
-        self.detection = np.array([_detection_on(s) for s in sens])
-        self.noise_az = np.stack([d.noise_az for d in draws_])
-        self.noise_el = np.stack([d.noise_el for d in draws_])
-        self.detect_u = np.stack([d.detect_u for d in draws_])
-        nominal = euler_matrices(np.asarray(mounting, float)[None])[0]
-        self.nominal = nominal
-        self.true_cam = np.stack([nominal if d.misalignment is None else
-                                  nominal @ euler_matrices(d.misalignment[None])[0]
-                                  for d in draws_])
-
-    def frame(self, k, rel, att):
-        """Bearings az, el (NaN where none), in view, valid (N,) of frame k's rows."""
-        from tracker.msc import bearing_of
-
-        cam_to_ned = euler_matrices(att) @ self.true_cam
-        los = np.einsum("nji,nj->ni", cam_to_ned, rel)
-        az, el = bearing_of(los)
-        in_view = (np.abs(az) < self.fov_az) & (np.abs(el) < self.fov_el)
-        az = az + self.noise_az[:, k]
-        el = el + self.noise_el[:, k]
-        seen = self.detect_u[:, k] < self.det_p
-        seen &= np.where(self.det_range > 0, np.linalg.norm(rel, axis=1) <= self.det_range,
-                         True)
-        valid = in_view & np.where(self.detection, seen, True)
-        return np.where(valid, az, np.nan), np.where(valid, el, np.nan), in_view, valid
+    return level_through(az, el, valid, lambda v: rotate_rows(rot, v), sigma_az, sigma_el)
 
 
 def _loop(scenario, t, runs, draws_, truths, arm, failed, beat):
     n, n_k = len(runs), len(t)
     cfg = engine.tracker_config(scenario)
-    sen = scenario["sensor"]
-    mounting = np.deg2rad([sen["mount_roll_deg"], sen["mount_pitch_deg"], sen["mount_yaw_deg"]])
-    cam = _Camera(draws_, mounting)
+    cam = camera.CameraRows([d.camera for d in draws_], [d.shots for d in draws_])
     pu, vu, att = np.zeros((n, n_k, 3)), np.zeros((n, n_k, 3)), np.zeros((n, n_k, 3))
     pt = np.stack([tr.pt for tr in truths])
     vt = np.stack([tr.vt for tr in truths])
@@ -410,10 +344,8 @@ def _loop(scenario, t, runs, draws_, truths, arm, failed, beat):
     avoids = arm != "unmitigated" and scenario["daa"]["avoid"] == "turn"
     av = Avoidance(n, avoid_config(scenario)) if avoids else None
     planned_offset = np.stack([_planned_heading_offset(d.scenario, t) for d in draws_])
-    timed = [i for i, d in enumerate(draws_)
-             if d.scenario["sensor"]["timestamp_bias_s"] or
-             d.scenario["sensor"]["timestamp_jitter_s"]]
-    offsets = np.stack([d.offsets for d in draws_])
+    timed = [i for i, d in enumerate(draws_) if d.camera.timed]
+    offsets = np.stack([d.shots.offsets for d in draws_])
     rule = daa.FrameAlerts(n, dcfg)  # the alert rule, p_lowc where an alert needs it
     defined = np.zeros((n, n_k), bool)
     alert = np.zeros((n, n_k), bool)
@@ -437,7 +369,7 @@ def _loop(scenario, t, runs, draws_, truths, arm, failed, beat):
             when = np.clip(t[k] + offsets[i, k], t[0], t[last])
             r_i, a_i = truths[i].relative_at(np.array([when]), last)
             rel_seen[i], att_seen[i] = r_i[0], a_i[0]
-        az[:, k], el[:, k], in_fov[:, k], valid[:, k] = cam.frame(k, rel_seen, att_seen)
+        az[:, k], el[:, k], in_fov[:, k], valid[:, k] = cam.image(k, rel_seen, att_seen)
         nav_att[:, k], nav_pos[:, k], nav_vel[:, k] = nav.frame(k, att[:, k], pu[:, k],
                                                                 vu[:, k])
         y_k, R_k = level_rows(az[:, k], el[:, k], valid[:, k], nav_att[:, k], cam.nominal,
@@ -478,7 +410,7 @@ def _loop(scenario, t, runs, draws_, truths, arm, failed, beat):
     encounters, facts, columns = [], [], []
     for i, (d, tr) in enumerate(zip(draws_, truths, strict=True)):
         enc = _encounter(d, tr, t, i, pu, vu, att, pt, vt, az, el, valid, in_fov, nav_att,
-                         nav_pos, nav_vel, mounting)
+                         nav_pos, nav_vel)
         encounters.append(enc)
         f, c = _avoid_outputs(av, i, t, enc, commands[i], modes[i], ret_band[i])
         facts.append(f)
@@ -521,10 +453,6 @@ _DAA_FIELDS = ("t_cpa", "hmd", "vmd", "t_cpa_lo", "t_cpa_hi", "hmd_lo", "hmd_hi"
                "vmd_hi", "p_nmac", "p_lowc")
 
 
-def _detection_on(s):
-    return s["detection_range_m"] > 0 or s["detection_probability"] < 1
-
-
 def _planned_heading_offset(scenario, t):
     """The plan's heading change since t = 0 at every sample (its schedule's integral): the
     planned heading is the track at t = 0 plus this."""
@@ -542,10 +470,10 @@ class _GuessRun:
 
 
 def _encounter(d, tr, t, i, pu, vu, att, pt, vt, az, el, valid, in_fov, nav_att, nav_pos,
-               nav_vel, mounting):
+               nav_vel):
     """The run's ``engine.Encounter``: JSBSim runs take the finished flight's arrays (the
     values the loop used, from the same rows)."""
-    sc, sen = d.scenario, d.scenario["sensor"]
+    sc = d.scenario
     extra = {}
     if isinstance(tr, _JsbsimRun):
         flight = tr.flight.finish()
@@ -555,9 +483,9 @@ def _encounter(d, tr, t, i, pu, vu, att, pt, vt, az, el, valid, in_fov, nav_att,
     else:
         pu_i, vu_i, att_i = pu[i], vu[i], att[i]
     realism = {}
-    if sen["timestamp_bias_s"] or sen["timestamp_jitter_s"]:
-        realism["capture_offset_s"] = d.offsets
-    if _detection_on(sen):
+    if d.camera.timed:
+        realism["capture_offset_s"] = d.shots.offsets
+    if d.camera.detection_modelled:
         realism["in_fov"] = in_fov[i]
     nav = {}
     uav = sc["uav"]
@@ -571,8 +499,9 @@ def _encounter(d, tr, t, i, pu, vu, att, pt, vt, az, el, valid, in_fov, nav_att,
     z_true = cartesian_to_msc(np.concatenate([pt[i] - pu_i, vt[i] - vu_i], axis=1))
     return engine.Encounter(t, pu_i, vu_i, att_i, pt[i], vt[i], az[i], el[i], valid[i], z_true,
                             float(d.errors[0, 0]), float(d.errors[0, 1]), sc, d.drawn,
-                            mounting, nav_att[i], initial_errors=d.errors, **extra, **nav,
-                            draws=d.draws, realism_columns=realism or None)
+                            np.asarray(d.camera.mounting), nav_att[i],
+                            initial_errors=d.errors, **extra, **nav, draws=d.draws,
+                            realism_columns=realism or None)
 
 
 def _avoid_outputs(av, i, t, enc, commands, modes, ret_band):

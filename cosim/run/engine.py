@@ -34,7 +34,6 @@ from ..scenario import sampling
 from ..scenario.sampling import draw
 from ..scenario.schema import prior_range_m
 from ..sensing import camera, navigation
-from ..sensing.camera import camera_bearings
 from ..truth import cpa, environment
 from ..truth import jsbsim as jsbsim_truth
 from ..truth.kinematic import fly, target_start, unbanked_attitude
@@ -119,30 +118,20 @@ def simulate(scenario, seed_sequence) -> Encounter:
     else:
         (pu, vu, pt, vt, vu_air), truth_at = kinematic_truth(scenario, t, rngs)
         att = unbanked_attitude(vu_air)  # the body points through the air, crabbing in wind
-    mounting = np.deg2rad([sen["mount_roll_deg"], sen["mount_pitch_deg"], sen["mount_yaw_deg"]])
+    cam = camera.Camera.from_sensor(sen)
+    shots = cam.draw(len(t), rngs)
     # The image of frame k is taken at t_k + offset_k (within the flight), stamped t_k
-    offsets = camera.capture_offsets(len(t), sen["timestamp_bias_s"], sen["timestamp_jitter_s"],
-                                     rngs["timing"])
-    if sen["timestamp_bias_s"] or sen["timestamp_jitter_s"]:
-        rel_seen, att_seen = truth_at(np.clip(t + offsets, t[0], t[-1]))
+    if cam.timed:
+        rel_seen, att_seen = truth_at(np.clip(t + shots.offsets, t[0], t[-1]))
     else:
         rel_seen, att_seen = pt - pu, att
-    misalignment, facts = camera.run_misalignment(sen["misalignment_sigma_mrad"],
-                                                  rngs["misalignment"])
-    draws.update(facts)
-    az, el, valid = camera_bearings(
-        rel_seen, att_seen, mounting, sen["sigma_az_mrad"] * 1e-3, sen["sigma_el_mrad"] * 1e-3,
-        np.deg2rad(sen["fov_az_deg"]), np.deg2rad(sen["fov_el_deg"]), rngs["sensor"],
-        misalignment)
-    seen = camera.detected(np.linalg.norm(rel_seen, axis=1), sen["detection_range_m"],
-                           sen["detection_probability"], rngs["detection"])
+    draws.update(shots.facts)
+    az, el, in_view, valid = cam.image(rel_seen, att_seen, shots)
     realism = {}
-    if sen["timestamp_bias_s"] or sen["timestamp_jitter_s"]:
-        realism["capture_offset_s"] = offsets
-    if sen["detection_range_m"] > 0 or sen["detection_probability"] < 1:
-        realism["in_fov"] = valid  # in the field of view; in_view: and detected
-        valid = valid & seen
-        az, el = np.where(valid, az, np.nan), np.where(valid, el, np.nan)
+    if cam.timed:
+        realism["capture_offset_s"] = shots.offsets
+    if cam.detection_modelled:
+        realism["in_fov"] = in_view  # in the field of view; in_view: and detected
     errors = initial_errors(trk, rngs["initial_errors"])
     nav_attitude = navigation.navigation_attitude(scenario["uav"], att, rngs["navigation"])
     nav_pos, nav_vel, bias = navigation.navigation_position_velocity(
@@ -159,7 +148,7 @@ def simulate(scenario, seed_sequence) -> Encounter:
             realism[f"nav_v_{axis}_mps"] = nav_vel[:, j]
     z_true = cartesian_to_msc(np.concatenate([pt - pu, vt - vu], axis=1))
     return Encounter(t, pu, vu, att, pt, vt, az, el, valid, z_true, float(errors[0, 0]),
-                     float(errors[0, 1]), scenario, drawn, mounting, nav_attitude,
+                     float(errors[0, 1]), scenario, drawn, np.asarray(cam.mounting), nav_attitude,
                      initial_errors=errors, **extra, **nav, draws=draws,
                      realism_columns=realism or None)
 

@@ -1,5 +1,12 @@
 """The electro-optical camera: bearings of the intruder in the camera frame.
 
+One model (``Camera``), for the open loop's whole runs and the closed loop's frames alike: a
+camera has a mounting (its nominal frame in the body), a field of view, noise and detection,
+and a run draws what the camera adds once (``Camera.draw``). ``image`` turns rows of truth
+(relative position, body attitude) into the bearings of those rows: a whole run's samples, or
+one frame's rows of a chunk's runs (``CameraRows``); a row's bearing is the same bits either
+way.
+
 Noise is Gaussian in azimuth and elevation; the field of view (half-angles) is applied in the
 camera frame to the *true* bearing, and a sample out of view is reported invalid (NaN).
 
@@ -18,31 +25,165 @@ What a DAA camera adds (all off by default, each drawn from its own stream of th
 
 from __future__ import annotations
 
+from dataclasses import dataclass
+
 import numpy as np
-from scipy.spatial.transform import Rotation
 
 from tracker.msc import bearing_of
+from tracker.records import euler_matrices
+
+
+@dataclass(frozen=True)
+class Camera:
+    """One camera: mounting (nominal camera-to-body roll, pitch, yaw, rad), field of view
+    (half-angles, rad), noise (rad), detection (range, 0 = unlimited; probability per frame)
+    and what is drawn per run (time-stamp bias and jitter, s; misalignment sigma, mrad)."""
+
+    mounting: tuple = (0.0, 0.0, 0.0)
+    fov_az: float = np.pi
+    fov_el: float = np.pi / 2
+    sigma_az: float = 0.0
+    sigma_el: float = 0.0
+    detection_range_m: float = 0.0
+    detection_probability: float = 1.0
+    timestamp_bias_s: float = 0.0
+    timestamp_jitter_s: float = 0.0
+    misalignment_sigma_mrad: float = 0.0
+
+    @classmethod
+    def from_sensor(cls, sensor):
+        """The camera of a scenario's ``sensor`` table."""
+        return cls(tuple(float(a) for a in np.deg2rad([
+            sensor["mount_roll_deg"], sensor["mount_pitch_deg"], sensor["mount_yaw_deg"]])),
+            float(np.deg2rad(sensor["fov_az_deg"])), float(np.deg2rad(sensor["fov_el_deg"])),
+            sensor["sigma_az_mrad"] * 1e-3, sensor["sigma_el_mrad"] * 1e-3,
+            sensor["detection_range_m"], sensor["detection_probability"],
+            sensor["timestamp_bias_s"], sensor["timestamp_jitter_s"],
+            sensor["misalignment_sigma_mrad"])
+
+    @property
+    def detection_modelled(self):
+        """Whether detection can fail in view (a range limit or a probability below 1)."""
+        return self.detection_range_m > 0 or self.detection_probability < 1
+
+    @property
+    def timed(self):
+        """Whether images are taken off their stamps (a time-stamp bias or jitter)."""
+        return bool(self.timestamp_bias_s or self.timestamp_jitter_s)
+
+    def nominal_to_body(self):
+        """The nominal camera frame in the body (3, 3): what the tracker is told."""
+        return euler_matrices(np.asarray(self.mounting, float)[None])[0]
+
+    def draw(self, n, rngs):
+        """What this camera draws for a run of n frames, each from its stream of ``rngs``
+        (``engine.STREAMS``), whatever the settings (a setting never shifts another draw)."""
+        offsets = capture_offsets(n, self.timestamp_bias_s, self.timestamp_jitter_s,
+                                  rngs["timing"])
+        mis, facts = run_misalignment(self.misalignment_sigma_mrad, rngs["misalignment"])
+        noise_az = rngs["sensor"].normal(0.0, self.sigma_az, n)
+        noise_el = rngs["sensor"].normal(0.0, self.sigma_el, n)
+        detect_u = rngs["detection"].uniform(size=n)
+        return CameraDraws(offsets, mis, facts, noise_az, noise_el, detect_u)
+
+    def true_to_body(self, draws):
+        """The run's true camera frame in the body (3, 3): the nominal one, misaligned."""
+        nominal = self.nominal_to_body()
+        if draws.misalignment is None:
+            return nominal
+        return nominal @ euler_matrices(draws.misalignment[None])[0]
+
+    def image(self, relative_position, attitude, draws):
+        """A whole run's bearings: az, el (K,) (NaN where none), in_view and valid (K,) of its
+        samples' truth (relative position (K, 3) NED, body attitude (K, 3)) and ``draws``."""
+        k = len(relative_position)
+        return image(relative_position, attitude, np.broadcast_to(self.true_to_body(draws),
+                                                                  (k, 3, 3)),
+                     self.fov_az, self.fov_el, draws.noise_az, draws.noise_el, draws.detect_u,
+                     self.detection_probability, self.detection_range_m,
+                     self.detection_modelled)
+
+
+@dataclass
+class CameraDraws:
+    """What a run's camera drew: capture offsets (K,) (s, the time each image is taken at
+    relative to its stamp), the misalignment (3,) (None without one) and its facts, the noise
+    (K,) of each angle and a uniform (K,) per frame for the detection."""
+
+    offsets: np.ndarray
+    misalignment: np.ndarray | None
+    facts: dict
+    noise_az: np.ndarray
+    noise_el: np.ndarray
+    detect_u: np.ndarray
+
+
+class CameraRows:
+    """The cameras of a chunk's runs side by side, imaged a frame at a time (the closed loop):
+    row i is run i's camera with its draws."""
+
+    def __init__(self, cameras, draws):
+        self.cameras = list(cameras)
+        n = len(self.cameras)
+        self.to_body = np.stack([c.true_to_body(d) for c, d in zip(cameras, draws,
+                                                                      strict=True)])
+        self.nominal = np.stack([c.nominal_to_body() for c in cameras])
+        self.fov_az = np.array([c.fov_az for c in cameras])
+        self.fov_el = np.array([c.fov_el for c in cameras])
+        self.det_p = np.array([c.detection_probability for c in cameras])
+        self.det_range = np.array([c.detection_range_m for c in cameras])
+        self.modelled = np.array([c.detection_modelled for c in cameras])
+        self.noise_az = np.stack([d.noise_az for d in draws]) if n else None
+        self.noise_el = np.stack([d.noise_el for d in draws]) if n else None
+        self.detect_u = np.stack([d.detect_u for d in draws]) if n else None
+
+    def image(self, k, relative_position, attitude):
+        """Frame k's bearings of every row: az, el (N,) (NaN where none), in_view, valid."""
+        return image(relative_position, attitude, self.to_body, self.fov_az, self.fov_el,
+                     self.noise_az[:, k], self.noise_el[:, k], self.detect_u[:, k],
+                     self.det_p, self.det_range, self.modelled)
+
+
+def image(relative_position, attitude, to_body, fov_az, fov_el, noise_az, noise_el, detect_u,
+          detection_probability, detection_range_m, detection_modelled):
+    """The camera model, row by row: the bearing of each row's line of sight (relative
+    position (R, 3) NED) in its true camera frame (to_body (R, 3, 3), the camera-to-body
+    rotation; attitude (R, 3) body roll, pitch, yaw), in view when the true bearing lies within
+    the half-angles fov_az, fov_el, plus the row's noise; detected where the uniform draw lies
+    below the detection probability and the range within the detection range (0: unlimited).
+    The parameters are per row (R,) or one for all. Returns az, el (R,) (NaN where not valid),
+    in_view and valid (R,) (valid: in view and, where detection is modelled, detected)."""
+    rel = np.asarray(relative_position, float)
+    cam_to_ned = euler_matrices(attitude) @ np.ascontiguousarray(to_body, float)
+    los = (np.swapaxes(cam_to_ned, 1, 2) @ rel[:, :, None])[:, :, 0]
+    az, el = bearing_of(los)
+    in_view = (np.abs(az) < fov_az) & (np.abs(el) < fov_el)
+    az = az + noise_az
+    el = el + noise_el
+    seen = detect_u < detection_probability
+    seen &= np.where(np.asarray(detection_range_m) > 0,
+                     np.linalg.norm(rel, axis=1) <= detection_range_m, True)
+    valid = in_view & np.where(detection_modelled, seen, True)
+    return np.where(valid, az, np.nan), np.where(valid, el, np.nan), in_view, valid
 
 
 def camera_bearings(relative_position, attitude, mounting, sigma_az, sigma_el, fov_az, fov_el,
                     rng=None, misalignment=None):
-    """relative_position (K, 3) NED target minus own-ship; attitude (K, 3) roll, pitch, yaw;
+    """The model (``image``) with a camera given by its parts, no detection model:
+    relative_position (K, 3) NED target minus own-ship; attitude (K, 3) roll, pitch, yaw;
     mounting (3,) camera-to-body roll, pitch, yaw; misalignment (3,) roll, pitch, yaw of the
-    true camera frame in the nominal one (rad). Returns az, el (K,) and valid (K,)."""
-    att = np.asarray(attitude, float)
-    body_to_ned = Rotation.from_euler("ZYX", att[:, ::-1])
-    cam_to_body = Rotation.from_euler("ZYX", np.asarray(mounting, float)[::-1])
+    true camera frame in the nominal one (rad); noise from ``rng`` (none without one).
+    Returns az, el (K,) and valid (K,)."""
+    rel = np.asarray(relative_position, float)
+    k = len(rel)
+    to_body = euler_matrices(np.asarray(mounting, float)[None])[0]
     if misalignment is not None:
-        cam_to_body = cam_to_body * Rotation.from_euler(
-            "ZYX", np.asarray(misalignment, float)[::-1])
-    los_cam = (body_to_ned * cam_to_body).inv().apply(np.asarray(relative_position, float))
-    az, el = bearing_of(los_cam)
-    valid = (np.abs(az) < fov_az) & (np.abs(el) < fov_el)
-    if rng is not None:
-        az = az + rng.normal(0.0, sigma_az, az.shape)
-        el = el + rng.normal(0.0, sigma_el, el.shape)
-    az = np.where(valid, az, np.nan)
-    el = np.where(valid, el, np.nan)
+        to_body = to_body @ euler_matrices(np.asarray(misalignment, float)[None])[0]
+    noise_az = rng.normal(0.0, sigma_az, k) if rng is not None else 0.0
+    noise_el = rng.normal(0.0, sigma_el, k) if rng is not None else 0.0
+    az, el, _, valid = image(rel, np.asarray(attitude, float).reshape(k, 3),
+                             np.broadcast_to(to_body, (k, 3, 3)), fov_az, fov_el, noise_az,
+                             noise_el, np.zeros(k), 1.0, 0.0, False)
     return az, el, valid
 
 

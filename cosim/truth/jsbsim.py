@@ -42,7 +42,8 @@ from dataclasses import dataclass
 from functools import lru_cache
 
 import numpy as np
-from scipy.spatial.transform import Rotation
+
+from tracker.records import euler_matrices
 
 from . import environment
 from .aircraft import FT, RATE_HZ, STATE_PROPERTIES, Aircraft, Geodetic
@@ -283,9 +284,12 @@ def _flight_arrays(flown, setup: _Setup) -> JsbsimFlight:
 
 
 def _origin_attitude(c_ned0_ecef, samples):
-    """Roll, pitch, yaw (N, 3) of the body in the origin's NED frame from sample rows."""
-    body_to_ned = c_ned0_ecef @ _body_to_ecef(samples)
-    return Rotation.from_matrix(body_to_ned).as_euler("ZYX")[:, ::-1]
+    """Roll, pitch, yaw (N, 3) of the body in the origin's NED frame from sample rows, row by
+    row (a closed loop's one sample gets the bits of the whole flight's)."""
+    m = c_ned0_ecef @ _body_to_ecef(samples)
+    return np.column_stack([np.arctan2(m[:, 2, 1], m[:, 2, 2]),
+                            -np.arcsin(np.clip(m[:, 2, 0], -1.0, 1.0)),
+                            np.arctan2(m[:, 1, 0], m[:, 0, 0])])
 
 
 # What the flight reads, and when. Every frame: the pose for the recording's 120 Hz poses
@@ -310,7 +314,7 @@ def _body_to_ecef(samples):
     through the binding (3.6 us each: 3 % of the flight)."""
     phi, theta, psi = samples[:, 3], samples[:, 4], samples[:, 5]
     lat, lon = samples[:, -2], samples[:, -1]
-    body_to_local = Rotation.from_euler("ZYX", np.column_stack([psi, theta, phi])).as_matrix()
+    body_to_local = euler_matrices(np.column_stack([phi, theta, psi]))
     sl, cl, so, co = np.sin(lat), np.cos(lat), np.sin(lon), np.cos(lon)
     zero = np.zeros_like(lat)
     ecef_to_local = np.stack([np.stack([-sl * co, -sl * so, cl], -1),
@@ -490,7 +494,7 @@ class ClosedLoopFlight:
         c = rec.c_ned0_ecef
         pos = c @ (np.array(pose) - rec.ecef0_ft) * FT
         vel = c @ np.array(row[:3]) * FT
-        return pos, vel, _euler_zyx(c @ _body_to_ecef_one(row))
+        return pos, vel, _origin_attitude(c, np.array(row)[None])[0]
 
     def relative_at(self, times, k):
         """Relative position (n, 3) and the UAV's attitude (n, 3) at ``times`` within the
@@ -561,16 +565,6 @@ def _euler_zyx(m):
     """Roll, pitch, yaw (3,) of a rotation matrix (Z-Y-X; away from pitch +-90 deg)."""
     return np.array([math.atan2(m[2, 1], m[2, 2]), -math.asin(max(-1.0, min(1.0, m[2, 0]))),
                      math.atan2(m[1, 0], m[0, 0])])
-
-
-def _body_to_ecef_one(row):
-    """``_body_to_ecef`` of one sample row."""
-    phi, theta, psi = row[3], row[4], row[5]
-    lat, lon = row[-2], row[-1]
-    sl, cl, so, co = math.sin(lat), math.cos(lat), math.sin(lon), math.cos(lon)
-    ecef_to_local = np.array([[-sl * co, -sl * so, cl], [-so, co, 0.0],
-                              [-cl * co, -cl * so, -sl]])
-    return ecef_to_local.T @ _euler_matrix((phi, theta, psi))
 
 
 def _quaternion(rpy):
