@@ -367,11 +367,18 @@ _COMPILED = None
 
 def _compiled_mixture():
     """The compiled mixture kernel where numba is installed, else None."""
-    if _compiled() is None:
-        return None
-    from .daa_compiled import mixture_kernel
+    global _COMPILED_MIXTURE
+    if _COMPILED_MIXTURE is None:
+        if _compiled() is None:
+            _COMPILED_MIXTURE = False
+        else:
+            from .daa_compiled import mixture_kernel
 
-    return mixture_kernel
+            _COMPILED_MIXTURE = mixture_kernel
+    return _COMPILED_MIXTURE or None
+
+
+_COMPILED_MIXTURE = None
 
 
 def _mixture_call(kernel, step, logw, cz, cP, n_steps, xi, cfg, lowc_only):
@@ -617,9 +624,21 @@ def lowc_probability(z, P, live, config: DaaConfig = DaaConfig(), mixture=None):
     z = np.asarray(z, float)
     P = np.asarray(P, float)
     n = z.shape[0]
+    xi = standard_normal_points(config.samples)
+    if _compiled() is not None:  # one compiled call, the same bits as the steps below
+        from .daa_compiled import frame_lowc
+
+        run, logw, cz, cP = mixture if mixture is not None and len(mixture[0]) else (
+            np.zeros(0, np.int64), np.zeros(0), np.zeros((0, 6)), np.zeros((0, 6, 6)))
+        v, nm = config.volume, NMAC
+        return frame_lowc(np.ascontiguousarray(z), np.ascontiguousarray(P),
+                          np.ascontiguousarray(live, bool), np.ascontiguousarray(run, np.int64),
+                          np.ascontiguousarray(logw, float), np.ascontiguousarray(cz, float),
+                          np.ascontiguousarray(cP, float), xi, v.dthr_m, v.zthr_m, v.tthr_s,
+                          float(config.lookahead_s), nm.dthr_m, nm.zthr_m, v == nm, DECIDED,
+                          MIXTURE_MIN_SAMPLES)
     ok = lowc_defined(z, P, live)
     out = np.full(n, np.nan)
-    xi = standard_normal_points(config.samples)
     block = max(1, BLOCK_SAMPLES // config.samples)
     mixed = np.zeros(n, bool)
     if mixture is not None and len(mixture[0]):
@@ -666,6 +685,11 @@ def lowc_defined(z, P, live):
     finite estimate at a positive 1/r; elsewhere NaN. (A mixture whose components all fail
     these tests has p_lowc 0: defined.)"""
     z = np.asarray(z, float)
+    if _compiled() is not None:
+        from .daa_compiled import defined_rows
+
+        return defined_rows(np.ascontiguousarray(z), np.ascontiguousarray(P, float),
+                            np.ascontiguousarray(live, bool))
     return np.asarray(live, bool) & np.all(np.isfinite(z), axis=-1) \
         & np.all(np.isfinite(P), axis=(-1, -2)) & (z[:, 0] > 0)
 
@@ -690,52 +714,49 @@ class FrameAlerts:
 
     def __init__(self, n, config: DaaConfig):
         self.n, self.config = n, config
-        self.confirm = config.alert_confirm_steps
+        self.confirm = c = config.alert_confirm_steps
         self.threshold = config.alert_probability
         self.k = 0
-        self._inputs = {}  # frame -> (z, P, defined, mixture) for the last c frames
-        self._hit = {}  # frame -> (N,) 1 at or above, 0 below, -1 not yet evaluated
+        self._inputs = [None] * c  # frame k's inputs in slot k % c: the last c frames
+        self._hit = np.zeros((n, c), np.int8)  # 1 at or above, 0 below, -1 not evaluated
         self._values = []  # per frame (N,) the p_lowc evaluated, NaN elsewhere
+        self._no_alert = np.zeros(n, bool)
 
     def step(self, z, P, live, mixture=None):
         """Frame k's tracks (as ``lowc_probability`` takes them) -> (alert (N,), defined
         (N,)) at frame k."""
         k, c = self.k, self.confirm
         defined = lowc_defined(z, P, live)
-        self._inputs[k] = (z, P, defined, mixture)
+        slot = k % c
+        self._inputs[slot] = (z, P, mixture)
+        hit = self._hit
         # undefined is below the threshold (NaN breaks the run), known without evaluating
-        self._hit[k] = np.where(defined, -1, 0)
+        hit[:, slot] = np.where(defined, -1, 0)
         self._values.append(np.full(self.n, np.nan))
-        self._inputs.pop(k - c, None)
-        self._hit.pop(k - c, None)
-        window = range(k, max(k - c, -1), -1)  # newest first
-        settled = np.zeros(self.n, bool)  # a frame of the window is below the threshold
-        for j in window:
-            settled |= self._hit[j] == 0
-        alert = np.zeros(self.n, bool)
-        if k + 1 >= c:
-            need = ~settled
-            for j in window:
-                todo = need & (self._hit[j] == -1)
-                if todo.any():
-                    self._evaluate(j, todo)
-                need &= self._hit[j] == 1
-                if not need.any():
-                    break
-            alert = need
         self.k += 1
-        return alert, defined
+        if k + 1 < c:
+            return self._no_alert, defined
+        need = ~(hit == 0).any(axis=1)  # no frame of the window known below the threshold
+        if not need.any():
+            return self._no_alert, defined
+        for j in range(k, k - c, -1):  # newest first
+            s = j % c
+            todo = need & (hit[:, s] == -1)
+            if todo.any():
+                p = self._evaluate(j, todo)
+                self._values[j][todo] = p[todo]
+                hit[todo, s] = p[todo] >= self.threshold
+            need &= hit[:, s] == 1
+            if not need.any():
+                break
+        return need, defined
 
     def _evaluate(self, j, runs):
-        z, P, defined, mixture = self._inputs[j]
-        p = lowc_probability(z, P, defined & runs, self.config, mixture)
-        self._values[j][runs] = p[runs]
-        hit = np.nan_to_num(p, nan=-1.0) >= self.threshold
-        self._hit[j] = np.where(runs, hit.astype(int), self._hit[j])
+        z, P, mixture = self._inputs[j % self.confirm]
+        return lowc_probability(z, P, runs, self.config, mixture)
 
     def values(self):
         return np.stack(self._values, axis=1) if self._values else np.zeros((self.n, 0))
-
 
 
 def alerts(p_lowc, threshold, confirm_steps):

@@ -325,3 +325,65 @@ def mixture_kernel(step, logw, cz, cP, n_steps, xi, D, Z, TT, T, nmac_D, nmac_Z,
             p_lowc[s] = acc_l[s] / tot[s] if tot[s] > 0.0 else 0.0
             p_nmac[s] = acc_n[s] / tot[s] if tot[s] > 0.0 else 0.0
     return w, counts, p_nmac, p_lowc, samples
+
+
+@_jit
+def _finite_state(z, P):
+    for i in range(6):
+        if not math.isfinite(z[i]):
+            return False
+        for j in range(6):
+            if not math.isfinite(P[i, j]):
+                return False
+    return z[0] > 0.0
+
+
+@_jit
+def defined_rows(z, P, live):
+    """``daa.lowc_defined``: live (N,) with a finite estimate z (N, 6), P (N, 6, 6) at a
+    positive 1/r."""
+    n = z.shape[0]
+    out = np.empty(n, np.bool_)
+    for i in range(n):
+        out[i] = live[i] and _finite_state(z[i], P[i])
+    return out
+
+
+@_jit
+def frame_lowc(z, P, want, run, logw, cz, cP, xi, D, Z, TT, T, nmac_D, nmac_Z,
+               volume_is_nmac, decided, min_samples):
+    """``daa.lowc_probability`` of one frame's tracks at the runs ``want`` (N,) (NaN
+    elsewhere), the same bits: a run with mixture rows (run (R,), logw, cz, cP in slot
+    order) is their weighted p_lowc (each component with its share of the samples, as
+    ``mixture_kernel``), any other the p_lowc of its Gaussian z, P."""
+    n = z.shape[0]
+    n_m = xi.shape[0]
+    out = np.full(n, np.nan)
+    ok = np.empty(n, np.bool_)
+    mixed = np.zeros(n, np.bool_)
+    for i in range(n):
+        ok[i] = want[i] and _finite_state(z[i], P[i])
+    for j in range(run.shape[0]):
+        mixed[run[j]] = ok[run[j]]
+    work = _work(n_m)
+    dummy = np.empty(0)
+    acc = np.zeros(n)
+    tot = np.zeros(n)
+    one = np.empty(1)
+    for j in range(run.shape[0]):
+        i = run[j]
+        if not mixed[i] or not _finite_state(cz[j], cP[j]):
+            continue
+        one[0] = math.exp(logw[j])
+        mc = sample_counts(one, n_m, min_samples)[0]
+        _, pl = _state(cz[j], cP[j], xi, mc, D, Z, TT, T, nmac_D, nmac_Z, volume_is_nmac, True,
+                       decided, work, dummy, dummy, dummy)
+        tot[i] += one[0]
+        acc[i] += one[0] * pl
+    for i in range(n):
+        if mixed[i]:
+            out[i] = acc[i] / tot[i] if tot[i] > 0.0 else 0.0
+        elif ok[i]:
+            out[i] = _state(z[i], P[i], xi, n_m, D, Z, TT, T, nmac_D, nmac_Z, volume_is_nmac,
+                            True, decided, work, dummy, dummy, dummy)[1]
+    return out

@@ -81,11 +81,26 @@ class BearingRecord:
                               sigma_az, sigma_el)
 
 
+def _frames():
+    """``tracker.frames_compiled`` where numba is installed, else None."""
+    import importlib.util
+
+    if importlib.util.find_spec("numba") is None:
+        return None
+    from . import frames_compiled
+
+    return frames_compiled
+
+
 def euler_matrices(rpy):
     """Rotation matrices (K, 3, 3) of roll, pitch, yaw rows (K, 3), Z-Y-X (body to frame, as
-    scipy's ``Rotation.from_euler("ZYX", [yaw, pitch, roll])``), element by element: a row's
-    matrix is the same bits whatever rows it is computed with."""
-    rpy = np.asarray(rpy, float)
+    scipy's ``Rotation.from_euler("ZYX", [yaw, pitch, roll])``), row by row: a row's matrix
+    is the same bits whatever rows it is computed with (compiled where numba is installed,
+    ``tracker.frames_compiled``)."""
+    rpy = np.ascontiguousarray(rpy, float).reshape(-1, 3)
+    frames = _frames()
+    if frames is not None:
+        return frames.euler_rows(rpy)
     cr, sr = np.cos(rpy[:, 0]), np.sin(rpy[:, 0])
     cp, sp = np.cos(rpy[:, 1]), np.sin(rpy[:, 1])
     cy, sy = np.cos(rpy[:, 2]), np.sin(rpy[:, 2])
@@ -109,6 +124,12 @@ def level_bearings(az, el, valid, attitude, mounting, sigma_az, sigma_el):
     where there is no measurement, and R (K, 2, 2) (``level_through``). Row by row (the
     simulator converts a closed loop's frames with it, one frame's rows at a time, and a
     whole run's record at once: the same bits)."""
+    frames = _frames()
+    if frames is not None:  # the same conversion, row by row in compiled loops
+        return frames.level_rows(np.ascontiguousarray(az, float), np.ascontiguousarray(el, float),
+                                 np.ascontiguousarray(valid, bool),
+                                 np.ascontiguousarray(attitude, float).reshape(-1, 3),
+                                 euler_matrices(mounting), float(sigma_az), float(sigma_el))
     rot = euler_matrices(attitude) @ euler_matrices(mounting)
     return level_through(az, el, valid, lambda v: rotate_rows(rot, v), sigma_az, sigma_el)
 

@@ -32,7 +32,6 @@ import numpy as np
 from tracker import daa
 from tracker.avoid import Avoidance, AvoidConfig
 from tracker.msc import cartesian_to_msc
-from tracker.records import euler_matrices, level_through, rotate_rows
 from tracker.track import TrackLoop
 
 from ..scenario import sampling
@@ -311,10 +310,12 @@ def _reason(exc):
 
 
 def level_rows(az, el, valid, attitude, cam_to_body, sigma_az, sigma_el):
-    """``tracker.records.level_bearings`` of one frame's rows (a run each): the nominal
-    camera-to-body rotations (N, 3, 3) given as matrices."""
-    rot = euler_matrices(attitude) @ cam_to_body
-    return level_through(az, el, valid, lambda v: rotate_rows(rot, v), sigma_az, sigma_el)
+    """``tracker.records.level_bearings`` of one frame's rows (a run each), the nominal
+    camera-to-body rotations (N, 3, 3) given as matrices (the same bits as a whole record's
+    rows)."""
+    from tracker.frames_compiled import level_rows as rows
+
+    return rows(az, el, valid, attitude, cam_to_body, float(sigma_az), float(sigma_el))
 
 
 def _loop(scenario, t, runs, draws_, truths, arm, failed, beat):

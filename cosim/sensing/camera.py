@@ -29,7 +29,6 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from tracker.msc import bearing_of
 from tracker.records import euler_matrices
 
 
@@ -153,10 +152,11 @@ def image(relative_position, attitude, to_body, fov_az, fov_el, noise_az, noise_
     below the detection probability and the range within the detection range (0: unlimited).
     The parameters are per row (R,) or one for all. Returns az, el (R,) (NaN where not valid),
     in_view and valid (R,) (valid: in view and, where detection is modelled, detected)."""
-    rel = np.asarray(relative_position, float)
-    cam_to_ned = euler_matrices(attitude) @ np.ascontiguousarray(to_body, float)
-    los = (np.swapaxes(cam_to_ned, 1, 2) @ rel[:, :, None])[:, :, 0]
-    az, el = bearing_of(los)
+    from tracker.frames_compiled import camera_rows
+
+    rel = np.ascontiguousarray(relative_position, float)
+    az, el = camera_rows(rel, np.ascontiguousarray(attitude, float),
+                         np.ascontiguousarray(to_body, float))
     in_view = (np.abs(az) < fov_az) & (np.abs(el) < fov_el)
     az = az + noise_az
     el = el + noise_el

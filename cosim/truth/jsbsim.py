@@ -43,8 +43,6 @@ from functools import lru_cache
 
 import numpy as np
 
-from tracker.records import euler_matrices
-
 from . import environment
 from .aircraft import FT, RATE_HZ, STATE_PROPERTIES, Aircraft, Geodetic
 from .guidance import HeadingLegs, wrap_pi
@@ -286,10 +284,11 @@ def _flight_arrays(flown, setup: _Setup) -> JsbsimFlight:
 def _origin_attitude(c_ned0_ecef, samples):
     """Roll, pitch, yaw (N, 3) of the body in the origin's NED frame from sample rows, row by
     row (a closed loop's one sample gets the bits of the whole flight's)."""
-    m = c_ned0_ecef @ _body_to_ecef(samples)
-    return np.column_stack([np.arctan2(m[:, 2, 1], m[:, 2, 2]),
-                            -np.arcsin(np.clip(m[:, 2, 0], -1.0, 1.0)),
-                            np.arctan2(m[:, 1, 0], m[:, 0, 0])])
+    from tracker.frames_compiled import origin_attitude_rows
+
+    s = np.asarray(samples, float)
+    return origin_attitude_rows(np.ascontiguousarray(c_ned0_ecef, float),
+                                *(np.ascontiguousarray(s[:, j]) for j in (3, 4, 5, -2, -1)))
 
 
 # What the flight reads, and when. Every frame: the pose for the recording's 120 Hz poses
@@ -305,22 +304,6 @@ _SAMPLE_KEYS = ("vecef_x", "vecef_y", "vecef_z", "phi", "theta", "psi", "beta", 
 _SAMPLED_SCALE = {"airspeed_mps": FT, "altitude_m": FT}  # JSBSim's ft and ft/s to SI
 _SAMPLE_KEYS += ("lat", "lon")  # with phi, theta, psi: the body's attitude to ECEF
 assert len(_SAMPLE_KEYS) == 5 + len(SAMPLE_FIELDS)
-
-
-def _body_to_ecef(samples):
-    """Body-to-ECEF rotations (N, 3, 3) from JSBSim's Euler angles (relative to its local NED
-    frame) and geodetic latitude and longitude at each sample: JSBSim's own ``Tec2b``
-    transposed, to rounding (2e-16, tested), without building a numpy.matrix per sample
-    through the binding (3.6 us each: 3 % of the flight)."""
-    phi, theta, psi = samples[:, 3], samples[:, 4], samples[:, 5]
-    lat, lon = samples[:, -2], samples[:, -1]
-    body_to_local = euler_matrices(np.column_stack([phi, theta, psi]))
-    sl, cl, so, co = np.sin(lat), np.cos(lat), np.sin(lon), np.cos(lon)
-    zero = np.zeros_like(lat)
-    ecef_to_local = np.stack([np.stack([-sl * co, -sl * so, cl], -1),
-                              np.stack([-so, co, zero], -1),
-                              np.stack([-cl * co, -cl * so, -sl], -1)], -2)
-    return np.swapaxes(ecef_to_local, -1, -2) @ body_to_local
 
 
 def _ned_rows(c_ned0_ecef, rows_ft):
