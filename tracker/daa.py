@@ -739,17 +739,21 @@ class FrameAlerts:
         need = ~(hit == 0).any(axis=1)  # no frame of the window known below the threshold
         if not need.any():
             return self._no_alert, defined
-        for j in range(k, k - c, -1):  # newest first
-            s = j % c
-            todo = need & (hit[:, s] == -1)
-            if todo.any():
-                p = self._evaluate(j, todo)
-                self._values[j][todo] = p[todo]
+        newest_first = [(k - a) % c for a in range(c)]
+        while True:
+            # each run that may still alert: its newest frame not yet evaluated
+            open_ = hit[:, newest_first] == -1
+            todo_runs = need & open_.any(axis=1)
+            if not todo_runs.any():
+                return need, defined
+            age = np.argmax(open_, axis=1)
+            for a in np.unique(age[todo_runs]):
+                todo = todo_runs & (age == a)
+                s = newest_first[a]
+                p = self._evaluate(k - a, todo)
+                self._values[k - a][todo] = p[todo]
                 hit[todo, s] = p[todo] >= self.threshold
-            need &= hit[:, s] == 1
-            if not need.any():
-                break
-        return need, defined
+            need &= ~(hit == 0).any(axis=1)
 
     def _evaluate(self, j, runs):
         z, P, mixture = self._inputs[j % self.confirm]
