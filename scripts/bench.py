@@ -1,7 +1,7 @@
 """Benchmarks, each measured side by side in one run and printed as ratios.
 
-    python scripts/bench.py encounter # the JSBSim encounter, tracked and in the closed loop,
-                                      # against bare JSBSim
+    python scripts/bench.py encounter # the JSBSim encounter, tracked, in the closed loop and
+                                      # in every arm of a risk study, against bare JSBSim
     python scripts/bench.py autopilot # our XML autopilot against a Python skeleton of one
     python scripts/bench.py tracker   # cost per update: ours vs filterpy's objects
     python scripts/bench.py batch     # encounters per second on 1 and 2 workers, efficiency
@@ -235,12 +235,15 @@ def bare_jsbsim(scenario):
             run()
 
 
-def bench_encounter(repeats, warm_up=True):
+def bench_encounter(repeats, warm_up=True, quick=False):
     """The JSBSim encounter (jsbsim-A, 25 s, both aircraft at 120 Hz) against bare JSBSim, each
     repetition a new geometry (the target's initial bearing moved by a few hundredths of a
     degree) so that no flight is reused; the cases alternate within each repetition, and the
-    ratios are the medians of the per-repetition ratios."""
-    from cosim.run import batch, engine
+    ratios are the medians of the per-repetition ratios. "risk-encounter": one encounter of
+    a ``cosim risk daa-risk`` study, every arm of the study flown by the worker's chunk
+    function (its run tables, facts and DAA outputs included), against bare JSBSim on that
+    encounter's drawn geometry; each repetition the study's next run (seed 1)."""
+    from cosim.run import batch, chunks, engine, risk_study
     from cosim.run import closed_loop as closed_loop_mod
     from cosim.scenario import resolve
     from cosim.truth import jsbsim as jsbsim_truth
@@ -276,6 +279,25 @@ def bench_encounter(repeats, warm_up=True):
         if loop.facts[0]["avoid_start_s"] is None:
             raise RuntimeError("the closed-loop case did not avoid")
 
+    # --quick: a 10 s encounter (its closest approach moved inside it)
+    risk = resolve("daa-risk", ["duration_s=10", "geometry.t_cpa_s=7",
+                                'sample={"geometry.t_cpa_s" = {dist = "uniform", low = 6.0, '
+                                'high = 8.0}}'] if quick else [])
+    risk_runs = iter(range(10 ** 6))
+    risk_run = {}
+
+    def risk_encounter():
+        r = risk_run["run"] = next(risk_runs)
+        for arm in risk_study.ARMS:
+            out = chunks.run_chunk(risk, 1, [r], arm=arm)
+            if out.failed:
+                raise RuntimeError(f"daa-risk run {r}, arm {arm}: {out.failed}")
+
+    def bare_risk():
+        n_k = len(engine.sample_times(risk))
+        drawn = closed_loop_mod.run_draws(risk, batch.run_seed(1, risk_run["run"]), n_k)
+        bare_jsbsim(drawn.scenario)
+
     cases = {
         "bare-jsbsim": lambda: bare_jsbsim(fresh()),
         "encounter": flight,
@@ -283,6 +305,8 @@ def bench_encounter(repeats, warm_up=True):
         "tracked-imm": tracked("imm"),
         "closed-loop": closed_loop,
         "bare-jsbsim-closed": lambda: bare_jsbsim(fresh_loop()),
+        "risk-encounter": risk_encounter,
+        "bare-jsbsim-risk": bare_risk,
     }
     for fn in cases.values() if warm_up else ():  # imports, the model XML, first loads
         fn()
@@ -292,20 +316,24 @@ def bench_encounter(repeats, warm_up=True):
             t0 = time.perf_counter()
             fn()
             times[name].append(time.perf_counter() - t0)
-    bare = np.array(times["bare-jsbsim"])
     print(f"encounter: {base['name']}, {base['duration_s']:g} s, both aircraft at 120 Hz, "
           f"{repeats} repetitions, a new geometry each; closed-loop: jsbsim-C's collision "
           "course avoided on the track (tracker, DAA and guidance at 10 Hz, the UAV flown in "
-          "the loop) against bare JSBSim on its geometry")
+          "the loop) against bare JSBSim on its geometry; risk-encounter: a daa-risk "
+          f"encounter ({risk['duration_s']:g} s) in each arm of the study "
+          f"({', '.join(risk_study.ARMS)}) against bare JSBSim on its geometry")
     print(f"{'case':18s} {'median [ms]':>12s} {'paired median / bare':>21s}")
     ratios = {}
+    reference = {"closed-loop": "bare-jsbsim-closed", "risk-encounter": "bare-jsbsim-risk",
+                 "bare-jsbsim-risk": "bare-jsbsim-risk"}
     for name, ts in times.items():
-        ref = np.array(times["bare-jsbsim-closed"]) if name == "closed-loop" else bare
+        ref = np.array(times[reference.get(name, "bare-jsbsim")])
         ratios[name] = float(np.median(np.array(ts) / ref))
         print(f"{name:18s} {1e3 * np.median(ts):12.1f} {ratios[name]:21.2f}")
     for name in ("encounter", "tracked-msc-ekf", "tracked-imm"):
         print(f"{name}/bare-jsbsim: {ratios[name]:.2f}")
     print(f"closed-loop/bare-jsbsim: {ratios['closed-loop']:.2f}")
+    print(f"risk-encounter/bare-jsbsim: {ratios['risk-encounter']:.2f}")
 
 
 def bench_autopilot(repeats, frames=3000):
@@ -542,7 +570,8 @@ def main(argv=None):
     if args.quick:
         args.repeats, args.batch_runs, args.kinematic_runs, args.jsbsim_runs = 1, 4, 8, 2
     if args.what == "encounter":
-        bench_encounter(args.repeats if args.repeats != 5 else 15, warm_up=not args.quick)
+        bench_encounter(args.repeats if args.repeats != 5 else 15, warm_up=not args.quick,
+                        quick=args.quick)
     elif args.what == "autopilot":
         bench_autopilot(args.repeats if args.repeats != 5 else 7, 300 if args.quick else 3000)
     elif args.what == "tracker":

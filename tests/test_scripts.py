@@ -75,7 +75,8 @@ def test_autopilot_check(tmp_path):
 
 
 BENCH_SAYS = {
-    "encounter": "tracked-imm/bare-jsbsim: ",
+    "encounter": ("tracked-imm/bare-jsbsim: ", "closed-loop/bare-jsbsim: ",
+                  "risk-encounter/bare-jsbsim: "),
     "autopilot": "python-skeleton/xml-autopilot (cost beyond bare): ",
     "tracker": ("imm 1 run / filterpy: ", "reference-pf 1 run / default 1 run: "),
     "batch": "this machine: pure-CPU processes",
