@@ -1,6 +1,6 @@
-"""Frame conversions of rows, compiled with numba: the camera-frame bearing of a line of sight,
-the level-frame bearing and its noise (``tracker.records.level_bearings``), and a body's
-attitude in a local origin frame from its Euler angles and geodetic position.
+"""Frame conversions of rows, compiled with numba: Euler angles to rotations, the camera-frame
+bearing of a line of sight and the level-frame bearing and its noise
+(``tracker.records.level_bearings``).
 
 Why compiled: a closed loop converts one frame's rows at a time (a run each), where numpy's
 per-call overhead is nearly all the cost (some fifty calls a frame, 50-100 us); here a row
@@ -125,31 +125,3 @@ def level_rows(az, el, valid, att, to_body, sigma_az, sigma_el):
         else:
             y_out[i, 0] = y_out[i, 1] = np.nan
     return y_out, r_out
-
-
-@_jit
-def origin_attitude_rows(c_ned0_ecef, phi, theta, psi, lat, lon):
-    """Roll, pitch, yaw (R, 3) in a local origin's NED frame (c_ned0_ecef: ECEF to that frame)
-    of bodies with JSBSim's Euler angles phi, theta, psi (R,) (relative to the local NED frame
-    at each body) at geodetic latitudes and longitudes lat, lon (R,): JSBSim's Tec2b
-    transposed, to rounding, without reading it through the binding."""
-    n = phi.shape[0]
-    out = np.empty((n, 3))
-    B = np.empty((3, 3))
-    L = np.empty((3, 3))
-    T = np.empty((3, 3))
-    m = np.empty((3, 3))
-    for i in range(n):
-        _euler(phi[i], theta[i], psi[i], B)  # body to local NED
-        sl, cl = math.sin(lat[i]), math.cos(lat[i])
-        so, co = math.sin(lon[i]), math.cos(lon[i])
-        # local NED to ECEF: the transpose of ECEF to local
-        L[0, 0], L[1, 0], L[2, 0] = -sl * co, -sl * so, cl
-        L[0, 1], L[1, 1], L[2, 1] = -so, co, 0.0
-        L[0, 2], L[1, 2], L[2, 2] = -cl * co, -cl * so, -sl
-        _product(L, B, T)  # body to ECEF
-        _product(c_ned0_ecef, T, m)  # body to the origin's NED
-        out[i, 0] = math.atan2(m[2, 1], m[2, 2])
-        out[i, 1] = -math.asin(max(-1.0, min(1.0, m[2, 0])))
-        out[i, 2] = math.atan2(m[1, 0], m[0, 0])
-    return out

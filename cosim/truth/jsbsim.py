@@ -284,11 +284,10 @@ def _flight_arrays(flown, setup: _Setup) -> JsbsimFlight:
 def _origin_attitude(c_ned0_ecef, samples):
     """Roll, pitch, yaw (N, 3) of the body in the origin's NED frame from sample rows, row by
     row (a closed loop's one sample gets the bits of the whole flight's)."""
-    from tracker.frames_compiled import origin_attitude_rows
+    from .jsbsim_compiled import origin_attitude_rows
 
-    s = np.asarray(samples, float)
     return origin_attitude_rows(np.ascontiguousarray(c_ned0_ecef, float),
-                                *(np.ascontiguousarray(s[:, j]) for j in (3, 4, 5, -2, -1)))
+                                np.ascontiguousarray(samples, float))
 
 
 # What the flight reads, and when. Every frame: the pose for the recording's 120 Hz poses
@@ -456,6 +455,9 @@ class ClosedLoopFlight:
         self.target_ned = _ned_rows(rec.c_ned0_ecef, pose[:, :3] - rec.ecef0_ft)
         self.target_velocity = _ned_rows(rec.c_ned0_ecef, samples[:, :3])
         self.t_frames = np.arange(setup.n_frames + 1) / RATE_HZ
+        uav = self.flown["uav"]
+        self._c = np.ascontiguousarray(uav.c_ned0_ecef, float)
+        self._ecef0 = np.ascontiguousarray(uav.ecef0_ft, float)
 
     @property
     def every(self):
@@ -469,47 +471,46 @@ class ClosedLoopFlight:
         """Position, velocity (3,) NED and attitude (3,) in the origin frame at sample k
         (``fly``'s values: the same rows, with the rotations as matrices; the attitude to
         rounding)."""
+        from .jsbsim_compiled import origin_attitude_rows
+
         rec = self.flown["uav"]
         n, m = len(_POSE), len(_SAMPLE_KEYS)
         f = k * self.setup.every
-        pose = rec.pose[f * n:f * n + 3]
-        row = rec.samples[k * m:(k + 1) * m]
+        row = np.array(rec.samples[k * m:(k + 1) * m])[None]
         c = rec.c_ned0_ecef
-        pos = c @ (np.array(pose) - rec.ecef0_ft) * FT
-        vel = c @ np.array(row[:3]) * FT
-        return pos, vel, _origin_attitude(c, np.array(row)[None])[0]
+        pos = c @ (np.array(rec.pose[f * n:f * n + 3]) - rec.ecef0_ft) * FT
+        return pos, c @ row[0, :3] * FT, origin_attitude_rows(self._c, row)[0]
 
     def relative_at(self, times, k):
         """Relative position (n, 3) and the UAV's attitude (n, 3) at ``times`` within the
         frames flown: the positions by the cubic through the four frames around each time,
         the attitude by slerp between the two frames around it turned into the origin frame
         with the tilt of the nearest sample (at most k), as ``engine``'s interpolation of a
-        whole flight does."""
+        whole flight does. A time within 1e-9 of a frame's is taken as that frame's."""
+        from .jsbsim_compiled import relative_at
+
         rec = self.flown["uav"]
         n_pose, last, every = len(_POSE), self.uav.frame, self.setup.every
-        c, ecef0 = rec.c_ned0_ecef, rec.ecef0_ft
         times = np.asarray(times, float)
         out_p = np.empty((times.size, 3))
         out_att = np.empty((times.size, 3))
         pose = rec.pose
-        for i, tq in enumerate(times):
-            j = int(np.clip(np.floor(tq * RATE_HZ + 1e-9), 0, last))
-            lo = int(np.clip(j - 1, 0, max(last - 3, 0)))
-            idx = range(lo, min(lo + 4, last + 1))
-            ecef = np.array([pose[f * n_pose:f * n_pose + 3] for f in idx])
-            uav = (c @ (ecef - ecef0).T).T * FT
-            w = _lagrange_weights(self.t_frames[list(idx)], tq)
-            out_p[i] = w @ (self.target_ned[list(idx)] - uav)
-            a, b = j, min(j + 1, last)
-            frac = float(np.clip((tq - self.t_frames[a]) * RATE_HZ, 0.0, 1.0)) if b > a else 0.0
-            qa = _quaternion(pose[a * n_pose + 3:a * n_pose + 6])
-            qb = _quaternion(pose[b * n_pose + 3:b * n_pose + 6])
-            local = _quaternion_matrix(_slerp(qa, qb, frac))
-            ks = int(np.clip(np.rint(tq * RATE_HZ / every), 0, k))
-            _, _, att_k = self.uav_at(ks)
+        for i, tq in enumerate(times.tolist()):
+            near = round(tq * RATE_HZ)
+            if abs(tq * RATE_HZ - near) < 1e-9:  # a frame's own time (to rounding): exactly
+                tq = float(self.t_frames[min(max(near, 0), last)])
+            j = min(max(math.floor(tq * RATE_HZ + 1e-9), 0), last)
+            lo = min(max(j - 1, 0), max(last - 3, 0))
+            hi = min(lo + 4, last + 1)
+            b = min(j + 1, last)
+            frac = min(max((tq - self.t_frames[j]) * RATE_HZ, 0.0), 1.0) if b > j else 0.0
+            ks = min(max(round(tq * RATE_HZ / every), 0), k)
             fk = ks * every
-            tilt = _euler_matrix(att_k) @ _euler_matrix(pose[fk * n_pose + 3:fk * n_pose + 6]).T
-            out_att[i] = _euler_zyx(tilt @ local)
+            _, _, att_k = self.uav_at(ks)
+            out_p[i], out_att[i] = relative_at(
+                tq, self.t_frames[lo:hi], np.array(pose[lo * n_pose:hi * n_pose]).reshape(-1, 6),
+                self.target_ned[lo:hi], j - lo, b - lo, float(frac), self._c, self._ecef0, FT,
+                att_k, np.array(pose[fk * n_pose + 3:fk * n_pose + 6]))
         return out_p, out_att
 
     def target_at_samples(self):
@@ -522,56 +523,3 @@ class ClosedLoopFlight:
     def close(self):
         for a in self._aircraft.values():
             a.close()
-
-
-def _lagrange_weights(nodes, x):
-    """Weights of the polynomial through ``nodes`` evaluated at x."""
-    w = np.ones(len(nodes))
-    for i, a in enumerate(nodes):
-        for j, b in enumerate(nodes):
-            if i != j:
-                w[i] *= (x - b) / (a - b)
-    return w
-
-
-def _euler_matrix(rpy):
-    """Body-to-frame rotation (3, 3) of roll, pitch, yaw: Z-Y-X."""
-    cr, sr = math.cos(rpy[0]), math.sin(rpy[0])
-    cp, sp = math.cos(rpy[1]), math.sin(rpy[1])
-    cy, sy = math.cos(rpy[2]), math.sin(rpy[2])
-    return np.array([[cy * cp, cy * sp * sr - sy * cr, cy * sp * cr + sy * sr],
-                     [sy * cp, sy * sp * sr + cy * cr, sy * sp * cr - cy * sr],
-                     [-sp, cp * sr, cp * cr]])
-
-
-def _euler_zyx(m):
-    """Roll, pitch, yaw (3,) of a rotation matrix (Z-Y-X; away from pitch +-90 deg)."""
-    return np.array([math.atan2(m[2, 1], m[2, 2]), -math.asin(max(-1.0, min(1.0, m[2, 0]))),
-                     math.atan2(m[1, 0], m[0, 0])])
-
-
-def _quaternion(rpy):
-    """Unit quaternion (w, x, y, z) of roll, pitch, yaw (Z-Y-X)."""
-    cr, sr = math.cos(rpy[0] / 2), math.sin(rpy[0] / 2)
-    cp, sp = math.cos(rpy[1] / 2), math.sin(rpy[1] / 2)
-    cy, sy = math.cos(rpy[2] / 2), math.sin(rpy[2] / 2)
-    return np.array([cy * cp * cr + sy * sp * sr, cy * cp * sr - sy * sp * cr,
-                     cy * sp * cr + sy * cp * sr, sy * cp * cr - cy * sp * sr])
-
-
-def _slerp(qa, qb, f):
-    d = float(qa @ qb)
-    if d < 0.0:
-        qb, d = -qb, -d
-    if d > 1.0 - 1e-12:
-        q = qa + f * (qb - qa)
-        return q / np.linalg.norm(q)
-    th = math.acos(d)
-    return (math.sin((1 - f) * th) * qa + math.sin(f * th) * qb) / math.sin(th)
-
-
-def _quaternion_matrix(q):
-    w, x, y, z = q
-    return np.array([[1 - 2 * (y * y + z * z), 2 * (x * y - w * z), 2 * (x * z + w * y)],
-                     [2 * (x * y + w * z), 1 - 2 * (x * x + z * z), 2 * (y * z - w * x)],
-                     [2 * (x * z - w * y), 2 * (y * z + w * x), 1 - 2 * (x * x + y * y)]])
