@@ -348,7 +348,8 @@ def _assess_block(z, P, cfg: DaaConfig, xi):
 
 
 def _compiled():
-    """The compiled kernel (``tracker.daa_compiled``) where numba is installed, else None."""
+    """The compiled kernels (the module ``tracker.daa_compiled``) where numba is installed,
+    else None."""
     global _COMPILED
     if _COMPILED is None:
         import importlib.util
@@ -356,9 +357,9 @@ def _compiled():
         if importlib.util.find_spec("numba") is None:
             _COMPILED = False
         else:
-            from .daa_compiled import kernel
+            from . import daa_compiled
 
-            _COMPILED = kernel
+            _COMPILED = daa_compiled
     return _COMPILED or None
 
 
@@ -367,18 +368,8 @@ _COMPILED = None
 
 def _compiled_mixture():
     """The compiled mixture kernel where numba is installed, else None."""
-    global _COMPILED_MIXTURE
-    if _COMPILED_MIXTURE is None:
-        if _compiled() is None:
-            _COMPILED_MIXTURE = False
-        else:
-            from .daa_compiled import mixture_kernel
-
-            _COMPILED_MIXTURE = mixture_kernel
-    return _COMPILED_MIXTURE or None
-
-
-_COMPILED_MIXTURE = None
+    compiled = _compiled()
+    return None if compiled is None else compiled.mixture_kernel
 
 
 def _mixture_call(kernel, step, logw, cz, cP, n_steps, xi, cfg, lowc_only):
@@ -396,9 +387,10 @@ def _kernel(z, P, cfg: DaaConfig, xi, lowc_only=False):
     Gaussians z (S, 6), P (S, 6, 6); with ``lowc_only`` p_lowc alone (the same bits, and
     None for the rest). Compiled where numba is installed (``tracker.daa_compiled``: each
     state's numbers depend on that state alone), else ``_kernel_numpy``."""
-    kernel = _compiled()
-    if kernel is None:
+    compiled = _compiled()
+    if compiled is None:
         return _kernel_numpy(z, P, cfg, xi, lowc_only)
+    kernel = compiled.kernel
     v, n = cfg.volume, NMAC
     p_nmac, p_lowc, tc, hmd, vmd = kernel(
         np.ascontiguousarray(z, float), np.ascontiguousarray(P, float),
@@ -562,6 +554,15 @@ def _mixture_spreads(cols, cfg, z_mean, steps, step, w, counts, samples):
     """The mixture steps' CPA at their mean and the weighted percentiles of their samples."""
     tc0, hmd0, vmd0 = closest_approach(msc_to_cartesian(z_mean[steps]), cfg.lookahead_s)
     cols[0][steps], cols[1][steps], cols[2][steps] = tc0, hmd0, vmd0
+    compiled = _compiled()
+    if compiled is not None and step.size and np.count_nonzero(np.diff(step)) + 1 == \
+            np.unique(step).size:  # (each step's rows together, as MixtureSteps holds them)
+        at, pct = compiled.step_percentiles(np.ascontiguousarray(samples), counts.astype(np.int64),
+                                   np.ascontiguousarray(w, float), step.astype(np.int64),
+                                   np.array(SPREAD_PERCENTILES, float))
+        for j, (col_lo, col_hi) in enumerate(((3, 4), (5, 6), (7, 8))):
+            cols[col_lo][at], cols[col_hi][at] = pct[0, j], pct[1, j]
+        return
     lo, hi = _weighted_percentiles(samples, np.repeat(step, counts),
                                    np.repeat(w / counts, counts), SPREAD_PERCENTILES, steps)
     for j, (col_lo, col_hi) in enumerate(((3, 4), (5, 6), (7, 8))):
@@ -625,18 +626,17 @@ def lowc_probability(z, P, live, config: DaaConfig = DaaConfig(), mixture=None):
     P = np.asarray(P, float)
     n = z.shape[0]
     xi = standard_normal_points(config.samples)
-    if _compiled() is not None:  # one compiled call, the same bits as the steps below
-        from .daa_compiled import frame_lowc
-
+    compiled = _compiled()
+    if compiled is not None:  # one compiled call, the same bits as the steps below
         run, logw, cz, cP = mixture if mixture is not None and len(mixture[0]) else (
             np.zeros(0, np.int64), np.zeros(0), np.zeros((0, 6)), np.zeros((0, 6, 6)))
         v, nm = config.volume, NMAC
-        return frame_lowc(np.ascontiguousarray(z), np.ascontiguousarray(P),
-                          np.ascontiguousarray(live, bool), np.ascontiguousarray(run, np.int64),
-                          np.ascontiguousarray(logw, float), np.ascontiguousarray(cz, float),
-                          np.ascontiguousarray(cP, float), xi, v.dthr_m, v.zthr_m, v.tthr_s,
-                          float(config.lookahead_s), nm.dthr_m, nm.zthr_m, v == nm, DECIDED,
-                          MIXTURE_MIN_SAMPLES)
+        return compiled.frame_lowc(
+            np.ascontiguousarray(z), np.ascontiguousarray(P), np.ascontiguousarray(live, bool),
+            np.ascontiguousarray(run, np.int64), np.ascontiguousarray(logw, float),
+            np.ascontiguousarray(cz, float), np.ascontiguousarray(cP, float), xi, v.dthr_m,
+            v.zthr_m, v.tthr_s, float(config.lookahead_s), nm.dthr_m, nm.zthr_m, v == nm,
+            DECIDED, MIXTURE_MIN_SAMPLES)
     ok = lowc_defined(z, P, live)
     out = np.full(n, np.nan)
     block = max(1, BLOCK_SAMPLES // config.samples)
@@ -684,12 +684,11 @@ def lowc_defined(z, P, live):
     """(N,) where ``lowc_probability`` (and ``assess``) give a p_lowc: a live track with a
     finite estimate at a positive 1/r; elsewhere NaN. (A mixture whose components all fail
     these tests has p_lowc 0: defined.)"""
-    z = np.asarray(z, float)
-    if _compiled() is not None:
-        from .daa_compiled import defined_rows
-
-        return defined_rows(np.ascontiguousarray(z), np.ascontiguousarray(P, float),
+    compiled = _compiled()
+    if compiled is not None:
+        return compiled.defined_rows(np.ascontiguousarray(z, float), np.ascontiguousarray(P, float),
                             np.ascontiguousarray(live, bool))
+    z = np.asarray(z, float)
     return np.asarray(live, bool) & np.all(np.isfinite(z), axis=-1) \
         & np.all(np.isfinite(P), axis=(-1, -2)) & (z[:, 0] > 0)
 
@@ -767,10 +766,15 @@ def alerts(p_lowc, threshold, confirm_steps):
     """(N, K) bool: p_lowc has been at or above ``threshold`` for the last ``confirm_steps``
     steps (a step without an estimate, NaN, breaks the run)."""
     p_lowc = np.asarray(p_lowc, float)
+    hit = np.nan_to_num(p_lowc, nan=-1.0) >= threshold
+    # alert_step's count reaches confirm_steps where the last confirm_steps steps all hit:
+    # a window sum of the hits (integers: exact)
+    total = np.concatenate([np.zeros((hit.shape[0], 1), np.int64),
+                            np.cumsum(hit, axis=1, dtype=np.int64)], axis=1)
+    c = int(confirm_steps)
     out = np.zeros(p_lowc.shape, bool)
-    count = np.zeros(p_lowc.shape[0], int)
-    for j in range(p_lowc.shape[1]):
-        count, out[:, j] = alert_step(count, p_lowc[:, j], threshold, confirm_steps)
+    if c <= hit.shape[1]:
+        out[:, c - 1:] = total[:, c:] - total[:, :-c] == c
     return out
 
 

@@ -387,3 +387,59 @@ def frame_lowc(z, P, want, run, logw, cz, cP, xi, D, Z, TT, T, nmac_D, nmac_Z,
             out[i] = _state(z[i], P[i], xi, n_m, D, Z, TT, T, nmac_D, nmac_Z, volume_is_nmac,
                             True, decided, work, dummy, dummy, dummy)[1]
     return out
+
+
+@_jit
+def step_percentiles(samples, counts, w, steps_of_rows, q):
+    """``daa._weighted_percentiles`` of mixture steps: components' samples (3, sum of counts)
+    row after row (counts (R,) each, weights w (R,), a step's rows consecutive, their steps
+    steps_of_rows (R,)), each sample weighted by its component's weight over its count.
+    Returns the steps in order of appearance (S,) and the percentiles (len(q), 3, S): the
+    first sample in stable order whose cumulative weight reaches q / 100 of the step's."""
+    n_r = counts.shape[0]
+    # the steps' row ranges
+    n_s = 0
+    for r in range(n_r):
+        if r == 0 or steps_of_rows[r] != steps_of_rows[r - 1]:
+            n_s += 1
+    steps = np.empty(n_s, np.int64)
+    first = np.empty(n_s + 1, np.int64)
+    s = -1
+    for r in range(n_r):
+        if r == 0 or steps_of_rows[r] != steps_of_rows[r - 1]:
+            s += 1
+            steps[s] = steps_of_rows[r]
+            first[s] = r
+    first[n_s] = n_r
+    out = np.full((q.shape[0], 3, n_s), np.nan)
+    offset = np.empty(n_r + 1, np.int64)
+    offset[0] = 0
+    for r in range(n_r):
+        offset[r + 1] = offset[r] + counts[r]
+    for s in range(n_s):
+        a, b = offset[first[s]], offset[first[s + 1]]
+        m = b - a
+        if m == 0:
+            continue
+        wts = np.empty(m)
+        at = 0
+        total = 0.0
+        for r in range(first[s], first[s + 1]):
+            for _ in range(counts[r]):
+                wts[at] = w[r] / counts[r]
+                total += wts[at]
+                at += 1
+        for j in range(3):
+            v = samples[j, a:b]
+            order = np.argsort(v, kind="mergesort")
+            for qi in range(q.shape[0]):
+                target = q[qi] / 100.0 * total * (1 - 1e-12)
+                cum = 0.0
+                pick = v[order[m - 1]]
+                for i in range(m):
+                    cum += wts[order[i]]
+                    if cum >= target:
+                        pick = v[order[i]]
+                        break
+                out[qi, j, s] = pick
+    return steps, out

@@ -346,7 +346,8 @@ def _loop(scenario, t, runs, draws_, truths, arm, failed, beat):
     av = Avoidance(n, avoid_config(scenario)) if avoids else None
     planned_offset = np.stack([_planned_heading_offset(d.scenario, t) for d in draws_])
     timed = [i for i, d in enumerate(draws_) if d.camera.timed]
-    offsets = np.stack([d.shots.offsets for d in draws_])
+    offsets_s = [d.shots.offsets.tolist() for d in draws_]
+    t_s = t.tolist()
     rule = daa.FrameAlerts(n, dcfg)  # the alert rule, p_lowc where an alert needs it
     defined = np.zeros((n, n_k), bool)
     alert = np.zeros((n, n_k), bool)
@@ -367,7 +368,7 @@ def _loop(scenario, t, runs, draws_, truths, arm, failed, beat):
         rel_seen, att_seen = x_true[:, k, :3].copy(), att[:, k].copy()
         for i in timed:  # the image was taken at t_k + offset: the truth flown to t_k+1
             last = min(k + 1, n_k - 1)
-            when = np.clip(t[k] + offsets[i, k], t[0], t[last])
+            when = min(max(t_s[k] + offsets_s[i][k], t_s[0]), t_s[last])
             r_i, a_i = truths[i].relative_at(np.array([when]), last)
             rel_seen[i], att_seen[i] = r_i[0], a_i[0]
         az[:, k], el[:, k], in_fov[:, k], valid[:, k] = cam.image(k, rel_seen, att_seen)
