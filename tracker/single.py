@@ -831,6 +831,13 @@ class SingleRunBank:
     def live_components(self):
         return np.array([self.count])
 
+    def live_rows(self):
+        """The live components as rows (run, logw, z, P), copied (``MixtureBank``'s live slots
+        of this one run, in slot order)."""
+        n = self.count
+        return (np.zeros(n, np.int64), self.logw_all[:n].copy(), self.zc[:n].copy(),
+                self.Pc[:n].copy())
+
     def components(self):
         n = self.count
         return self._Mixture(self.logw_all[None, :n].copy(), self.zc[None, :n].copy(),

@@ -475,6 +475,13 @@ class TrackLoop:
         return self._out[0]
 
     @property
+    def components(self):
+        """A mixture track's components at the last frame, where live: (run (R,), logw (R,),
+        z (R, 6), P (R, 6, 6)) in the bank's slot order (``TrackResult.components``' rows of
+        that frame); None for a track of single Gaussians or without a live one."""
+        return self._out[1]
+
+    @property
     def z(self):
         return self.filt.z
 
@@ -491,7 +498,8 @@ def _track_steps(t, config: TrackerConfig, n, filt, start):
     """The track loop as a generator (its state stays in local variables, which is what makes
     one run's step cheap): sent (y_safe_k, usable_k, startable_k, R_k, own_velocity_k, step)
     for each frame, where step is None at the first frame and otherwise (own velocity at the
-    previous frame, displacement, velocity change); yields (live_k,) after each; sent None, it
+    previous frame, displacement, velocity change); yields (live_k, rows_k) after each (rows_k:
+    a bank's live components, or None); sent None, it
     returns the TrackResult (as the value of that send)."""
     k_steps = len(t)
     m = filt.n_models
@@ -543,6 +551,8 @@ def _track_steps(t, config: TrackerConfig, n, filt, start):
     finite_rows = np.logical_and.reduce
     bank = hasattr(filt, "components")  # a mixture bank (batched or compiled)
     stored = []  # a bank's components at live steps: (index, logw, z, P) per step
+    rows_k = None  # this step's: (run, logw, z, P)
+    live_rows = getattr(filt, "live_rows", None) if bank else None
 
     # After a diverged track the next one of its run assumes more process noise (at least the
     # maneuvering level, and twice as much again for each further divergence), so a restart
@@ -570,7 +580,7 @@ def _track_steps(t, config: TrackerConfig, n, filt, start):
     k = 0
     with np.errstate(all="ignore"):
         while True:
-            frame = yield (live[:, k - 1] if k else alive,)
+            frame = yield (live[:, k - 1] if k else alive, rows_k)
             if frame is None or k >= k_steps:
                 break
             y_safe_k, usable_k, startable_k, R_k, vel_k, step_in = frame
@@ -683,13 +693,19 @@ def _track_steps(t, config: TrackerConfig, n, filt, start):
             out_P[:, k] = filt.P
             out_mu[:, k] = filt.model_probabilities
             out_zm[:, k] = filt.model_states
+            rows_k = None
             if bank and any_alive:
-                keep = filt.alive & alive[:, None]
-                if np.count_nonzero(keep):
-                    mix = filt.components()
-                    runs, slots = np.nonzero(keep)
-                    stored.append((runs * k_steps + k, mix.logw[runs, slots],
-                                   mix.z[runs, slots], mix.P[runs, slots]))
+                if live_rows is not None:  # one run's bank: its live slots, copied
+                    rows_k = live_rows() if alive[0] else None
+                else:
+                    keep = filt.alive & alive[:, None]
+                    if np.count_nonzero(keep):
+                        mix = filt.components()
+                        runs, slots = np.nonzero(keep)
+                        rows_k = (runs, mix.logw[runs, slots], mix.z[runs, slots],
+                                  mix.P[runs, slots])
+                if rows_k is not None:
+                    stored.append((rows_k[0] * k_steps + k,) + rows_k[1:])
             k += 1
     # The frames stepped so far (all K in a whole-grid run).
     live, updated, scored = live[:, :k], updated[:, :k], scored[:, :k]

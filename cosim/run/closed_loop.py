@@ -155,12 +155,19 @@ class _KinematicRun:
         self.vt = vt + self.walk["target"][1] + self.wind
         self.noise_sigma = {s: sc[s]["process_noise_mps2"] for s in ("uav", "target")}
         self.k_flown = 0
+        # The plan's samples, all at once (a sample on the plan is the same bits row by row)
+        pn, vn = self.walk["uav"]
+        v_air = self.uav.plan_v + vn
+        self.plan = (self.uav.plan_p + pn + self.wind * t[:, None], v_air + self.wind,
+                     unbanked_attitude(v_air))
 
     def advance(self, k, rate):
         """Fly the UAV's interval [t_k, t_k+1] at ``rate`` (NaN: its plan)."""
         self.uav.advance(k, np.nan if rate is None else rate)
 
     def uav_at(self, k):
+        if self.uav.switch is None or k <= self.uav.switch:
+            return self.plan[0][k], self.plan[1][k], self.plan[2][k]
         p, v = self.uav.sample(k)
         pn, vn = self.walk["uav"]
         v_air = v + vn[k]
@@ -235,9 +242,9 @@ class LoopResult:
     runs: list
     encounters: list
     track: object  # TrackResult
-    acted_p_lowc: np.ndarray  # (N, K) the p_lowc the loop evaluated (NaN where no alert
-    # depended on it: daa.FrameAlerts)
-    alert: np.ndarray  # (N, K) its confirmed alerts
+    acted_p_lowc: np.ndarray | None  # (N, K) the p_lowc the loop evaluated (NaN where no
+    # alert depended on it: daa.FrameAlerts); None without guidance (nothing acted on it)
+    alert: np.ndarray | None  # (N, K) its confirmed alerts (None without guidance)
     estimate: tuple  # (z, P, live, components) the DAA read: the track's, or the oracle's
     facts: list  # per run: avoidance facts
     columns: list  # per run: per-sample avoidance columns
@@ -258,7 +265,10 @@ class LoopResult:
     def check_daa(self, assessed):
         """The outputs' DAA (``daa.assess`` of ``estimate``, every frame at once) is the one the
         loop acted on: the same alerts, p_lowc defined at the same frames, and at every frame
-        the loop evaluated the same p_lowc bits (the kernel depends only on each state)."""
+        the loop evaluated the same p_lowc bits (the kernel depends only on each state). A
+        loop without guidance acted on none."""
+        if self.acted_p_lowc is None:
+            return
         acted = np.isfinite(self.acted_p_lowc)
         if not (np.array_equal(assessed.alert, self.alert)
                 and np.array_equal(np.isfinite(assessed.p_lowc), self.defined)
@@ -348,7 +358,9 @@ def _loop(scenario, t, runs, draws_, truths, arm, failed, beat):
     timed = [i for i, d in enumerate(draws_) if d.camera.timed]
     offsets_s = [d.shots.offsets.tolist() for d in draws_]
     t_s = t.tolist()
-    rule = daa.FrameAlerts(n, dcfg)  # the alert rule, p_lowc where an alert needs it
+    # The alert rule, p_lowc where an alert needs it: only where a guidance acts on alerts
+    # (unmitigated, the outputs' DAA after the run is all there is)
+    rule = daa.FrameAlerts(n, dcfg) if av is not None else None
     defined = np.zeros((n, n_k), bool)
     alert = np.zeros((n, n_k), bool)
     commands = np.full((n, n_k), np.nan)
@@ -387,11 +399,12 @@ def _loop(scenario, t, runs, draws_, truths, arm, failed, beat):
             z_k, P_k, live_k = loop.z, loop.P, loop.live
             logw_k, zc_k, Pc_k = no_weights, z_k[:, None], P_k[:, None]
             if hasattr(loop.filt, "components"):  # a mixture track: its components
-                mix = loop.filt.components()
-                logw_k, zc_k, Pc_k = mix.logw, mix.z, mix.P
-                r_i, s_i = np.nonzero(loop.filt.alive & live_k[:, None])
-                rows = (r_i, mix.logw[r_i, s_i], mix.z[r_i, s_i], mix.P[r_i, s_i])
-        alert[:, k], defined[:, k] = rule.step(z_k.copy(), P_k.copy(), live_k, rows)
+                rows = loop.components  # the live ones, as the track records them
+                if av is not None:  # the guidance reads the bank's slots
+                    mix = loop.filt.components()
+                    logw_k, zc_k, Pc_k = mix.logw, mix.z, mix.P
+        if rule is not None:
+            alert[:, k], defined[:, k] = rule.step(z_k.copy(), P_k.copy(), live_k, rows)
         if psi0 is None:
             psi0 = np.arctan2(nav_vel[:, 0, 1], nav_vel[:, 0, 0])
         if av is not None:
@@ -417,8 +430,12 @@ def _loop(scenario, t, runs, draws_, truths, arm, failed, beat):
         f, c = _avoid_outputs(av, i, t, enc, commands[i], modes[i], ret_band[i])
         facts.append(f)
         columns.append(c)
-    return LoopResult(list(runs), encounters, result, rule.values(), alert, estimate, facts,
-                      columns, failed, defined, dcfg)
+    if rule is None:  # nothing acted on alerts
+        acted, alert, defined = None, None, None
+    else:
+        acted = rule.values()
+    return LoopResult(list(runs), encounters, result, acted, alert, estimate, facts, columns,
+                      failed, defined, dcfg)
 
 
 class _Navigation:
