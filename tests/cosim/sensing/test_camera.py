@@ -134,3 +134,87 @@ def test_per_frame_draws_are_in_the_run_table():
     plain = encounter("thesis-A")
     cols = engine.run_table_columns(plain, engine.track(sc, [plain]), 0, np.zeros(len(e.t)))
     assert "capture_offset_s" not in cols and "in_fov" not in cols
+
+
+# ------------------------------------------------------------------ one camera model
+
+
+def _cameras():
+    """Three runs' cameras unlike each other: mountings, fields of view, noise, detection and
+    misalignment all differ."""
+    return [camera.Camera(mounting=(0.0, 0.0, 0.0), fov_az=np.radians(110), fov_el=np.radians(15),
+                          sigma_az=1e-3, sigma_el=2e-3),
+            camera.Camera(mounting=(0.1, -0.2, 0.3), fov_az=np.radians(30), fov_el=np.radians(30),
+                          sigma_az=5e-4, sigma_el=5e-4, detection_range_m=2500.0,
+                          detection_probability=0.7, misalignment_sigma_mrad=2.0),
+            camera.Camera(mounting=(0.0, 0.05, -0.5), fov_az=np.radians(60),
+                          fov_el=np.radians(10), sigma_az=0.0, sigma_el=0.0,
+                          detection_probability=0.9, timestamp_jitter_s=0.01,
+                          misalignment_sigma_mrad=0.5)]
+
+
+def test_a_chunks_frames_are_each_runs_whole_run_bit_for_bit():
+    """One model: a chunk's cameras imaged a frame at a time over the runs' rows (the closed
+    loop's CameraRows) give, for every run, exactly what its camera gives for the whole run
+    (the open loop), with the same draws; and the rows depend on nothing but themselves."""
+    rng = np.random.default_rng(5)
+    n_k = 200
+    cams = _cameras()
+    rel = rng.normal(0.0, 1500.0, (3, n_k, 3)) + [2000.0, 0.0, 0.0]
+    att = rng.normal(0.0, 0.2, (3, n_k, 3))
+    draws = [c.draw(n_k, {s: np.random.default_rng([7, i, j]) for j, s in enumerate(
+        ("timing", "misalignment", "sensor", "detection"))}) for i, c in enumerate(cams)]
+    whole = [c.image(rel[i], att[i], d) for i, (c, d) in enumerate(zip(cams, draws, strict=True))]
+    rows = camera.CameraRows(cams, draws)
+    for k in range(n_k):
+        az, el, in_view, valid = rows.image(k, rel[:, k], att[:, k])
+        for i in range(3):
+            got = (az[i], el[i], in_view[i], valid[i])
+            want = tuple(w[k] for w in whole[i])
+            assert np.array_equal(np.array(got, float), np.array(want, float), equal_nan=True)
+    for i in range(3):  # every part of the model acted
+        az, el, in_view, valid = whole[i]
+        assert in_view.any() and not in_view.all()
+        if cams[i].detection_modelled:
+            assert (valid != in_view).any()
+    assert draws[1].misalignment is not None and draws[0].misalignment is None
+
+
+def test_the_draws_are_the_streams_own():
+    """A camera draws from each stream what the open loop always drew: the capture offsets
+    (timing), three misalignment draws whatever the sigma, the noise of each angle in turn
+    (sensor), one uniform per frame (detection)."""
+    cam = camera.Camera(sigma_az=1e-3, sigma_el=2e-3, detection_probability=0.8,
+                        timestamp_bias_s=0.002, timestamp_jitter_s=0.01,
+                        misalignment_sigma_mrad=1.0)
+    streams = ("timing", "misalignment", "sensor", "detection")
+    d = cam.draw(50, {s: np.random.default_rng(i) for i, s in enumerate(streams)})
+    ref = {s: np.random.default_rng(i) for i, s in enumerate(streams)}
+    np.testing.assert_array_equal(d.offsets, cam.timestamp_bias_s
+                                  + ref["timing"].normal(0.0, 1.0, 50) * cam.timestamp_jitter_s)
+    np.testing.assert_array_equal(d.misalignment, ref["misalignment"].normal(0.0, 1.0, 3)
+                                  * cam.misalignment_sigma_mrad * 1e-3)
+    np.testing.assert_array_equal(d.noise_az, ref["sensor"].normal(0.0, cam.sigma_az, 50))
+    np.testing.assert_array_equal(d.noise_el, ref["sensor"].normal(0.0, cam.sigma_el, 50))
+    np.testing.assert_array_equal(d.detect_u, ref["detection"].uniform(size=50))
+
+
+def test_the_open_and_the_closed_loop_see_through_one_camera():
+    """A run flown unmitigated in the closed loop has the open loop's bearings, validity and
+    track bit for bit (one camera model, one level-frame conversion, one attitude), kinematic
+    and JSBSim truth, with a misaligned camera that misses detections."""
+    from cosim.run import closed_loop
+
+    for name in ("thesis-A", "jsbsim-A"):
+        sc = resolve(name, ["duration_s=6", "sensor.misalignment_sigma_mrad=0.5",
+                            "sensor.detection_probability=0.8", "sensor.mount_yaw_deg=5"])
+        lr = closed_loop.fly_chunk(sc, [batch.run_seed(3, r) for r in (0, 1)], [0, 1],
+                                   "unmitigated")
+        encs = [engine.simulate(sc, batch.run_seed(3, r)) for r in (0, 1)]
+        for got, want in zip(lr.encounters, encs, strict=True):
+            assert np.array_equal(got.az, want.az, equal_nan=True), name
+            assert np.array_equal(got.el, want.el, equal_nan=True), name
+            assert np.array_equal(got.valid, want.valid) and not got.valid.all()
+        res = engine.track(sc, encs)
+        assert np.array_equal(lr.track.z, res.z, equal_nan=True)
+        assert np.array_equal(lr.track.P, res.P, equal_nan=True)
