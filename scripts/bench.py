@@ -532,9 +532,11 @@ def bench_daa(repeats, runs=50):
     from cosim.scenario import resolve
     from tracker import daa
 
-    print(f"daa: cost per live run-step, one chunk of {runs} runs, best of {repeats}")
-    print(f"{'scenario':10s} {'DAA set-up':34s} {'us/step':>8s} {'tracker us/step':>16s} "
-          f"{'DAA / tracker':>14s}")
+    print(f"daa: cost per live run-step, one chunk of {runs} runs, best of {repeats}; the DAA "
+          "of the track's mixture (the product's) or of its mean alone, with the compiled "
+          "kernel (tracker.daa_compiled) or the numpy one")
+    print(f"{'scenario':10s} {'DAA set-up (volume, samples, of, kernel)':44s} {'us/step':>8s} "
+          f"{'tracker us/step':>16s} {'DAA / tracker':>14s}")
     for name in ("thesis-A", "thesis-C"):
         sc = resolve(name)
         encs = [engine.simulate(sc, batch.run_seed(1, r)) for r in range(runs)]
@@ -546,14 +548,28 @@ def bench_daa(repeats, runs=50):
         t_track = best_of(track, repeats)
         res = holder["res"]
         steps = int(res.live.sum())
-        for wc, m in (("do365-noncoop", daa.DEFAULT_SAMPLES), ("do365", daa.DEFAULT_SAMPLES),
-                      ("do365-noncoop", 2 * daa.DEFAULT_SAMPLES)):
+        default = daa.DaaConfig()
+        for wc, m, comps, kernel in (
+                ("do365-noncoop", daa.DEFAULT_SAMPLES, True, "compiled"),
+                ("do365-noncoop", daa.DEFAULT_SAMPLES, True, "numpy"),
+                ("do365-noncoop", daa.DEFAULT_SAMPLES, False, "compiled"),
+                ("do365-noncoop", daa.DEFAULT_SAMPLES, False, "numpy"),
+                ("do365", daa.DEFAULT_SAMPLES, False, "compiled"),
+                ("do365-noncoop", 2 * daa.DEFAULT_SAMPLES, False, "compiled")):
             cfg = daa.DaaConfig(well_clear=wc, samples=m)
-            t_daa = best_of(lambda cfg=cfg, res=res: daa.assess(res.t, res.z, res.P, res.live,
-                                                                cfg), repeats)
-            label = f"{wc}, {m} samples" + (" (default)" if wc == "do365-noncoop"
-                                             and m == daa.DEFAULT_SAMPLES else "")
-            print(f"{name:10s} {label:34s} {t_daa / steps * 1e6:8.2f} "
+            parts = res.components if comps else None
+            saved = daa._COMPILED
+            if kernel == "numpy":
+                daa._COMPILED = False
+            try:
+                t_daa = best_of(lambda cfg=cfg, res=res, parts=parts: daa.assess(
+                    res.t, res.z, res.P, res.live, cfg, parts), repeats)
+            finally:
+                daa._COMPILED = saved
+            label = (f"{wc}, {m}, {'mixture' if comps else 'its mean'}, {kernel}"
+                     + (" (default)" if cfg == default and comps and kernel == "compiled"
+                        else ""))
+            print(f"{name:10s} {label:44s} {t_daa / steps * 1e6:8.2f} "
                   f"{t_track / steps * 1e6:16.2f} {t_daa / t_track:13.2f}x")
 
 
