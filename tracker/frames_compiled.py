@@ -59,10 +59,12 @@ def euler_rows(rpy):
 @_jit
 def camera_rows(rel, att, to_body):
     """True bearings az, el (R,) of relative positions rel (R, 3) (NED) in the camera frames
-    to_body (R, 3, 3) (camera to body) of bodies at attitudes att (R, 3)."""
+    to_body (R, 3, 3) (camera to body) of bodies at attitudes att (R, 3), and the ranges
+    (R,)."""
     n = rel.shape[0]
     az = np.empty(n)
     el = np.empty(n)
+    rng = np.empty(n)
     E = np.empty((3, 3))
     M = np.empty((3, 3))
     for i in range(n):
@@ -73,7 +75,8 @@ def camera_rows(rel, att, to_body):
         z = M[0, 2] * rel[i, 0] + M[1, 2] * rel[i, 1] + M[2, 2] * rel[i, 2]
         az[i] = math.atan2(y, x)
         el[i] = math.atan2(-z, math.hypot(x, y))
-    return az, el
+        rng[i] = math.sqrt(rel[i, 0] * rel[i, 0] + rel[i, 1] * rel[i, 1] + rel[i, 2] * rel[i, 2])
+    return az, el, rng
 
 
 @_jit

@@ -62,7 +62,12 @@ def oracle_estimate(x_true):
     z = cartesian_to_msc(x_true)
     scale = np.abs(z) * np.array([1, 0, 0, 1, 0, 0]) + np.array([0, 1, 1, 0, 1, 1])
     s = np.asarray(ORACLE_SIGMAS) * np.where(scale > 0, scale, 1e-12)
-    return z, np.einsum("ni,ij->nij", s * s, np.eye(6))
+    P = np.zeros(z.shape + (6,))
+    P[:, _DIAGONAL, _DIAGONAL] = s * s
+    return z, P
+
+
+_DIAGONAL = np.arange(6)
 
 
 # ------------------------------------------------------------------ one run's draws

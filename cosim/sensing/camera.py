@@ -155,14 +155,13 @@ def image(relative_position, attitude, to_body, fov_az, fov_el, noise_az, noise_
     from tracker.frames_compiled import camera_rows
 
     rel = np.ascontiguousarray(relative_position, float)
-    az, el = camera_rows(rel, np.ascontiguousarray(attitude, float),
-                         np.ascontiguousarray(to_body, float))
+    az, el, range_m = camera_rows(rel, np.ascontiguousarray(attitude, float),
+                                  np.ascontiguousarray(to_body, float))
     in_view = (np.abs(az) < fov_az) & (np.abs(el) < fov_el)
     az = az + noise_az
     el = el + noise_el
     seen = detect_u < detection_probability
-    seen &= np.where(np.asarray(detection_range_m) > 0,
-                     np.linalg.norm(rel, axis=1) <= detection_range_m, True)
+    seen &= np.where(np.asarray(detection_range_m) > 0, range_m <= detection_range_m, True)
     valid = in_view & np.where(detection_modelled, seen, True)
     return np.where(valid, az, np.nan), np.where(valid, el, np.nan), in_view, valid
 
