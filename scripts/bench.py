@@ -279,6 +279,9 @@ def bench_encounter(repeats, warm_up=True, quick=False):
         if loop.facts[0]["avoid_start_s"] is None:
             raise RuntimeError("the closed-loop case did not avoid")
 
+    def guidance_off():  # the same loop without its guidance: what the loop costs but bands
+        closed_loop_mod.fly_chunk(fresh_loop(), [batch.run_seed(1, 0)], [0], "unmitigated")
+
     # --quick: a 10 s encounter (its closest approach moved inside it)
     risk = resolve("daa-risk", ["duration_s=10", "geometry.t_cpa_s=7",
                                 'sample={"geometry.t_cpa_s" = {dist = "uniform", low = 6.0, '
@@ -304,6 +307,7 @@ def bench_encounter(repeats, warm_up=True, quick=False):
         "tracked-msc-ekf": tracked("msc-ekf"),
         "tracked-imm": tracked("imm"),
         "closed-loop": closed_loop,
+        "closed-loop-off": guidance_off,
         "bare-jsbsim-closed": lambda: bare_jsbsim(fresh_loop()),
         "risk-encounter": risk_encounter,
         "bare-jsbsim-risk": bare_risk,
@@ -319,13 +323,14 @@ def bench_encounter(repeats, warm_up=True, quick=False):
     print(f"encounter: {base['name']}, {base['duration_s']:g} s, both aircraft at 120 Hz, "
           f"{repeats} repetitions, a new geometry each; closed-loop: jsbsim-C's collision "
           "course avoided on the track (tracker, DAA and guidance at 10 Hz, the UAV flown in "
-          "the loop) against bare JSBSim on its geometry; risk-encounter: a daa-risk "
+          "the loop; -off: the same loop with its guidance off) against bare JSBSim on its "
+          "geometry; risk-encounter: a daa-risk "
           f"encounter ({risk['duration_s']:g} s) in each arm of the study "
           f"({', '.join(risk_study.ARMS)}) against bare JSBSim on its geometry")
     print(f"{'case':18s} {'median [ms]':>12s} {'paired median / bare':>21s}")
     ratios = {}
-    reference = {"closed-loop": "bare-jsbsim-closed", "risk-encounter": "bare-jsbsim-risk",
-                 "bare-jsbsim-risk": "bare-jsbsim-risk"}
+    reference = {"closed-loop": "bare-jsbsim-closed", "closed-loop-off": "bare-jsbsim-closed",
+                 "risk-encounter": "bare-jsbsim-risk", "bare-jsbsim-risk": "bare-jsbsim-risk"}
     for name, ts in times.items():
         ref = np.array(times[reference.get(name, "bare-jsbsim")])
         ratios[name] = float(np.median(np.array(ts) / ref))
