@@ -249,7 +249,7 @@ def bench_encounter(repeats, warm_up=True, quick=False):
     from cosim.truth import jsbsim as jsbsim_truth
 
     base = resolve("jsbsim-A")
-    geometries = iter(np.linspace(-0.5, 0.5, 6 * (repeats + 1) + 1))
+    geometries = iter(np.linspace(-0.5, 0.5, 8 * (repeats + 1) + 1))
 
     def fresh(filter_name="msc-ekf"):
         sc = resolve("jsbsim-A", [f"geometry.az0_deg={float(next(geometries))!r}",
