@@ -63,7 +63,12 @@ def oracle_estimate(x_true):
     z = cartesian_to_msc(x_true)
     scale = np.abs(z) * np.array([1, 0, 0, 1, 0, 0]) + np.array([0, 1, 1, 0, 1, 1])
     s = np.asarray(ORACLE_SIGMAS) * np.where(scale > 0, scale, 1e-12)
-    return z, np.einsum("ni,ij->nij", s * s, np.eye(6))
+    P = np.zeros(z.shape + (6,))
+    P[:, _DIAGONAL, _DIAGONAL] = s * s
+    return z, P
+
+
+_DIAGONAL = np.arange(6)
 
 
 # ------------------------------------------------------------------ one run's draws
@@ -77,11 +82,8 @@ class RunDraws:
     drawn: dict
     draws: dict
     turbulence_seeds: tuple | None
-    offsets: np.ndarray  # (K,) capture offsets
-    misalignment: np.ndarray | None
-    noise_az: np.ndarray  # (K,)
-    noise_el: np.ndarray
-    detect_u: np.ndarray  # (K,)
+    camera: camera.Camera  # the run's camera
+    shots: camera.CameraDraws  # and what it drew
     errors: np.ndarray  # (MAX_TRACKS, 4)
     nav_att_noise: np.ndarray | float
     nav_bias_att: np.ndarray
@@ -110,13 +112,9 @@ def run_draws(base, seed_sequence, n):
         for side in ("uav", "target"):  # as kinematic.fly draws them
             noise[side] = (rngs[side].standard_normal((n - 1, 2, 3))
                            if scenario[side]["process_noise_mps2"] > 0 and n > 1 else None)
-    offsets = camera.capture_offsets(n, sen["timestamp_bias_s"], sen["timestamp_jitter_s"],
-                                     rngs["timing"])
-    mis, facts = camera.run_misalignment(sen["misalignment_sigma_mrad"], rngs["misalignment"])
-    draws.update(facts)
-    noise_az = rngs["sensor"].normal(0.0, sen["sigma_az_mrad"] * 1e-3, n)
-    noise_el = rngs["sensor"].normal(0.0, sen["sigma_el_mrad"] * 1e-3, n)
-    detect_u = rngs["detection"].uniform(size=n)
+    cam = camera.Camera.from_sensor(sen)
+    shots = cam.draw(n, rngs)
+    draws.update(shots.facts)
     errors = engine.initial_errors(scenario["tracker"], rngs["initial_errors"])
     sigma_att = 1e-3 * uav["nav_attitude_noise_mrad"]
     att_noise = rngs["navigation"].normal(0.0, sigma_att, (n, 3)) if sigma_att > 0 else 0.0
@@ -128,9 +126,9 @@ def run_draws(base, seed_sequence, n):
     if uav["nav_position_bias_sigma_m"] > 0:
         draws.update({f"nav_bias_{a}_m": float(b) for a, b in zip(
             "ned", uav["nav_position_bias_sigma_m"] * unit_bias, strict=True)})
-    return RunDraws(scenario, drawn, draws, seeds, offsets, mis, noise_az, noise_el, detect_u,
-                    errors, att_noise, bias_att, unit_bias, unit_position, unit_velocity,
-                    noise.get("uav"), noise.get("target"))
+    return RunDraws(scenario, drawn, draws, seeds, cam, shots, errors, att_noise, bias_att,
+                    unit_bias, unit_position, unit_velocity, noise.get("uav"),
+                    noise.get("target"))
 
 
 # ------------------------------------------------------------------ truth, flown frame by frame
@@ -163,12 +161,19 @@ class _KinematicRun:
         self.vt = vt + self.walk["target"][1] + self.wind
         self.noise_sigma = {s: sc[s]["process_noise_mps2"] for s in ("uav", "target")}
         self.k_flown = 0
+        # The plan's samples, all at once (a sample on the plan is the same bits row by row)
+        pn, vn = self.walk["uav"]
+        v_air = self.uav.plan_v + vn
+        self.plan = (self.uav.plan_p + pn + self.wind * t[:, None], v_air + self.wind,
+                     unbanked_attitude(v_air))
 
     def advance(self, k, rate):
         """Fly the UAV's interval [t_k, t_k+1] at ``rate`` (NaN: its plan)."""
         self.uav.advance(k, np.nan if rate is None else rate)
 
     def uav_at(self, k):
+        if self.uav.switch is None or k <= self.uav.switch:
+            return self.plan[0][k], self.plan[1][k], self.plan[2][k]
         p, v = self.uav.sample(k)
         pn, vn = self.walk["uav"]
         v_air = v + vn[k]
@@ -243,18 +248,37 @@ class LoopResult:
     runs: list
     encounters: list
     track: object  # TrackResult
-    p_lowc: np.ndarray  # (N, K) the p_lowc the loop acted on
-    alert: np.ndarray  # (N, K) its confirmed alerts
+    acted_p_lowc: np.ndarray | None  # (N, K) the p_lowc the loop evaluated (NaN where no
+    # alert depended on it: daa.FrameAlerts); None without guidance (nothing acted on it)
+    alert: np.ndarray | None  # (N, K) its confirmed alerts (None without guidance)
     estimate: tuple  # (z, P, live, components) the DAA read: the track's, or the oracle's
     facts: list  # per run: avoidance facts
     columns: list  # per run: per-sample avoidance columns
     failed: dict
+    defined: np.ndarray | None = None  # (N, K) where p_lowc is defined (the guidance's live)
+    config: object = None  # the daa.DaaConfig
+
+    @property
+    def p_lowc(self):
+        """(N, K) p_lowc of every frame of ``estimate`` (``daa.assess``, computed on first use),
+        the values the loop evaluated at its frames."""
+        if not hasattr(self, "_p_lowc"):
+            z, P, live, comps = self.estimate
+            t = self.encounters[0].t
+            self._p_lowc = daa.assess(t, z, P, live, self.config, comps).p_lowc
+        return self._p_lowc
 
     def check_daa(self, assessed):
         """The outputs' DAA (``daa.assess`` of ``estimate``, every frame at once) is the one the
-        loop acted on: the kernel depends only on each state, so the same bits."""
-        if not (np.array_equal(assessed.p_lowc, self.p_lowc, equal_nan=True)
-                and np.array_equal(assessed.alert, self.alert)):
+        loop acted on: the same alerts, p_lowc defined at the same frames, and at every frame
+        the loop evaluated the same p_lowc bits (the kernel depends only on each state). A
+        loop without guidance acted on none."""
+        if self.acted_p_lowc is None:
+            return
+        acted = np.isfinite(self.acted_p_lowc)
+        if not (np.array_equal(assessed.alert, self.alert)
+                and np.array_equal(np.isfinite(assessed.p_lowc), self.defined)
+                and np.array_equal(assessed.p_lowc[acted], self.acted_p_lowc[acted])):
             raise RuntimeError("the DAA of the whole run differs from the frames' (a kernel "
                                "that depends on its batch)")
 
@@ -295,77 +319,21 @@ def _no_beat():
     pass
 
 
-def euler_matrices(rpy):
-    """Body-to-NED rotation matrices (N, 3, 3) of roll, pitch, yaw rows (N, 3): Z-Y-X, as
-    scipy's ``Rotation.from_euler("ZYX", [yaw, pitch, roll])``."""
-    rpy = np.asarray(rpy, float)
-    cr, sr = np.cos(rpy[:, 0]), np.sin(rpy[:, 0])
-    cp, sp = np.cos(rpy[:, 1]), np.sin(rpy[:, 1])
-    cy, sy = np.cos(rpy[:, 2]), np.sin(rpy[:, 2])
-    out = np.empty((rpy.shape[0], 3, 3))
-    out[:, 0, 0], out[:, 0, 1], out[:, 0, 2] = cy * cp, cy * sp * sr - sy * cr, \
-        cy * sp * cr + sy * sr
-    out[:, 1, 0], out[:, 1, 1], out[:, 1, 2] = sy * cp, sy * sp * sr + cy * cr, \
-        sy * sp * cr - cy * sr
-    out[:, 2, 0], out[:, 2, 1], out[:, 2, 2] = -sp, cp * sr, cp * cr
-    return out
 
 
 def level_rows(az, el, valid, attitude, cam_to_body, sigma_az, sigma_el):
-    """``tracker.records.level_bearings`` for rows of different runs at one frame, with the
-    rotations as matrices (cheaper for one frame than the scipy rotations that function
-    uses; the two agree to the last bits, 1e-12 of each estimate's scale after a whole track):
-    y (N, 2) (NaN where none) and R (N, 2, 2)."""
-    from tracker.records import level_through
+    """``tracker.records.level_bearings`` of one frame's rows (a run each), the nominal
+    camera-to-body rotations (N, 3, 3) given as matrices (the same bits as a whole record's
+    rows)."""
+    from tracker.frames_compiled import level_rows as rows
 
-    rot = euler_matrices(attitude) @ cam_to_body
-    return level_through(az, el, valid, lambda v: np.einsum("nij,nj->ni", rot, v), sigma_az,
-                         sigma_el)
-
-
-class _Camera:
-    """The chunk's cameras, frame by frame: each run's field of view, noise, detection and
-    misalignment (``camera.camera_bearings`` and ``camera.detected`` on one frame's rows)."""
-
-    def __init__(self, draws_, mounting):
-        sens = [d.scenario["sensor"] for d in draws_]
-        self.fov_az = np.deg2rad([s["fov_az_deg"] for s in sens])
-        self.fov_el = np.deg2rad([s["fov_el_deg"] for s in sens])
-        self.det_range = np.array([s["detection_range_m"] for s in sens])
-        self.det_p = np.array([s["detection_probability"] for s in sens])
-        self.detection = np.array([_detection_on(s) for s in sens])
-        self.noise_az = np.stack([d.noise_az for d in draws_])
-        self.noise_el = np.stack([d.noise_el for d in draws_])
-        self.detect_u = np.stack([d.detect_u for d in draws_])
-        nominal = euler_matrices(np.asarray(mounting, float)[None])[0]
-        self.nominal = nominal
-        self.true_cam = np.stack([nominal if d.misalignment is None else
-                                  nominal @ euler_matrices(d.misalignment[None])[0]
-                                  for d in draws_])
-
-    def frame(self, k, rel, att):
-        """Bearings az, el (NaN where none), in view, valid (N,) of frame k's rows."""
-        from tracker.msc import bearing_of
-
-        cam_to_ned = euler_matrices(att) @ self.true_cam
-        los = np.einsum("nji,nj->ni", cam_to_ned, rel)
-        az, el = bearing_of(los)
-        in_view = (np.abs(az) < self.fov_az) & (np.abs(el) < self.fov_el)
-        az = az + self.noise_az[:, k]
-        el = el + self.noise_el[:, k]
-        seen = self.detect_u[:, k] < self.det_p
-        seen &= np.where(self.det_range > 0, np.linalg.norm(rel, axis=1) <= self.det_range,
-                         True)
-        valid = in_view & np.where(self.detection, seen, True)
-        return np.where(valid, az, np.nan), np.where(valid, el, np.nan), in_view, valid
+    return rows(az, el, valid, attitude, cam_to_body, float(sigma_az), float(sigma_el))
 
 
 def _loop(scenario, t, runs, draws_, truths, arm, failed, beat):
     n, n_k = len(runs), len(t)
     cfg = engine.tracker_config(scenario)
-    sen = scenario["sensor"]
-    mounting = np.deg2rad([sen["mount_roll_deg"], sen["mount_pitch_deg"], sen["mount_yaw_deg"]])
-    cam = _Camera(draws_, mounting)
+    cam = camera.CameraRows([d.camera for d in draws_], [d.shots for d in draws_])
     pu, vu, att = np.zeros((n, n_k, 3)), np.zeros((n, n_k, 3)), np.zeros((n, n_k, 3))
     pt = np.stack([tr.pt for tr in truths])
     vt = np.stack([tr.vt for tr in truths])
@@ -389,12 +357,13 @@ def _loop(scenario, t, runs, draws_, truths, arm, failed, beat):
     avoids = arm != "unmitigated" and scenario["daa"]["avoid"] == "turn"
     av = Avoidance(n, avoid_config(scenario)) if avoids else None
     planned_offset = np.stack([planned_heading_offset(d.scenario, t) for d in draws_])
-    timed = [i for i, d in enumerate(draws_)
-             if d.scenario["sensor"]["timestamp_bias_s"] or
-             d.scenario["sensor"]["timestamp_jitter_s"]]
-    offsets = np.stack([d.offsets for d in draws_])
-    p_lowc = np.full((n, n_k), np.nan)
-    count = np.zeros(n, int)
+    timed = [i for i, d in enumerate(draws_) if d.camera.timed]
+    offsets_s = [d.shots.offsets.tolist() for d in draws_]
+    t_s = t.tolist()
+    # The alert rule, p_lowc where an alert needs it: only where a guidance acts on alerts
+    # (unmitigated, the outputs' DAA after the run is all there is)
+    rule = daa.FrameAlerts(n, dcfg) if av is not None else None
+    defined = np.zeros((n, n_k), bool)
     alert = np.zeros((n, n_k), bool)
     commands = np.full((n, n_k), np.nan)
     modes = np.zeros((n, n_k), int)
@@ -413,10 +382,10 @@ def _loop(scenario, t, runs, draws_, truths, arm, failed, beat):
         rel_seen, att_seen = x_true[:, k, :3].copy(), att[:, k].copy()
         for i in timed:  # the image was taken at t_k + offset: the truth flown to t_k+1
             last = min(k + 1, n_k - 1)
-            when = np.clip(t[k] + offsets[i, k], t[0], t[last])
+            when = min(max(t_s[k] + offsets_s[i][k], t_s[0]), t_s[last])
             r_i, a_i = truths[i].relative_at(np.array([when]), last)
             rel_seen[i], att_seen[i] = r_i[0], a_i[0]
-        az[:, k], el[:, k], in_fov[:, k], valid[:, k] = cam.frame(k, rel_seen, att_seen)
+        az[:, k], el[:, k], in_fov[:, k], valid[:, k] = cam.image(k, rel_seen, att_seen)
         nav_att[:, k], nav_pos[:, k], nav_vel[:, k] = nav.frame(k, att[:, k], pu[:, k],
                                                                 vu[:, k])
         y_k, R_k = level_rows(az[:, k], el[:, k], valid[:, k], nav_att[:, k], cam.nominal,
@@ -432,17 +401,16 @@ def _loop(scenario, t, runs, draws_, truths, arm, failed, beat):
             z_k, P_k, live_k = loop.z, loop.P, loop.live
             logw_k, zc_k, Pc_k = no_weights, z_k[:, None], P_k[:, None]
             if hasattr(loop.filt, "components"):  # a mixture track: its components
-                mix = loop.filt.components()
-                logw_k, zc_k, Pc_k = mix.logw, mix.z, mix.P
-                r_i, s_i = np.nonzero(loop.filt.alive & live_k[:, None])
-                rows = (r_i, mix.logw[r_i, s_i], mix.z[r_i, s_i], mix.P[r_i, s_i])
-        p_lowc[:, k] = daa.lowc_probability(z_k, P_k, live_k, dcfg, rows)
-        count, alert[:, k] = daa.alert_step(count, p_lowc[:, k], dcfg.alert_probability,
-                                            dcfg.alert_confirm_steps)
+                rows = loop.components  # the live ones, as the track records them
+                if av is not None:  # the guidance reads the bank's slots
+                    mix = loop.filt.components()
+                    logw_k, zc_k, Pc_k = mix.logw, mix.z, mix.P
+        if rule is not None:
+            alert[:, k], defined[:, k] = rule.step(z_k.copy(), P_k.copy(), live_k, rows)
         if psi0 is None:
             psi0 = np.arctan2(nav_vel[:, 0, 1], nav_vel[:, 0, 0])
         if av is not None:
-            ok = live_k & np.isfinite(p_lowc[:, k])
+            ok = live_k & defined[:, k]  # where p_lowc is finite
             cmd = av.step(t[k], ok, logw_k, zc_k, Pc_k, alert[:, k], nav_vel[:, k],
                           psi0 + planned_offset[:, k])
             commands[:, k] = cmd
@@ -459,13 +427,17 @@ def _loop(scenario, t, runs, draws_, truths, arm, failed, beat):
     encounters, facts, columns = [], [], []
     for i, (d, tr) in enumerate(zip(draws_, truths, strict=True)):
         enc = _encounter(d, tr, t, i, pu, vu, att, pt, vt, az, el, valid, in_fov, nav_att,
-                         nav_pos, nav_vel, mounting)
+                         nav_pos, nav_vel)
         encounters.append(enc)
         f, c = _avoid_outputs(av, i, t, enc, commands[i], modes[i], ret_band[i])
         facts.append(f)
         columns.append(c)
-    return LoopResult(list(runs), encounters, result, p_lowc, alert, estimate, facts, columns,
-                      failed)
+    if rule is None:  # nothing acted on alerts
+        acted, alert, defined = None, None, None
+    else:
+        acted = rule.values()
+    return LoopResult(list(runs), encounters, result, acted, alert, estimate, facts, columns,
+                      failed, defined, dcfg)
 
 
 class _Navigation:
@@ -502,8 +474,6 @@ _DAA_FIELDS = ("t_cpa", "hmd", "vmd", "t_cpa_lo", "t_cpa_hi", "hmd_lo", "hmd_hi"
                "vmd_hi", "p_nmac", "p_lowc")
 
 
-def _detection_on(s):
-    return s["detection_range_m"] > 0 or s["detection_probability"] < 1
 
 
 class _GuessRun:
@@ -515,10 +485,10 @@ class _GuessRun:
 
 
 def _encounter(d, tr, t, i, pu, vu, att, pt, vt, az, el, valid, in_fov, nav_att, nav_pos,
-               nav_vel, mounting):
+               nav_vel):
     """The run's ``engine.Encounter``: JSBSim runs take the finished flight's arrays (the
     values the loop used, from the same rows)."""
-    sc, sen = d.scenario, d.scenario["sensor"]
+    sc = d.scenario
     extra = {}
     if isinstance(tr, _JsbsimRun):
         flight = tr.flight.finish()
@@ -528,9 +498,9 @@ def _encounter(d, tr, t, i, pu, vu, att, pt, vt, az, el, valid, in_fov, nav_att,
     else:
         pu_i, vu_i, att_i = pu[i], vu[i], att[i]
     realism = {}
-    if sen["timestamp_bias_s"] or sen["timestamp_jitter_s"]:
-        realism["capture_offset_s"] = d.offsets
-    if _detection_on(sen):
+    if d.camera.timed:
+        realism["capture_offset_s"] = d.shots.offsets
+    if d.camera.detection_modelled:
         realism["in_fov"] = in_fov[i]
     nav = {}
     uav = sc["uav"]
@@ -544,8 +514,9 @@ def _encounter(d, tr, t, i, pu, vu, att, pt, vt, az, el, valid, in_fov, nav_att,
     z_true = cartesian_to_msc(np.concatenate([pt[i] - pu_i, vt[i] - vu_i], axis=1))
     return engine.Encounter(t, pu_i, vu_i, att_i, pt[i], vt[i], az[i], el[i], valid[i], z_true,
                             float(d.errors[0, 0]), float(d.errors[0, 1]), sc, d.drawn,
-                            mounting, nav_att[i], initial_errors=d.errors, **extra, **nav,
-                            draws=d.draws, realism_columns=realism or None)
+                            np.asarray(d.camera.mounting), nav_att[i],
+                            initial_errors=d.errors, **extra, **nav, draws=d.draws,
+                            realism_columns=realism or None)
 
 
 def _avoid_outputs(av, i, t, enc, commands, modes, ret_band):
