@@ -1,7 +1,7 @@
 <?xml version="1.0"?>
 <!--
-  uav-cosim autopilot: coordinated turns at a commanded turn rate, altitude hold, airspeed hold,
-  zero sideslip, for stock JSBSim aircraft. One file for every aircraft: the numbers that differ
+  uav-cosim autopilot: coordinated turns at a commanded turn rate, altitude hold (or a vertical
+  speed to a target altitude), airspeed hold, zero sideslip, for stock JSBSim aircraft. One file for every aircraft: the numbers that differ
   between aircraft (limits, gains, trim feed-forwards) are properties under ap/param/ and
   ap/gain/ that cosim/aircraft.py writes after loading the model (the values below are
   placeholders), so they live next to the code that documents and tests them.
@@ -34,6 +34,13 @@
   <!-- Climb rate of a commanded climb or descent (with a ramped altitude hold), fed forward so
        the altitude loop tracks the ramp without a steady lag -->
   <property value="0"> ap/climb-rate-ff-fps </property>
+  <!-- Vertical-speed mode: while ap/vs-engage is 1 the aircraft climbs or descends toward
+       ap/altitude-hold-ft at |ap/vs-cmd-fps| (at most the climb-rate limit), and the altitude
+       hold takes over as it nears it: the climb-rate command is the altitude law's,
+       altitude-k times the altitude error, limited to |ap/vs-cmd-fps| (no feed-forward).
+       With the target far in the command's direction it flies the vertical speed. -->
+  <property value="0"> ap/vs-engage </property>
+  <property value="0"> ap/vs-cmd-fps </property>
 
   <!-- Trimmed state, captured from Python just before engaging -->
   <property value="0"> ap/trim/aileron-norm </property>
@@ -289,7 +296,7 @@
       <input> -position/h-sl-ft </input>
     </summer>
 
-    <fcs_function name="ap/climb-rate-cmd-fps">
+    <fcs_function name="ap/altitude-climb-cmd-fps">
       <function>
         <sum>
           <product>
@@ -299,11 +306,40 @@
           <p> ap/climb-rate-ff-fps </p>
         </sum>
       </function>
+    </fcs_function>
+
+    <!-- The vertical-speed mode's law: the altitude law limited to the commanded speed -->
+    <fcs_function name="ap/vs-climb-cmd-fps">
+      <function>
+        <max>
+          <min>
+            <product>
+              <p> ap/gain/altitude-k </p>
+              <p> ap/altitude-error-ft </p>
+            </product>
+            <abs><p> ap/vs-cmd-fps </p></abs>
+          </min>
+          <product>
+            <v> -1 </v>
+            <abs><p> ap/vs-cmd-fps </p></abs>
+          </product>
+        </max>
+      </function>
+    </fcs_function>
+
+    <switch name="ap/climb-rate-demand-fps">
+      <default value="ap/altitude-climb-cmd-fps"/>
+      <test value="ap/vs-climb-cmd-fps"> ap/vs-engage eq 1 </test>
+    </switch>
+
+    <pure_gain name="ap/climb-rate-cmd-fps">
+      <input> ap/climb-rate-demand-fps </input>
+      <gain> 1 </gain>
       <clipto>
         <min> -ap/param/climb-rate-limit-fps </min>
         <max>  ap/param/climb-rate-limit-fps </max>
       </clipto>
-    </fcs_function>
+    </pure_gain>
 
     <!-- Climb-rate error as a flight-path angle error, so the gains do not scale with speed -->
     <fcs_function name="ap/flight-path-error-rad">

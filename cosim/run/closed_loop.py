@@ -50,11 +50,29 @@ ORACLE_SIGMAS = (1e-4, 1e-7, 1e-7, 1e-4, 1e-8, 1e-8)
 
 
 def avoid_config(scenario) -> AvoidConfig:
+    """The guidance's settings from the scenario's ``daa`` keys; what the own-ship knows of
+    its own airframe (its bank limit, the escalation's turn rate unless a key sets it, and its
+    altitude law's gain) from its aircraft type."""
+    from ..truth.aircraft import AIRCRAFT_TYPES, FT
+
     d = scenario["daa"]
+    gains = AIRCRAFT_TYPES[scenario["uav"]["aircraft"]].gains
+    max_rate = d["avoid_max_turn_rate_dps"]
     return AvoidConfig(turn_rate_dps=d["avoid_turn_rate_dps"],
+                       max_turn_rate_dps=None if max_rate == "airframe" else max_rate,
+                       bank_limit_deg=math.degrees(gains.bank_limit_rad),
+                       escalate_probability=d["escalate_probability"],
+                       alert_probability=d["alert_probability"],
+                       # at most what the airframe's climb-rate limit lets it fly
+                       vertical_speed_mps=min(d["avoid_vertical_speed_mps"],
+                                              gains.climb_rate_limit_fps * FT),
+                       altitude_change_m=d["avoid_altitude_change_m"],
+                       altitude_gain=gains.altitude_k,
+                       recovery_factor=d["recovery_factor"],
                        clear_probability=d["clear_probability"],
-                       clear_confirm_s=d["clear_confirm_s"], well_clear=d["well_clear"],
-                       lookahead_s=d["lookahead_s"], samples=d["samples"])
+                       clear_confirm_s=d["clear_confirm_s"], lost_track=d["lost_track"],
+                       well_clear=d["well_clear"], lookahead_s=d["lookahead_s"],
+                       samples=d["samples"])
 
 
 def oracle_estimate(x_true):
@@ -151,7 +169,10 @@ class _KinematicRun:
                                       np.deg2rad(g["beta_deg"]), g["target_speed_mps"], heading)
         self.t = t
         self.sched = {s: schedule(sc[s]["maneuvers"]) for s in ("uav", "target")}
-        self.uav = CommandedTurnFlight(t, p_uav0, v_uav0, self.sched["uav"])
+        from ..truth.aircraft import AIRCRAFT_TYPES
+
+        self.uav = CommandedTurnFlight(t, p_uav0, v_uav0, self.sched["uav"],
+                                       AIRCRAFT_TYPES[sc["uav"]["aircraft"]].gains.altitude_k)
         # The same walks as kinematic.fly adds (the same draws)
         self.walk = {}
         for side, units in (("uav", d.uav_noise), ("target", d.target_noise)):
@@ -163,9 +184,10 @@ class _KinematicRun:
         self.noise_sigma = {s: sc[s]["process_noise_mps2"] for s in ("uav", "target")}
         self.k_flown = 0
 
-    def advance(self, k, rate):
-        """Fly the UAV's interval [t_k, t_k+1] at ``rate`` (NaN: its plan)."""
-        self.uav.advance(k, np.nan if rate is None else rate)
+    def advance(self, k, rate, vertical=None):
+        """Fly the UAV's interval [t_k, t_k+1] at ``rate`` (None: its plan) and ``vertical``
+        ((speed, height above the plan's altitude), None: its plan)."""
+        self.uav.advance(k, np.nan if rate is None else rate, vertical)
 
     def uav_at(self, k):
         p, v = self.uav.sample(k)
@@ -215,8 +237,8 @@ class _JsbsimRun:
         self.flight = jsbsim_truth.ClosedLoopFlight(d.scenario, d.turbulence_seeds)
         self.pt, self.vt = self.flight.target_at_samples()
 
-    def advance(self, k, rate):
-        self.flight.advance(k + 1, rate)
+    def advance(self, k, rate, vertical=None):
+        self.flight.advance(k + 1, rate, vertical)
 
     def uav_at(self, k):
         return self.flight.uav_at(k)
@@ -402,6 +424,7 @@ def _loop(scenario, t, runs, draws_, truths, arm, failed, beat):
     count = np.zeros(n, int)
     alert = np.zeros((n, n_k), bool)
     commands = np.full((n, n_k), np.nan)
+    vertical_cmd = np.full((n, n_k, 2), np.nan)  # the guidance's vertical speed and height
     modes = np.zeros((n, n_k), int)
     ret_band = np.full((n, n_k), np.nan)
     psi0 = None
@@ -446,16 +469,20 @@ def _loop(scenario, t, runs, draws_, truths, arm, failed, beat):
                                             dcfg.alert_confirm_steps)
         if psi0 is None:
             psi0 = np.arctan2(nav_vel[:, 0, 1], nav_vel[:, 0, 0])
+            alt0 = -nav_pos[:, 0, 2]  # the plan's altitude (the UAV's plans are level)
         if av is not None:
             ok = live_k & np.isfinite(p_lowc[:, k])
             cmd = av.step(t[k], ok, logw_k, zc_k, Pc_k, alert[:, k], nav_vel[:, k],
-                          psi0 + planned_offset[:, k])
+                          psi0 + planned_offset[:, k], nav_pos[:, k], alt0)
             commands[:, k] = cmd
+            vertical_cmd[:, k, 0], vertical_cmd[:, k, 1] = av.vertical_speed_cmd, av.altitude_cmd
             modes[:, k] = av.mode
             ret_band[:, k] = av.return_band[-1]
         if k + 2 < n_k:  # the command flies [t_k+1, t_k+2]
             for i, tr in enumerate(truths):
-                tr.advance(k + 1, None if np.isnan(commands[i, k]) else float(commands[i, k]))
+                vs, height = vertical_cmd[i, k]
+                tr.advance(k + 1, None if np.isnan(commands[i, k]) else float(commands[i, k]),
+                           None if np.isnan(vs) else (float(vs), float(height)))
     result = loop.result()
     if arm == "oracle":  # the estimate it acted on, frame by frame
         estimate = (oracle_z, oracle_P, np.ones((n, n_k), bool), None)
@@ -466,7 +493,8 @@ def _loop(scenario, t, runs, draws_, truths, arm, failed, beat):
         enc = _encounter(d, tr, t, i, pu, vu, att, pt, vt, az, el, valid, in_fov, nav_att,
                          nav_pos, nav_vel, mounting)
         encounters.append(enc)
-        f, c = _avoid_outputs(av, i, t, enc, commands[i], modes[i], ret_band[i])
+        f, c = _avoid_outputs(av, i, t, enc, commands[i], modes[i], ret_band[i],
+                              vertical_cmd[i])
         facts.append(f)
         columns.append(c)
     return LoopResult(list(runs), encounters, result, p_lowc, alert, estimate, facts, columns,
@@ -561,12 +589,14 @@ def _encounter(d, tr, t, i, pu, vu, att, pt, vt, az, el, valid, in_fov, nav_att,
                             draws=d.draws, realism_columns=realism or None)
 
 
-def _avoid_outputs(av, i, t, enc, commands, modes, ret_band):
+def _avoid_outputs(av, i, t, enc, commands, modes, ret_band, vertical_cmd):
     """The run's avoidance facts and per-sample columns."""
     facts = {"avoid_start_s": None, "avoid_end_s": None,
-             "max_heading_change_deg": 0.0, "avoid_decisions": []}
+             "max_heading_change_deg": 0.0, "max_altitude_change_m": 0.0,
+             "avoid_decisions": []}
     columns = {"avoid_mode": modes, "avoid_turn_rate_cmd_rad_s": commands,
-               "avoid_return_p_lowc": ret_band}
+               "avoid_vertical_speed_cmd_mps": vertical_cmd[:, 0],
+               "avoid_altitude_cmd_m": vertical_cmd[:, 1], "avoid_return_p_lowc": ret_band}
     if av is None:
         return facts, columns
     start, end = av.start_time[i], av.end_time[i]
@@ -581,10 +611,9 @@ def _avoid_outputs(av, i, t, enc, commands, modes, ret_band):
             k1 = during[-1]
             change = np.abs(track[k0:k1 + 1] - track[k0])
             facts["max_heading_change_deg"] = float(math.degrees(change.max()))
-    facts["avoid_decisions"] = [
-        {"t_s": tk, "heading_deg": math.degrees(h),
-         "change_deg": float(np.degrees(av.changes[pick])),
-         "bands": [float(x) for x in bands]} for tk, h, bands, pick in av.decisions[i]]
+            height = -enc.uav_position[k0:k1 + 1, 2]
+            facts["max_altitude_change_m"] = float(np.max(np.abs(height - height[0])))
+    facts["avoid_decisions"] = [dict(d) for d in av.decisions[i]]
     return facts, columns
 
 

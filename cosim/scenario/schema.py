@@ -162,8 +162,15 @@ DEFAULTS = {
             # reports; the daa-* built-ins turn. Defaults: tracker.AvoidConfig's.
             "avoid": "off",
             "avoid_turn_rate_dps": AvoidConfig().turn_rate_dps,
+            # The escalation's turn rate: "airframe" is g tan(bank limit) / V of uav.aircraft
+            "avoid_max_turn_rate_dps": "airframe",
+            "escalate_probability": AvoidConfig().escalate_probability,
+            "avoid_vertical_speed_mps": AvoidConfig().vertical_speed_mps,
+            "avoid_altitude_change_m": AvoidConfig().altitude_change_m,
+            "recovery_factor": AvoidConfig().recovery_factor,
             "clear_probability": AvoidConfig().clear_probability,
-            "clear_confirm_s": AvoidConfig().clear_confirm_s},
+            "clear_confirm_s": AvoidConfig().clear_confirm_s,
+            "lost_track": AvoidConfig().lost_track},
 }
 
 
@@ -419,8 +426,14 @@ SCHEMA = {
         "samples": Num(2, 65536, integer=True),
         "avoid": Choice(("off", "turn")),
         "avoid_turn_rate_dps": Num(0.0, 30.0, lo_open=True),
+        "avoid_max_turn_rate_dps": NumOr(Num(0.0, 30.0, lo_open=True), "airframe"),
+        "escalate_probability": Num(0.0, 1.0),
+        "avoid_vertical_speed_mps": Num(0.0, 30.0),
+        "avoid_altitude_change_m": Num(0.0, 3000.0),
+        "recovery_factor": Num(0.0, 1.0, lo_open=True, hi_open=True),
         "clear_probability": Num(0.0, 1.0),
         "clear_confirm_s": Num(0.0, 600.0),
+        "lost_track": Choice(("propagate", "hold")),
     },
 }
 

@@ -60,6 +60,8 @@ from .guidance import wrap_pi
 
 FT = 0.3048  # m per ft
 RATE_HZ = 120
+# A vertical-speed command without a target altitude flies toward one this far away (ft)
+VERTICAL_SPEED_FAR_FT = 1e6
 
 
 class TrimError(RuntimeError):
@@ -314,6 +316,8 @@ _SETUP_PROPERTIES = (
     "ap/altitude-hold-ft",
     "ap/airspeed-hold-fps",
     "ap/climb-rate-ff-fps",
+    "ap/vs-engage",
+    "ap/vs-cmd-fps",
     "ap/trim/aileron-norm",
     "ap/trim/elevator-norm",
     "ap/trim/rudder-norm",
@@ -363,8 +367,9 @@ class Aircraft:
     ``start_ned_m`` places the aircraft relative to ``origin`` (negative down is up) and
     ``heading_rad`` is its initial direction of flight in the origin's NED frame. The autopilot
     holds the start altitude and ``airspeed_mps`` (true airspeed) until told otherwise, and flies
-    the commanded turn rate (:meth:`set_turn_rate`). Raises :class:`TrimError` if the model does
-    not trim at that condition.
+    the commanded turn rate (:meth:`set_turn_rate`) and, in its vertical-speed mode
+    (:meth:`set_vertical_speed`), a climb or descent to a target altitude. Raises
+    :class:`TrimError` if the model does not trim at that condition.
     """
 
     def __init__(
@@ -570,6 +575,35 @@ class Aircraft:
         should be now, ``climb_rate_mps`` how fast that moves (fed forward)."""
         self._fdm["ap/altitude-hold-ft"] = altitude_m / FT
         self._fdm["ap/climb-rate-ff-fps"] = climb_rate_mps / FT
+
+    def set_vertical_speed(self, vertical_speed_mps: float,
+                           target_altitude_m: float | None = None) -> None:
+        """The vertical-speed mode: climb (positive) or descend at ``vertical_speed_mps``
+        (limited by the airframe's climb-rate limit) to ``target_altitude_m``, where the
+        altitude hold takes over; without a target, toward one far in the speed's direction
+        (the speed is flown until the next command). Ends with :meth:`release_vertical_speed`
+        or :meth:`set_altitude_hold`."""
+        fdm = self._fdm
+        if target_altitude_m is None:
+            far = math.copysign(VERTICAL_SPEED_FAR_FT, vertical_speed_mps)
+            target_ft = fdm["position/h-sl-ft"] + far
+        else:
+            target_ft = target_altitude_m / FT
+        fdm["ap/altitude-hold-ft"] = target_ft
+        fdm["ap/vs-cmd-fps"] = vertical_speed_mps / FT
+        fdm["ap/climb-rate-ff-fps"] = 0.0
+        fdm["ap/vs-engage"] = 1.0
+
+    def release_vertical_speed(self, altitude_m: float | None = None) -> None:
+        """Back to the altitude hold, at ``altitude_m`` (default: where the aircraft is)."""
+        fdm = self._fdm
+        fdm["ap/vs-engage"] = 0.0
+        fdm["ap/altitude-hold-ft"] = (fdm["position/h-sl-ft"] if altitude_m is None
+                                      else altitude_m / FT)
+
+    @property
+    def vertical_speed_engaged(self) -> bool:
+        return self._fdm["ap/vs-engage"] == 1.0
 
     def set_airspeed_hold(self, airspeed_mps: float) -> None:
         """True airspeed to hold, m/s."""

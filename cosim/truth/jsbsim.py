@@ -29,8 +29,12 @@ docs/benchmarks.md).
 
 A closed loop (``ClosedLoopFlight``) flies the intruder's whole flight at once (it does not
 react) and the UAV a camera frame at a time (``_Stepper``: the same reads, commands and steps as
-the whole flight's loop, so on its plan it flies those bits), on its plan or at a turn-rate
-command from outside, through the same autopilot XML.
+the whole flight's loop, so on its plan it flies those bits), on its plan or at a command from
+outside (a turn rate, and a vertical speed to an altitude through the autopilot's vertical-speed
+mode), through the same autopilot XML. A planned heading maneuver that commands from outside
+suspended is not flown later: when the plan resumes it flies the rest of the maneuver's planned
+heading changes from where it resumes (``ResumedLegs``), so the plan holds the heading it would
+have by then.
 """
 
 from __future__ import annotations
@@ -125,6 +129,48 @@ class ManeuverCommander:
             else:
                 out[a:b] = [self._table_rate(item, k / RATE_HZ) for k in range(a, b)]
         return out
+
+
+def planned_offset(legs: HeadingLegs, t_s):
+    """The heading change (rad) a :class:`HeadingLegs` maneuver plans by ``t_s``: its legs
+    flown one after another at its rate from its start (the kinematic maneuver's headings)."""
+    elapsed = max(0.0, t_s - legs.start_s)
+    rate = abs(legs.rate_rad_s)
+    heading = 0.0
+    for target in legs.offsets_rad:
+        span = abs(target - heading) / rate
+        if elapsed <= span:
+            return heading + math.copysign(rate * elapsed, target - heading)
+        elapsed -= span
+        heading = target
+    return heading
+
+
+class ResumedLegs:
+    """The rest of a heading maneuver that commands from outside suspended, from ``resume_s``
+    on: the maneuver's planned heading changes since then (``planned_offset``), added to the
+    track where it resumes, each flown with the maneuver's capture law and rate. A maneuver
+    whose planned span ended before the resume holds the track it resumes on."""
+
+    def __init__(self, legs: HeadingLegs, resume_s):
+        self.legs, self.resume_s = legs, resume_s
+        self.offset0 = planned_offset(legs, resume_s)
+        self._initial = None
+        self._unwrapped = None
+
+    def turn_rate(self, t_s, track_rad):
+        unwrapped = self._unwrapped
+        if unwrapped is None:
+            unwrapped = track_rad
+        else:
+            unwrapped += (track_rad - unwrapped + math.pi) % (2.0 * math.pi) - math.pi
+        self._unwrapped = unwrapped
+        if self._initial is None:
+            self._initial = unwrapped
+        legs = self.legs
+        target = self._initial + planned_offset(legs, t_s) - self.offset0
+        rate = abs(legs.rate_rad_s)
+        return min(max((target - unwrapped) / legs.capture_time_s, -rate), rate)
 
 
 @dataclass
@@ -373,11 +419,17 @@ class _Stepper:
     row on sample frames), after a warm-up and the read of frame 0 at construction. Flown in
     one range or in many, the reads, commands and steps are the same, in the same order.
     ``advance(to, rate)`` flies those frames at the turn-rate command ``rate`` instead of the
-    plan (a closed loop's command from outside)."""
+    plan (a closed loop's command from outside); ``vertical = (speed_mps, height_m)`` flies
+    them in the autopilot's vertical-speed mode to ``height_m`` above the plan's altitude
+    (None: the plan's altitude hold). The first frame on the plan after commands resumes a
+    suspended heading maneuver (``ResumedLegs``)."""
 
     def __init__(self, f, n_frames, every, warm_frames=0):
         self.f, self.every, self.frame = f, every, 0
         self.plan = f.commander.plan(n_frames)
+        self.commanded = False  # the last frames flew a command from outside
+        self.vertical = None  # the vertical command flown, (speed_mps, height_m)
+        self.plan_hold_ft = f.aircraft.get("ap/altitude-hold-ft")
         climb_mps, h0_m = f.climb_mps, f.h0_m
         self.hold_ft = None
         if climb_mps:  # the ramped altitude to hold in each frame; its rate is fed forward
@@ -405,14 +457,51 @@ class _Stepper:
         if frame % self.every == 0:
             f.samples.extend([read() for read in f.read_sample])
 
-    def advance(self, to_frame, rate=None):
+    def _resume(self, frame):
+        """The plan flies again from ``frame``: a heading maneuver it had started or was due
+        to start flies its rest from here (its entries replaced until the next maneuver)."""
+        item = self.plan[frame] if frame < len(self.plan) else 0.0
+        if item.__class__ is float or isinstance(item, ResumedLegs):
+            return
+        resumed = ResumedLegs(item, frame / RATE_HZ)
+        plan = self.plan
+        for k in range(frame, len(plan)):
+            if plan[k] is not item:
+                break
+            plan[k] = resumed
+
+    def _command_vertical(self, vertical, frame):
+        """Write a change of the vertical command: the vertical-speed mode to a height above
+        the plan's altitude, or back to the plan's altitude hold."""
         f = self.f
+        a = f.aircraft
+        plan_ft = self.plan_hold_ft if self.hold_ft is None else \
+            self.hold_ft[min(frame + self.warm_frames, len(self.hold_ft) - 1)]
+        if vertical is None:
+            a.set("ap/vs-engage", 0.0)
+            f.set_altitude_hold_ft(plan_ft)
+            f.set_climb_ff_fps(f.climb_mps / FT)
+        else:
+            speed_mps, height_m = vertical
+            f.set_altitude_hold_ft(plan_ft + height_m / FT)
+            a.set("ap/vs-cmd-fps", speed_mps / FT)
+            f.set_climb_ff_fps(0.0)
+            a.set("ap/vs-engage", 1.0)
+        self.vertical = vertical
+
+    def advance(self, to_frame, rate=None, vertical=None):
+        f = self.f
+        if rate is None and self.commanded:
+            self._resume(self.frame)
+        self.commanded = rate is not None
+        if vertical != self.vertical:
+            self._command_vertical(vertical, self.frame)
         read_x, read_y, read_z, read_phi, read_theta, read_psi = f.read_pose
         read_sample, read_track = f.read_sample, f.read_track
         add_pose, add_sample = f.pose.extend, f.samples.extend
         set_turn_rate, run, copysign = f.set_turn_rate, f.run, math.copysign
-        set_altitude_hold_ft, hold_ft, warm_frames = f.set_altitude_hold_ft, self.hold_ft, \
-            self.warm_frames
+        set_altitude_hold_ft, warm_frames = f.set_altitude_hold_ft, self.warm_frames
+        hold_ft = self.hold_ft if vertical is None else None  # the plan's ramp, unless commanded
         plan, every, sent = self.plan, self.every, self.sent
         commanded = None if rate is None else float(rate)
         for frame in range(self.frame, to_frame):
@@ -444,11 +533,12 @@ class _Stepper:
 class ClosedLoopFlight:
     """One run's two aircraft for a closed loop. The intruder does not react, so it flies its
     whole plan at once; the UAV is flown a camera frame at a time (``advance``), on its plan
-    or at a turn-rate command from outside, through the same autopilot XML. Flown on its plan
-    only, it is the flight ``fly`` gives, bit for bit. ``uav_at(k)`` reads sample k of the UAV
-    (flown by then), ``relative_at(times)`` interpolates the relative position and the UAV's
-    attitude between the 120 Hz frames flown so far (a cubic through the four frames around
-    each time, the attitude by slerp), and ``finish`` returns the ``JsbsimFlight``."""
+    or at a command from outside (turn rate, vertical speed), through the same autopilot XML.
+    Flown on its plan only, it is the flight ``fly`` gives, bit for bit. ``uav_at(k)`` reads
+    sample k of the UAV (flown by then), ``relative_at(times)`` interpolates the relative
+    position and the UAV's attitude between the 120 Hz frames flown so far (a cubic through
+    the four frames around each time, the attitude by slerp), and ``finish`` returns the
+    ``JsbsimFlight``."""
 
     def __init__(self, scenario, turbulence_seeds=None):
         self.setup = setup = _setup(json.loads(_truth_key(scenario, turbulence_seeds)))
@@ -474,9 +564,11 @@ class ClosedLoopFlight:
     def every(self):
         return self.setup.every
 
-    def advance(self, k, rate=None):
-        """Fly the UAV to sample k (frame k * every); ``rate`` (rad/s) instead of the plan."""
-        self.uav.advance(min(k * self.setup.every, self.setup.n_frames), rate)
+    def advance(self, k, rate=None, vertical=None):
+        """Fly the UAV to sample k (frame k * every); ``rate`` (rad/s) instead of the plan's
+        turns, ``vertical = (speed_mps, height_m)`` (a vertical speed to a height above the
+        plan's altitude) instead of its altitude hold."""
+        self.uav.advance(min(k * self.setup.every, self.setup.n_frames), rate, vertical)
 
     def uav_at(self, k):
         """Position, velocity (3,) NED and attitude (3,) in the origin frame at sample k

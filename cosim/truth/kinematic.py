@@ -9,7 +9,8 @@ banking, so its body frame is its heading frame.
 
 In a closed loop (``CommandedTurnFlight``) the UAV flies its plan until a command comes from
 outside; from then its turn rate follows the command (or, without one, the plan's rate)
-through a first-order lag, the roll-in of a real aircraft.
+through a first-order lag, the roll-in of a real aircraft, and its vertical speed the
+autopilot's vertical-speed law (a climb or descent to a target altitude) through another.
 """
 
 from __future__ import annotations
@@ -66,50 +67,88 @@ def fly(t, position0, velocity0, schedule: TurnSchedule | None = None, noise_sig
 
 ROLL_IN_TIME_S = 0.5  # the turn rate's first-order lag: a light aircraft rolls into a 3-5 deg/s
 # turn's 10-20 deg of bank in about a second (the JSBSim c172x under our autopilot: 20 deg/s)
+VERTICAL_LAG_S = 1.0  # the vertical speed's first-order lag (the c172x's flight-path loop)
+DEFAULT_ALTITUDE_GAIN = 0.13  # 1/s: the altitude law's gain (the c172x's, cosim.truth.aircraft)
 _GAUSS_NODES, _GAUSS_WEIGHTS = np.polynomial.legendre.leggauss(8)
 
 
 class CommandedTurnFlight:
     """The kinematic UAV of a closed loop, through the air (the caller adds the wind and the
     process noise's walk): its plan in closed form (``fly``) until the first command from
-    outside, then a turn rate that follows the command with the lag ``ROLL_IN_TIME_S``.
+    outside, then a turn rate that follows the command with the lag ``ROLL_IN_TIME_S``, and a
+    vertical speed that follows the autopilot's vertical-speed law with the lag
+    ``VERTICAL_LAG_S``.
 
-    ``advance(k, command)`` flies the grid interval [t_k, t_k+1] at ``command`` (rad/s; NaN:
-    the plan's rate at t_k, through the same lag once commanded); ``sample(k)`` is the state at
-    grid time k (on the plan: ``fly``'s values on the grid, bit for bit) and ``at(times)`` at
-    any times flown so far. Between grid times the heading is exact (psi = psi_k + c s +
-    (w_k - c) tau (1 - exp(-s / tau))) and the position its 8-point Gauss-Legendre integral
-    (exact to far below a millimetre over a tenth of a second).
+    ``advance(k, command, vertical)`` flies the grid interval [t_k, t_k+1] at ``command``
+    (rad/s; NaN: the plan's rate at t_k, through the same lag once commanded) and
+    ``vertical = (speed_mps, height_m)``: the vertical speed demand
+    clip(gain (target - h), -speed, speed) at t_k toward ``height_m`` above the plan's altitude
+    (None: the plan's vertical speed, or, once a vertical command has flown, the plan's
+    altitude held by the same law at the last speed). ``sample(k)`` is the state at grid time
+    k (on the plan: ``fly``'s values on the grid, bit for bit) and ``at(times)`` at any times
+    flown so far. Between grid times the heading is exact (psi = psi_k + c s + (w_k - c) tau
+    (1 - exp(-s / tau))), the vertical speed likewise, and the horizontal position the heading's
+    8-point Gauss-Legendre integral (exact to far below a millimetre over a tenth of a second).
     """
 
-    def __init__(self, t, position0, velocity0, schedule: TurnSchedule | None = None):
+    def __init__(self, t, position0, velocity0, schedule: TurnSchedule | None = None,
+                 altitude_gain=DEFAULT_ALTITUDE_GAIN):
         self.t = np.asarray(t, float)
         self.p0, self.v0 = np.asarray(position0, float), np.asarray(velocity0, float)
         self.schedule = schedule
+        self.altitude_gain = float(altitude_gain)
         self.plan_p, self.plan_v = fly(self.t, self.p0, self.v0, schedule)
         self.speed = float(np.hypot(self.v0[0], self.v0[1]))
         self.switch = None  # the grid index of the first command
-        self.knots = {}  # k -> (position (3,), heading, rate[, command]) from the switch on
+        # k -> (position (3,), heading, rate, vertical speed (down)[, command, its vertical])
+        self.knots = {}
+        self.vertical_speed = None  # the last vertical command's speed limit (m/s)
         self.flown = 0  # the last grid index flown to
 
     def _plan_rate(self, tk):
         return 0.0 if self.schedule is None else float(self.schedule.rate(tk))
 
-    def advance(self, k, command):
-        if self.switch is None and np.isnan(command):
+    def _plan_down(self, tk):
+        return self.p0[2] + self.v0[2] * (tk - self.t[0])
+
+    def advance(self, k, command, vertical=None):
+        if self.switch is None and np.isnan(command) and vertical is None:
             self.flown = k + 1  # still the plan
             return
         if self.switch is None:
             self.switch = k
             v = self.plan_v[k]
-            self.knots[k] = (self.plan_p[k], math.atan2(v[1], v[0]), self._plan_rate(self.t[k]))
-        p, psi, w = self.knots[k][:3]
+            self.knots[k] = (self.plan_p[k], math.atan2(v[1], v[0]), self._plan_rate(self.t[k]),
+                             float(v[2]))
+        p, psi, w, vz = self.knots[k][:4]
         c = self._plan_rate(self.t[k]) if np.isnan(command) else float(command)
+        cv = self._vertical_demand(self.t[k], p[2], vertical)
         dt = self.t[k + 1] - self.t[k]
-        self.knots[k] = (p, psi, w, c)
+        self.knots[k] = (p, psi, w, vz, c, cv)
         psi1, w1 = self._heading(psi, w, c, dt)
-        self.knots[k + 1] = (self._position(p, psi, w, c, dt), psi1, w1)
+        vz1 = float(self._vertical(vz, cv, dt)[1])
+        self.knots[k + 1] = (self._position(p, psi, w, c, vz, cv, dt), psi1, w1, vz1)
         self.flown = k + 1
+
+    def _vertical_demand(self, tk, down, vertical):
+        """The vertical speed (down) the law demands at tk."""
+        if vertical is None and self.vertical_speed is None:
+            return float(self.v0[2])
+        if vertical is not None:
+            self.vertical_speed, height = float(abs(vertical[0])), float(vertical[1])
+        else:
+            height = 0.0
+        target = self._plan_down(tk) - height
+        up = self.altitude_gain * (down - target)  # climb rate toward the target
+        lim = self.vertical_speed
+        return -min(max(up, -lim), lim) + (self.v0[2] if vertical is None else 0.0)
+
+    @staticmethod
+    def _vertical(vz, cv, s):
+        """Down displacement and vertical speed after s of the lag from vz toward cv."""
+        tau = VERTICAL_LAG_S
+        decay = np.exp(-np.asarray(s, float) / tau)
+        return cv * s + (vz - cv) * tau * (1.0 - decay), cv + (vz - cv) * decay
 
     @staticmethod
     def _heading(psi, w, c, s):
@@ -117,22 +156,23 @@ class CommandedTurnFlight:
         decay = np.exp(-np.asarray(s, float) / tau)
         return psi + c * s + (w - c) * tau * (1.0 - decay), c + (w - c) * decay
 
-    def _position(self, p, psi, w, c, s):
+    def _position(self, p, psi, w, c, vz, cv, s):
         nodes = 0.5 * s * (_GAUSS_NODES + 1.0)
         h, _ = self._heading(psi, w, c, nodes)
         half = 0.5 * s * self.speed
+        dz = float(self._vertical(vz, cv, s)[0])
         return p + np.array([half * np.dot(_GAUSS_WEIGHTS, np.cos(h)),
-                             half * np.dot(_GAUSS_WEIGHTS, np.sin(h)), s * self.v0[2]])
+                             half * np.dot(_GAUSS_WEIGHTS, np.sin(h)), dz])
 
-    def _velocity(self, psi):
-        return np.array([self.speed * math.cos(psi), self.speed * math.sin(psi), self.v0[2]])
+    def _velocity(self, psi, vz):
+        return np.array([self.speed * math.cos(psi), self.speed * math.sin(psi), vz])
 
     def sample(self, k):
         """Position and velocity (3,) at grid time k."""
         if self.switch is None or k <= self.switch:
             return self.plan_p[k], self.plan_v[k]
-        p, psi = self.knots[k][:2]
-        return p, self._velocity(psi)
+        p, psi, _, vz = self.knots[k][:4]
+        return p, self._velocity(psi, vz)
 
     def at(self, times):
         """Positions and velocities (len(times), 3) at times within the flight so far (on the
@@ -150,12 +190,13 @@ class CommandedTurnFlight:
                             self.flown))
             knot = self.knots[k]
             s = times[i] - self.t[k]
-            if s <= 0.0 or len(knot) == 3:
-                p, psi = knot[0], knot[1]
+            if s <= 0.0 or len(knot) == 4:
+                p, psi, vz = knot[0], knot[1], knot[3]
             else:
-                p = self._position(knot[0], knot[1], knot[2], knot[3], s)
-                psi = float(self._heading(knot[1], knot[2], knot[3], s)[0])
-            p_out[i], v_out[i] = p, self._velocity(psi)
+                p = self._position(knot[0], knot[1], knot[2], knot[4], knot[3], knot[5], s)
+                psi = float(self._heading(knot[1], knot[2], knot[4], s)[0])
+                vz = float(self._vertical(knot[3], knot[5], s)[1])
+            p_out[i], v_out[i] = p, self._velocity(psi, vz)
         return p_out, v_out
 
 

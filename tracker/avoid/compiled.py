@@ -1,10 +1,11 @@
-"""The bands' kernel compiled with numba: ``tracker.avoid._block_probability``'s intervals and
-their union per sample, written as loops.
+"""The bands' kernel compiled with numba: ``tracker.avoid.bands._block_probability``'s intervals
+and their union per sample, written as loops.
 
 The numpy kernel builds (states x samples x changes x grid times) arrays; for a closed loop's
 one run a frame (the return's band of a mixture's tens of components) that is tens of
 milliseconds of temporaries. Here each sample's grid is swept in place: the z1 interval at each
-grid time (the same stable root forms), the running minimum of the lower ends while every
+grid time (the vertical one first, the horizontal one only where it is not empty, in the same
+stable root forms), the running minimum of the lower ends while every
 interval is a ray, and a sort and sweep only for a sample with a finite interval. The normal
 CDF is ``0.5 erfc(-x / sqrt 2)`` (scipy's ``ndtr`` to rounding). Results equal the numpy
 kernel's to rounding (``tests/tracker/test_avoid.py``). Imported only where numba is
@@ -30,18 +31,18 @@ def _phi(x):
 def band_kernel(cond_mu, cond_sd, px, py, bx, by, q0, wq, paths, path_of, t, dthr, zthr):
     """p (S, J): for S Gaussians' samples (S, M) (conditional mean and sigma of z1, the
     unit-range trajectories' horizontal position and rate, vertical position and rate), the
-    own-ship offsets paths[path_of[s]] ((J, G, 2) on the grid t (G,)) and the cylinder DTHR,
-    ZTHR."""
+    own-ship offsets paths[path_of[s]] ((J, G, 3) north, east, up on the grid t (G,)) and the
+    cylinder DTHR, ZTHR."""
     n_s, n_m = cond_mu.shape
     n_j, n_g = paths.shape[1], paths.shape[2]
     out = np.zeros((n_s, n_j))
     lo = np.empty(n_g)
     hi = np.empty(n_g)
     d2 = dthr * dthr
-    inv_z = 1.0 / zthr
     inf = np.inf
     for s in range(n_s):
         sd = cond_sd[s]
+        ps = path_of[s]
         for j in range(n_j):
             acc = 0.0
             for m in range(n_m):
@@ -52,27 +53,48 @@ def band_kernel(cond_mu, cond_sd, px, py, bx, by, q0, wq, paths, path_of, t, dth
                 q0m, wqm = q0[s, m], wq[s, m]
                 for g in range(n_g):
                     tg = t[g]
+                    # Vertical: dz - zthr <= q / z1 <= dz + zthr
+                    q = q0m + wqm * tg
+                    dz = paths[ps, j, g, 2]
+                    va = dz - zthr
+                    vb = dz + zthr
+                    if q > 0.0:
+                        if vb <= 0.0:
+                            continue
+                        low = q / vb
+                        high = q / va if va > 0.0 else inf
+                    elif q < 0.0:
+                        if va >= 0.0:
+                            continue
+                        low = q / va
+                        high = q / vb if vb < 0.0 else inf
+                    else:
+                        if va > 0.0 or vb < 0.0:
+                            continue
+                        low = 0.0
+                        high = inf
                     ax = pxm + bxm * tg
                     ay = pym + bym * tg
                     a = ax * ax + ay * ay
-                    dx = paths[path_of[s], j, g, 0]
-                    dy = paths[path_of[s], j, g, 1]
+                    dx = paths[ps, j, g, 0]
+                    dy = paths[ps, j, g, 1]
                     b = ax * dx + ay * dy
                     c = dx * dx + dy * dy - d2
                     disc = b * b - a * c
                     if c < 0.0:  # a ray: every z1 beyond the positive root
                         root = math.sqrt(max(disc, 0.0))
-                        low = a / (b + root) if b >= 0.0 else (b - root) / c
-                        high = inf
+                        h_low = a / (b + root) if b >= 0.0 else (b - root) / c
+                        h_high = inf
                     elif disc >= 0.0 and b > 0.0:  # a finite interval
                         root = math.sqrt(disc)
-                        low = a / (b + root)
-                        high = (b + root) / c if c > 0.0 else inf
+                        h_low = a / (b + root)
+                        h_high = (b + root) / c if c > 0.0 else inf
                     else:
                         continue
-                    zq = abs(q0m + wqm * tg) * inv_z
-                    if zq > low:
-                        low = zq
+                    if h_low > low:
+                        low = h_low
+                    if h_high < high:
+                        high = h_high
                     if not (low <= high) or not math.isfinite(low):
                         continue
                     lo[n_int] = low

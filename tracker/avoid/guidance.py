@@ -1,0 +1,539 @@
+"""Avoidance guidance from an angle-only track: the maneuvers the own-ship may fly, the choice
+among them, when a decision is reviewed, escalated or a recovery, and when the conflict is over.
+
+Everything here needs only the track (``tracker.avoid.bands``' mixtures) and the own-ship's
+navigation (position, velocity) and plan (heading, altitude), never the truth.
+
+**Maneuvers.** A maneuver is a heading change (0 and every 15 deg left and right up to 90 deg,
+``HEADING_CHANGES_DEG``) flown at a turn rate, and a vertical one: keep the vertical state, or
+climb or descend at ``vertical_speed_mps`` (DAIDALUS's vertical rate, 500 fpm) to
+``altitude_change_m`` above or below the plan's altitude, captured there by the autopilot's
+altitude law. The *base* set is the level turns at ``turn_rate_dps`` (DAIDALUS's 3 deg/s) and
+the straight climb and descent; the *escalated* set the same at ``max_turn_rate`` (the
+airframe's: g tan(bank limit) / V, about 11 deg/s for the c172x at 50 m/s) and every turn
+combined with the climb and with the descent.
+
+**Bands.** Each maneuver's band is its p_lowc (``tracker.avoid.bands.path_probabilities``).
+
+**Choice.** The lowest band; a smaller maneuver within ``tie_tolerance`` of it is preferred:
+by the size of its heading change, then level before vertical, right before left (the rule of
+the air for head-on traffic), climb before descent. At a review the maneuver being flown comes
+first (it is kept unless another is lower by more than the tolerance).
+
+**Decision.** On a confirmed alert (plan or return flying) the base set is evaluated; if its
+chosen band is at or above ``escalate_probability`` the escalated set is, and the maneuver is
+flown at its rate (the run stays escalated until the clear). If every band of the escalated set
+is at or above ``alert_probability`` (no maneuver is clear), the guidance still acts, as
+DAIDALUS's recovery bands do: the cylinder is shrunk step by step (by ``recovery_factor``, each
+axis floored at the NMAC cylinder) and the maneuvers are chosen at the largest cylinder where
+one is below the alert probability (the largest predicted separation it keeps); if none is even
+at the NMAC cylinder, the lowest NMAC band. The planned maneuvers are suspended.
+
+**Review.** While avoiding, every ``review_s`` (0.5 s) with a live track: the band of the
+maneuver being flown (from where the own-ship is) and of the return are evaluated. If the held
+band is at most ``tie_tolerance`` no other maneuver can be lower by more than the tolerance, so
+nothing else is evaluated; otherwise the run's set (escalated once the held band reaches
+``escalate_probability``) is, with the recovery when it is saturated, and the choice may change.
+
+**Clear.** The return is the turn back to the planned heading at the base rate (and to the
+plan's altitude). Its band is evaluated every review; once it has stayed below
+``clear_probability`` for ``clear_confirm_s`` the conflict is over and the own-ship returns.
+With a live track the band is the track's. A lost track (``lost_track = "propagate"``) holds the
+avoidance until the intruder's predicted region has cleared: the band is that of the last live
+track's distribution carried forward on its straight line, with the own-ship's path since then
+as flown (its navigation positions) and the return from where it is now; with ``"hold"`` a lost
+track never clears. The plan resumes once the planned heading (and altitude) is captured.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+
+from ..daa import NMAC, VOLUMES, Volume
+from .bands import path_probabilities, time_grid
+from .paths import airframe_turn_rate, capture_rate, own_offsets, vertical_offsets, wrap_pi
+
+HEADING_CHANGES_DEG = (0.0, 15.0, -15.0, 30.0, -30.0, 45.0, -45.0, 60.0, -60.0, 75.0, -75.0,
+                       90.0, -90.0)  # in order of preference: smaller first, right first
+DEFAULT_TURN_RATE_DPS = 3.0  # DAIDALUS's default kinematic own-ship turn rate
+DEFAULT_CLEAR_PROBABILITY = 0.1
+DEFAULT_CLEAR_CONFIRM_S = 5.0
+DEFAULT_TIE_TOLERANCE = 0.02
+DEFAULT_TIME_STEP_S = 0.1
+DEFAULT_ESCALATE_PROBABILITY = 0.1
+DEFAULT_VERTICAL_SPEED_MPS = 500 * 0.3048 / 60  # DAIDALUS's vertical rate, 500 fpm
+DEFAULT_ALTITUDE_CHANGE_M = 150.0
+DEFAULT_ALTITUDE_GAIN = 0.13  # 1/s: the c172x's altitude law (cosim.truth.aircraft)
+DEFAULT_RECOVERY_FACTOR = 0.9  # DAIDALUS's 1 - ca_factor
+CAPTURE_TIME_S = 1.0  # the heading-capture law's time constant (cosim.truth.guidance's)
+CAPTURED_RAD = math.radians(2.0)  # a heading this close to its target is held
+CAPTURED_M = 5.0  # an altitude this close to the plan's is the plan's
+REVIEW_S = 0.5  # how often a held maneuver and the return are reviewed
+LOST_TRACK_RULES = ("propagate", "hold")
+
+NOMINAL, AVOIDING, RETURNING = 0, 1, 2
+STAGES = ("base", "escalated", "recovery")
+
+
+@dataclass(frozen=True)
+class AvoidConfig:
+    turn_rate_dps: float = DEFAULT_TURN_RATE_DPS
+    # The escalation's turn rate: a number, or None for the airframe's (bank_limit_deg at the
+    # own-ship's speed; without a bank limit the base rate: no escalation of the rate).
+    max_turn_rate_dps: float | None = None
+    bank_limit_deg: float | None = None
+    escalate_probability: float = DEFAULT_ESCALATE_PROBABILITY
+    alert_probability: float = 0.3  # a band at or above it is not clear (the DAA's alert)
+    vertical_speed_mps: float = DEFAULT_VERTICAL_SPEED_MPS  # 0: no vertical maneuvers
+    altitude_change_m: float = DEFAULT_ALTITUDE_CHANGE_M
+    altitude_gain: float = DEFAULT_ALTITUDE_GAIN
+    recovery_factor: float = DEFAULT_RECOVERY_FACTOR
+    clear_probability: float = DEFAULT_CLEAR_PROBABILITY
+    clear_confirm_s: float = DEFAULT_CLEAR_CONFIRM_S
+    lost_track: str = "propagate"
+    tie_tolerance: float = DEFAULT_TIE_TOLERANCE
+    time_step_s: float = DEFAULT_TIME_STEP_S
+    review_s: float = REVIEW_S
+    # The bands read a mixture's largest components holding this share of its weight (the
+    # rest, at most 1 - mixture_mass, moves a band by at most that much); of those, the ones
+    # beyond the largest holding sample_mass are read with light_samples points.
+    mixture_mass: float = 1.0 - 1e-3
+    sample_mass: float = 0.9
+    light_samples: int = 8
+    well_clear: str = "do365-noncoop"
+    lookahead_s: float = 60.0
+    samples: int = 32
+    heading_changes_deg: tuple = HEADING_CHANGES_DEG
+
+    def __post_init__(self):
+        if self.well_clear not in VOLUMES:
+            raise ValueError(f"well_clear must be one of {tuple(VOLUMES)}")
+        if VOLUMES[self.well_clear].tthr_s > 0:
+            raise ValueError(f"well_clear {self.well_clear!r} has a modified-tau threshold; "
+                             "the avoidance bands support the cylinders (TTHR = 0): "
+                             + ", ".join(k for k, v in VOLUMES.items() if v.tthr_s == 0))
+        if not self.turn_rate_dps > 0 or not self.time_step_s > 0:
+            raise ValueError("turn_rate_dps and time_step_s must be positive")
+        if self.max_turn_rate_dps is not None and not self.max_turn_rate_dps > 0:
+            raise ValueError("max_turn_rate_dps must be positive (or None: the airframe's)")
+        if not 0.0 <= self.clear_probability <= 1.0 or self.clear_confirm_s < 0:
+            raise ValueError("clear_probability must lie in [0, 1], clear_confirm_s >= 0")
+        if not 0.0 < self.recovery_factor < 1.0:
+            raise ValueError("recovery_factor must lie in (0, 1)")
+        if self.lost_track not in LOST_TRACK_RULES:
+            raise ValueError(f"lost_track must be one of {LOST_TRACK_RULES}")
+        if self.vertical_speed_mps < 0 or self.altitude_change_m < 0 or \
+                not self.altitude_gain > 0:
+            raise ValueError("vertical_speed_mps and altitude_change_m must be >= 0, "
+                             "altitude_gain > 0")
+
+    @property
+    def volume(self) -> Volume:
+        return VOLUMES[self.well_clear]
+
+    @property
+    def turn_rate_rad_s(self) -> float:
+        return math.radians(self.turn_rate_dps)
+
+    @property
+    def vertical(self) -> bool:
+        return self.vertical_speed_mps > 0 and self.altitude_change_m > 0
+
+    def max_turn_rate_rad_s(self, speed_mps):
+        """The escalation's turn rate (rad/s) at the own-ship's speed (N,): the key's, else the
+        airframe's, never below the base rate."""
+        speed = np.asarray(speed_mps, float)
+        if self.max_turn_rate_dps is not None:
+            rate = np.full(speed.shape, math.radians(self.max_turn_rate_dps))
+        elif self.bank_limit_deg is not None:
+            rate = airframe_turn_rate(speed, math.radians(self.bank_limit_deg))
+        else:
+            rate = np.full(speed.shape, self.turn_rate_rad_s)
+        return np.maximum(rate, self.turn_rate_rad_s)
+
+
+# ------------------------------------------------------------------ maneuvers
+
+
+@dataclass(frozen=True)
+class Maneuvers:
+    """A set of J maneuvers: heading change (rad), vertical (0 keep, +1 climb, -1 descend to
+    the altitude change), and whether it flies at the escalated rate."""
+
+    change: np.ndarray
+    vertical: np.ndarray
+    escalated: np.ndarray
+
+    def __len__(self):
+        return self.change.size
+
+
+def maneuver_set(cfg: AvoidConfig, escalated: bool) -> Maneuvers:
+    """The base set (level turns at the base rate, the straight climb and descent) or the
+    escalated one (the same at the escalated rate, and every turn with a climb or descent)."""
+    changes = np.radians(np.asarray(cfg.heading_changes_deg, float))
+    rows = [(c, 0) for c in changes]
+    if cfg.vertical:
+        rows += [(0.0, 1), (0.0, -1)]
+        if escalated:
+            rows += [(c, v) for c in changes if c != 0.0 for v in (1, -1)]
+    ch, vert = (np.array(x, float) for x in zip(*rows, strict=True))
+    return Maneuvers(ch, vert, np.full(ch.size, escalated))
+
+
+def choose(p, changes_rad, tie_tolerance=DEFAULT_TIE_TOLERANCE, vertical=None, first=None):
+    """Index (N,) of the chosen maneuver per row of bands p (N, J): the most preferred (smaller
+    change, level, right, climb first; ``first`` (J,) bool, e.g. the maneuver being flown,
+    before all) whose band is within ``tie_tolerance`` of the row's lowest; -1 for a row
+    without bands."""
+    p = np.asarray(p, float)
+    changes = np.asarray(changes_rad, float)
+    vert = np.zeros(changes.size) if vertical is None else np.asarray(vertical, float)
+    lead = np.zeros(changes.size) if first is None else -np.asarray(first, float)
+    pref = np.lexsort((-vert, -np.sign(changes), np.abs(vert), np.round(np.abs(changes), 12),
+                       lead))
+    pp = p[:, pref]
+    best = np.nanmin(np.where(np.isfinite(pp), pp, np.inf), axis=1)
+    ok = np.isfinite(pp) & (pp <= best[:, None] + tie_tolerance)
+    pick = np.argmax(ok, axis=1)
+    return np.where(ok.any(axis=1), pref[pick], -1)
+
+
+def recovery_volumes(volume: Volume, factor):
+    """DAIDALUS's recovery cylinders: the volume shrunk by ``factor`` a step, each axis floored
+    at the NMAC cylinder's, down to the NMAC cylinder (the last)."""
+    out = []
+    d, z = volume.dthr_m, volume.zthr_m
+    while d > NMAC.dthr_m or z > NMAC.zthr_m:
+        d, z = max(NMAC.dthr_m, d * factor), max(NMAC.zthr_m, z * factor)
+        out.append(Volume(f"recovery-{len(out) + 1}", d, z))
+    return out
+
+
+# ------------------------------------------------------------------ the state machine
+
+
+@dataclass
+class _Own:
+    """The own-ship at a step, per run (N,): heading, speed, climb rate, altitude above the
+    plan's, navigation position and velocity (N, 3) NED."""
+
+    heading: np.ndarray
+    speed: np.ndarray
+    climb: np.ndarray
+    height: np.ndarray
+    position: np.ndarray
+    velocity: np.ndarray
+
+
+class Avoidance:
+    """The avoidance logic of N runs, stepped at every camera frame (batch-first).
+
+    ``step`` takes the frame's track (mixture, live), its confirmed alert, the own-ship's
+    navigation (velocity, position) and plan (heading, altitude), and returns the turn-rate
+    command (N,) for the autopilot, NaN where the plan flies; ``vertical_speed_cmd`` (m/s, NaN:
+    the plan) and ``altitude_cmd`` (m above the plan's altitude) are the vertical command of the
+    same step. Per run it keeps the first avoidance's start, the last clear, the decisions and
+    the return bands over time.
+    """
+
+    def __init__(self, n, config: AvoidConfig):
+        self.cfg = config
+        self.changes = np.radians(np.asarray(config.heading_changes_deg, float))
+        self.sets = {False: maneuver_set(config, False), True: maneuver_set(config, True)}
+        self.recovery = recovery_volumes(config.volume, config.recovery_factor)
+        self.t_grid = time_grid(config.lookahead_s, config.time_step_s)
+        self.mode = np.full(n, NOMINAL)
+        self.target = np.full(n, np.nan)  # the heading held while avoiding (rad)
+        self.target_height = np.full(n, np.nan)  # the altitude flown to (m above the plan's)
+        self.rate = np.full(n, config.turn_rate_rad_s)  # the maneuver's turn rate
+        self.escalated = np.zeros(n, bool)
+        self.vertical_used = np.zeros(n, bool)
+        self.clear_since = np.full(n, np.nan)
+        self.reviewed = np.full(n, -np.inf)  # when the maneuver and return were last reviewed
+        self.last_return = np.full(n, np.nan)
+        self.start_time = np.full(n, np.nan)  # the first avoidance's start
+        self.end_time = np.full(n, np.nan)  # the last clear (the return begins)
+        self.decisions = [[] for _ in range(n)]  # dicts: t_s, heading, maneuver, bands, ...
+        self.last_track = [None] * n  # (t, logw, z, P, position, velocity) of the last live
+        self.return_band = []  # per step (N,): the return's p_lowc while avoiding, else NaN
+        self.commands = []  # per step (N,)
+        self.vertical_commands = []  # per step (N,) m/s
+        self.altitude_commands = []  # per step (N,) m above the plan's
+        self.modes = []  # per step (N,)
+        self.band_evaluations = 0  # kernel passes (maneuvers x runs), for the cost's account
+        self.vertical_speed_cmd = np.full(n, np.nan)
+        self.altitude_cmd = np.full(n, np.nan)
+
+    # ----- evaluation
+
+    def _paths(self, own: _Own, sel, change, rate, height_target, t, base_offset=None):
+        """Own-ship offsets (len(sel), J, G, 3) for runs sel: heading changes (n, J) at rates
+        (n, J), altitude targets (n, J) (m above the plan's; NaN keep the vertical state)."""
+        cfg = self.cfg
+        h = own_offsets(own.speed[sel], own.heading[sel], change, rate, t - t[0])
+        v = vertical_offsets(own.height[sel], own.climb[sel], height_target,
+                             cfg.vertical_speed_mps, cfg.altitude_gain, t - t[0])
+        paths = np.concatenate([h, v[..., None]], axis=-1)
+        if base_offset is not None:
+            paths = paths + base_offset
+        return paths
+
+    def _maneuver_columns(self, own, sel, maneuvers: Maneuvers):
+        """Per run (n, J): heading change, turn rate and altitude target of each maneuver."""
+        cfg = self.cfg
+        n = sel.size
+        change = np.broadcast_to(maneuvers.change, (n, len(maneuvers)))
+        base = np.full(n, cfg.turn_rate_rad_s)
+        fast = cfg.max_turn_rate_rad_s(own.speed[sel])
+        rate = np.where(maneuvers.escalated[None, :], fast[:, None], base[:, None])
+        keep = self.target_height[sel][:, None]  # the vertical state flown, kept
+        height = np.where(maneuvers.vertical[None, :] == 0, keep,
+                          maneuvers.vertical[None, :] * cfg.altitude_change_m)
+        return change, rate, height
+
+    def _held_columns(self, own, sel):
+        """The maneuver being flown, from where the own-ship is: (n, 1) change, rate, height."""
+        change = wrap_pi(self.target[sel] - own.heading[sel])[:, None]
+        return change, self.rate[sel][:, None], self.target_height[sel][:, None]
+
+    def _return_columns(self, own, sel, planned):
+        cfg = self.cfg
+        change = wrap_pi(planned[sel] - own.heading[sel])[:, None]
+        back = np.where(self.vertical_used[sel] | (np.abs(own.height[sel]) > CAPTURED_M), 0.0,
+                        np.nan)[:, None]
+        return change, np.full(change.shape, cfg.turn_rate_rad_s), back
+
+    def _bands(self, track, sel, columns, volume=None):
+        """p_lowc (n, J) of runs sel's tracks on the maneuvers' paths (columns: change, rate,
+        height (n, J) each)."""
+        logw, z, P, own = track
+        cfg = self.cfg
+        paths = self._paths(own, sel, *columns, self.t_grid)
+        self.band_evaluations += paths.shape[0] * paths.shape[1]
+        return path_probabilities(logw[sel], z[sel], P[sel], paths, self.t_grid,
+                                  volume or cfg.volume, cfg.samples, cfg.mixture_mass,
+                                  cfg.sample_mass, cfg.light_samples)
+
+    def _decide(self, t, track, sel, kind, held=None):
+        """Choose for runs sel (a new decision, or a review with the held maneuver's columns
+        ``held`` (change, rate, height (n, 1) each)); records and applies every change."""
+        cfg = self.cfg
+        own = track[3]
+        escalate = self.escalated[sel].copy()
+        results = [None] * sel.size
+        # The base set where the run is not escalated; then the escalated set where it is or
+        # where the base set's choice is not clear enough
+        for stage_escalated in (False, True):
+            rows = np.flatnonzero(escalate == stage_escalated)
+            if not rows.size:
+                continue
+            man = self.sets[stage_escalated]
+            cols = self._maneuver_columns(own, sel[rows], man)
+            change, vert, first = man.change, man.vertical, None
+            if held is not None:  # the held maneuver first (at the escalated rate there)
+                h_change, h_rate, h_height = (h[rows] for h in held)
+                if stage_escalated:
+                    h_rate = np.maximum(h_rate, cols[1][:, :1])
+                cols = tuple(np.concatenate([h, c], axis=1) for h, c in
+                             zip((h_change, h_rate, h_height), cols, strict=True))
+                change, vert = np.concatenate([[0.0], change]), np.concatenate([[0.0], vert])
+                first = np.concatenate([[True], np.zeros(len(man), bool)])
+            p = self._bands(track, sel[rows], cols)
+            pick = choose(p, change, cfg.tie_tolerance, vert, first)
+            chosen = p[np.arange(rows.size), np.maximum(pick, 0)]
+            for j, r in enumerate(rows):
+                if pick[j] < 0:
+                    continue
+                if not stage_escalated and chosen[j] >= cfg.escalate_probability:
+                    escalate[r] = True  # evaluated again in the escalated set
+                    continue
+                results[r] = (stage_escalated, tuple(c[j] for c in cols), p[j], pick[j],
+                              first, vert)
+        for r, res in enumerate(results):
+            if res is None:
+                continue
+            esc, cols, p_row, pick, first, vert = res
+            stage, level = ("escalated" if esc else "base"), None
+            if np.nanmin(p_row) >= cfg.alert_probability:  # no maneuver is clear: recover
+                stage = "recovery"
+                level, pick = self._recover(track, sel[r:r + 1], cols, vert, first)
+            self._apply(t, own, sel[r], kind, stage, esc, cols, p_row, pick, level,
+                        held is not None)
+
+    def _recover(self, track, sel, cols, vert, first):
+        """The recovery's choice for one run (cols: change, rate, height (J,) each): the
+        largest recovery cylinder where a maneuver's band is below the alert probability
+        (bisection: the bands fall as the cylinder shrinks), else the lowest NMAC band.
+        Returns ((cylinder index, its bands), pick)."""
+        cfg = self.cfg
+        vols = self.recovery
+        memo = {}
+        cols2 = tuple(c[None] for c in cols)
+
+        def bands(k):
+            if k not in memo:
+                memo[k] = self._bands(track, sel, cols2, vols[k])[0]
+            return memo[k]
+
+        last = len(vols) - 1
+        k = last
+        if np.nanmin(bands(last)) < cfg.alert_probability:
+            lo, hi = -1, last  # lo: saturated (-1: the well-clear volume), hi: not
+            while hi - lo > 1:
+                mid = (lo + hi) // 2
+                if np.nanmin(bands(mid)) < cfg.alert_probability:
+                    hi = mid
+                else:
+                    lo = mid
+            k = hi
+        pick = choose(bands(k)[None], cols[0] if first is None else
+                      np.concatenate([[0.0], cols[0][1:]]), cfg.tie_tolerance, vert, first)[0]
+        return (k, bands(k)), pick
+
+    def _apply(self, t, own, i, kind, stage, escalated, cols, bands, pick, level, review):
+        change, rate, height = (c[pick] for c in cols)
+        if review and pick == 0 and not (escalated and not self.escalated[i]):
+            return  # the maneuver being flown is kept (and at its rate)
+        heading = float(own.heading[i])
+        rec = {"t_s": float(t), "kind": kind, "stage": stage, "heading_deg": math.degrees(heading),
+               "change_deg": float(np.degrees(change)),
+               "altitude_m": None if not np.isfinite(height) else float(height),
+               "turn_rate_dps": float(np.degrees(rate)),
+               "bands": [float(x) for x in bands],
+               "maneuvers": {"change_deg": [float(x) for x in np.degrees(cols[0])],
+                             "altitude_m": [None if not np.isfinite(x) else float(x)
+                                            for x in cols[2]],
+                             "turn_rate_dps": [float(x) for x in np.degrees(cols[1])]},
+               "chosen": int(pick), "recovery_dthr_m": None, "recovery_zthr_m": None,
+               "recovery_bands": None}
+        if level is not None:
+            k, b = level
+            rec.update(recovery_dthr_m=self.recovery[k].dthr_m,
+                       recovery_zthr_m=self.recovery[k].zthr_m,
+                       recovery_bands=[float(x) for x in b])
+        self.decisions[i].append(rec)
+        self.target[i] = heading + change
+        self.rate[i] = rate
+        self.escalated[i] = self.escalated[i] or escalated
+        if np.isfinite(height):
+            self.target_height[i] = height
+            self.vertical_used[i] = True
+        if self.mode[i] != AVOIDING and np.isnan(self.start_time[i]):
+            self.start_time[i] = t
+        self.mode[i] = AVOIDING
+        self.clear_since[i] = np.nan
+        self.reviewed[i] = t
+
+    # ----- the lost track's return
+
+    def _propagated_return(self, t, i, own, planned):
+        """The return's band for run i from its last live track, carried forward: the
+        own-ship's offsets from the straight line it flew then, as flown since (navigation)
+        and as the return would fly from now."""
+        t_l, logw, z, P, p_l, v_l = self.last_track[i]
+        s_now = t - t_l
+        grid = s_now + self.t_grid
+        flown = own.position[i] - p_l - v_l * s_now  # NED
+        dv = own.velocity[i] - v_l
+        base = np.array([flown[0], flown[1], -flown[2]])[None, None, None, :] \
+            + (self.t_grid[:, None] * np.array([dv[0], dv[1], -dv[2]]))[None, None]
+        sel = np.array([i])
+        cols = self._return_columns(own, sel, planned)
+        paths = self._paths(own, sel, *cols, grid, base_offset=base)
+        self.band_evaluations += 1
+        cfg = self.cfg
+        return path_probabilities(logw[None], z[None], P[None], paths, grid, cfg.volume,
+                                  cfg.samples, cfg.mixture_mass, cfg.sample_mass,
+                                  cfg.light_samples)[0, 0]
+
+    # ----- the step
+
+    def step(self, t, live, log_weights, z, P, alert, own_velocity, planned_heading,
+             own_position=None, planned_altitude=None):
+        cfg = self.cfg
+        n = self.mode.size
+        v = np.asarray(own_velocity, float)
+        pos = np.zeros((n, 3)) if own_position is None else np.asarray(own_position, float)
+        plan_alt = np.zeros(n) if planned_altitude is None else \
+            np.asarray(planned_altitude, float)
+        own = _Own(np.arctan2(v[:, 1], v[:, 0]), np.hypot(v[:, 0], v[:, 1]), -v[:, 2],
+                   -pos[:, 2] - plan_alt, pos, v)
+        planned = np.asarray(planned_heading, float)
+        live = np.asarray(live, bool)
+        alert = np.asarray(alert, bool) & live
+        track = (np.asarray(log_weights, float), np.asarray(z, float), np.asarray(P, float),
+                 own)
+        for i in np.flatnonzero(live):  # the last live track, for a lost track's return
+            self.last_track[i] = (float(t), track[0][i].copy(), track[1][i].copy(),
+                                  track[2][i].copy(), pos[i].copy(), v[i].copy())
+        # A new decision on a confirmed alert where the plan or the return flies
+        new = np.flatnonzero(alert & (self.mode != AVOIDING))
+        if new.size:
+            self._decide(t, track, new, "decision")
+        # Reviews of the maneuvers held: the held band and the return's, every review_s
+        ret = np.full(n, np.nan)
+        holding = self.mode == AVOIDING
+        due = holding & ~(t - self.reviewed < cfg.review_s - 1e-9)
+        due[new] = holding[new]  # a decision is also the first review
+        ret[holding & ~due] = self.last_return[holding & ~due]
+        sel = np.flatnonzero(due & live)
+        if sel.size:
+            held = self._held_columns(own, sel)
+            back = self._return_columns(own, sel, planned)
+            cols = tuple(np.concatenate([a, b], axis=1) for a, b in zip(held, back, strict=True))
+            p = np.nan_to_num(self._bands(track, sel, cols), nan=1.0)
+            ret[sel] = p[:, 1]
+            # Another maneuver can only win by more than the tolerance over the held one
+            again = (p[:, 0] > cfg.tie_tolerance) & ~np.isin(sel, new)
+            if again.any():
+                rows = sel[again]
+                self._decide(t, track, rows, "review", held=tuple(h[again] for h in held))
+            self.reviewed[sel] = t
+        lost = np.flatnonzero(due & ~live)
+        for i in lost:
+            if cfg.lost_track == "propagate" and self.last_track[i] is not None:
+                ret[i] = np.nan_to_num(self._propagated_return(t, i, own, planned), nan=1.0)
+            self.reviewed[i] = t
+        checked = np.flatnonzero(due)
+        if checked.size:
+            p_back = ret[checked]
+            self.last_return[checked] = p_back
+            below = np.isfinite(p_back) & (p_back < cfg.clear_probability)
+            since = self.clear_since[checked]
+            since = np.where(below, np.where(np.isnan(since), t, since), np.nan)
+            self.clear_since[checked] = since
+            done = below & (t - since >= cfg.clear_confirm_s - 1e-9)
+            for i in checked[done]:
+                self.mode[i] = RETURNING
+                self.end_time[i] = t
+                self.clear_since[i] = np.nan
+        back_on = (self.mode == RETURNING) & (np.abs(wrap_pi(planned - own.heading))
+                                              < CAPTURED_RAD)
+        back_on &= ~self.vertical_used | (np.abs(own.height) < CAPTURED_M)
+        self.mode[back_on] = NOMINAL
+        self.escalated[back_on] = False
+        self.vertical_used[back_on] = False
+        self.target_height[back_on] = np.nan
+        self.rate[back_on] = cfg.turn_rate_rad_s
+        cmd = np.full(n, np.nan)
+        av = self.mode == AVOIDING
+        cmd[av] = capture_rate(own.heading[av], self.target[av], self.rate[av])
+        rt = self.mode == RETURNING
+        cmd[rt] = capture_rate(own.heading[rt], planned[rt], cfg.turn_rate_rad_s)
+        vs = np.full(n, np.nan)
+        alt = np.full(n, np.nan)
+        up = av & np.isfinite(self.target_height)
+        vs[up], alt[up] = cfg.vertical_speed_mps, self.target_height[up]
+        down = rt & self.vertical_used
+        vs[down], alt[down] = cfg.vertical_speed_mps, 0.0
+        self.vertical_speed_cmd, self.altitude_cmd = vs, alt
+        self.return_band.append(ret)
+        self.commands.append(cmd)
+        self.vertical_commands.append(vs)
+        self.altitude_commands.append(alt)
+        self.modes.append(self.mode.copy())
+        return cmd
