@@ -265,6 +265,7 @@ class Avoidance:
         self.altitude_commands = []  # per step (N,) m above the plan's
         self.modes = []  # per step (N,)
         self.band_evaluations = 0  # kernel passes (maneuvers x runs), for the cost's account
+        self.reconsidered = np.zeros(n, int)  # reviews that evaluated the whole set again
         self.vertical_speed_cmd = np.full(n, np.nan)
         self.altitude_cmd = np.full(n, np.nan)
 
@@ -491,6 +492,7 @@ class Avoidance:
             again = (p[:, 0] > cfg.tie_tolerance) & ~np.isin(sel, new)
             if again.any():
                 rows = sel[again]
+                self.reconsidered[rows] += 1
                 self._decide(t, track, rows, "review", held=tuple(h[again] for h in held))
             self.reviewed[sel] = t
         lost = np.flatnonzero(due & ~live)

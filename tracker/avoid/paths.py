@@ -58,7 +58,8 @@ def vertical_offsets(altitude, climb_rate, target, speed_limit, gain, t):
     target = (target[None, :] if target.ndim == 1 else target)[:, :, None]
     t = np.asarray(t, float)[None, None, :]
     k, vs = float(gain), float(speed_limit)
-    moving = np.isfinite(target)
+    moving = np.isfinite(target) & (vs > 0.0)
+    vs = vs if vs > 0.0 else 1.0  # (no vertical maneuver flies then)
     e0 = np.where(moving, target - h0, 0.0)
     side = np.sign(e0)
     knee = vs / k  # the error below which the law is proportional

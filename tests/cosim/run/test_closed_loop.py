@@ -128,8 +128,9 @@ def test_the_mitigated_arms_avoid_and_return(head_on_arms):
             enc = arms[arm].encounters[i]
             first = f["avoid_decisions"][0]
             bands = np.array(first["bands"])
-            changes = np.array([d for d in closed_loop.AvoidConfig().heading_changes_deg])
-            pick = int(np.flatnonzero(np.isclose(changes, first["change_deg"]))[0])
+            changes = np.array(first["maneuvers"]["change_deg"])
+            pick = first["chosen"]
+            assert changes[pick] == pytest.approx(first["change_deg"])
             tol = closed_loop.AvoidConfig().tie_tolerance
             assert bands[pick] <= bands.min() + tol
             smaller = np.abs(changes) < abs(first["change_deg"]) - 1e-9
