@@ -363,9 +363,24 @@
       <clipto><min> -0.25 </min><max> 0.25 </max></clipto>
     </pid>
 
+    <!-- In the vertical-speed mode the commanded flight-path angle is fed forward into the
+         pitch, so a climb starts without waiting for the flight-path integral (0 otherwise) -->
+    <fcs_function name="ap/vs-flight-path-ff-rad">
+      <function>
+        <product>
+          <p> ap/vs-engage </p>
+          <quotient>
+            <p> ap/climb-rate-cmd-fps </p>
+            <max><p> velocities/vtrue-fps </p><v> 1 </v></max>
+          </quotient>
+        </product>
+      </function>
+    </fcs_function>
+
     <summer name="ap/pitch-cmd-rad">
       <input> ap/trim/pitch-rad </input>
       <input> ap/pitch-offset-rad </input>
+      <input> ap/vs-flight-path-ff-rad </input>
     </summer>
 
     <summer name="ap/pitch-error-rad">
