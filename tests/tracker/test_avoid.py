@@ -386,7 +386,9 @@ def test_climbs_or_descends_away_from_an_intruder_below_or_above(side):
     bands = np.array(first["bands"])
     heights = first["maneuvers"]["altitude_m"]
     other = heights.index(-side * av.cfg.altitude_change_m)
-    assert bands[other] > bands[first["chosen"]] + 0.5  # toward the intruder: far worse
+    # Toward the intruder: far worse (or, after the chosen one in preference, not evaluated:
+    # the choice was settled without it)
+    assert not bands[other] <= bands[first["chosen"]] + 0.5
     climbed = side * h["height"]
     assert climbed.max() > 40.0 and climbed.min() > -1.0  # away, never toward it
     assert not lost_well_clear(h)
@@ -425,7 +427,7 @@ def test_the_turn_rate_escalates_to_the_airframes_when_the_band_stays_high():
                      alert_at=0.3)
     first = av.decisions[0][0]
     assert first["stage"] == "escalated"
-    assert min(first["bands"]) < av.cfg.alert_probability  # not a recovery
+    assert np.nanmin(first["bands"]) < av.cfg.alert_probability  # not a recovery
     rate = math.degrees(9.80665 / 50.0)  # tan 45 deg = 1
     assert first["turn_rate_dps"] == pytest.approx(rate, rel=1e-9)
     assert np.degrees(np.nanmax(np.abs(h["cmd"]))) == pytest.approx(rate, rel=1e-9)
@@ -446,11 +448,12 @@ def test_with_every_band_saturated_a_recovery_maneuver_is_flown():
     av, h = fly_loop([1950.0, 0.0, 0.0], np.array([-100.0, 0.0, 0.0]), seconds=25.0,
                      alert_at=0.3)
     first = av.decisions[0][0]
-    assert min(first["bands"]) >= av.cfg.alert_probability  # saturated
+    assert np.nanmin(first["bands"]) >= av.cfg.alert_probability  # saturated
+    assert np.all(np.isfinite(first["bands"]))  # every maneuver evaluated
     assert first["stage"] == "recovery"
     assert first["change_deg"] != 0.0
     assert first["recovery_dthr_m"] < av.cfg.volume.dthr_m
-    assert min(first["recovery_bands"]) < av.cfg.alert_probability
+    assert np.nanmin(first["recovery_bands"]) < av.cfg.alert_probability
     assert np.degrees(np.nanmax(np.abs(h["cmd"]))) > 10.0  # at the escalated rate
     nmac = daa.NMAC
     assert not np.any((h["sep"] <= nmac.dthr_m) & (np.abs(h["vsep"]) <= nmac.zthr_m))

@@ -22,15 +22,18 @@ So the kernel keeps z1 exact and puts time on a grid (``time_step_s``, 0.1 s):
 
 - at every grid time the violating z1 form the intersection of the two intervals;
 - a sample of z2..z6 loses well clear within the look-ahead exactly when z1 falls in the union
-  of those intervals over the grid; z1 given z2..z6 is Gaussian (the Cholesky factor of
-  :mod:`tracker.daa`), so the union's probability is exact: sorted by lower end, each interval
-  adds the Gaussian mass that the ones before it did not cover;
+  of those intervals over time. The violating z1 vary continuously with time, so over a run of
+  consecutive violating grid times their union is one interval, [min lo, max hi] over the run;
+  z1 given z2..z6 is Gaussian (the Cholesky factor of :mod:`tracker.daa`), so the union's
+  probability is exact: the runs (one, mostly) sorted by lower end, each adds the Gaussian mass
+  that the ones before it did not cover;
 - the samples of z2..z6 are :mod:`tracker.daa`'s fixed Sobol points, so a band depends on the
   state only.
 
-The only approximation is the grid: a violation shorter than a step can be missed and an entry
-moves by at most a step. Where numba is installed the kernel runs compiled
-(``tracker.avoid.compiled``: the same intervals swept in place, equal to rounding). Only
+The only approximation is the grid: a violation shorter than a step can be missed, an entry
+moves by at most a step, and a run's interval reads its ends at the grid's times. Where numba
+is installed the kernel runs compiled (``tracker.avoid.compiled``: the same intervals swept in
+place, equal to rounding). Only
 cylinders (TTHR = 0) are supported: on a curved path the modified-tau condition is not a
 condition on a point.
 
@@ -180,10 +183,30 @@ def _block_probability_numpy(z, P, offsets, volume: Volume, t, xi):
         lo = np.maximum(lo, lo_v)
         hi = np.minimum(hi, hi_v)
         ok = (ray | band) & (lo <= hi) & np.isfinite(lo)
-    lo = np.where(ok, lo, np.inf)
-    hi = np.where(ok, hi, np.inf)
+    lo, hi = _run_intervals(lo, hi, ok)
     mass = _union_mass(lo, hi, cond_mu[:, :, None], cond_sd[:, :, None])  # (S, M, J)
     return mass.mean(axis=1)
+
+
+def _run_intervals(lo, hi, ok):
+    """Each run of consecutive violating grid times (``ok``, the last axis) as one interval
+    [min lo, max hi] over the run, in the run's first slot (the others empty: lo = hi = inf).
+    The violating z1 vary continuously with time, and the union of a continuous family of
+    intervals over a connected set of times is an interval: the grid's times stand for the
+    continuous ones between them."""
+    shape = lo.shape
+    g = shape[-1]
+    ok = ok.reshape(-1, g)
+    lo, hi = lo.reshape(-1, g), hi.reshape(-1, g)
+    start = ok & ~np.concatenate([np.zeros((ok.shape[0], 1), bool), ok[:, :-1]], axis=1)
+    run = np.cumsum(start, axis=1) - 1
+    rows = np.broadcast_to(np.arange(ok.shape[0])[:, None], ok.shape)
+    run_lo = np.full(ok.shape, np.inf)
+    run_hi = np.full(ok.shape, -np.inf)
+    np.minimum.at(run_lo, (rows[ok], run[ok]), lo[ok])
+    np.maximum.at(run_hi, (rows[ok], run[ok]), hi[ok])
+    run_hi = np.where(np.isfinite(run_lo), run_hi, np.inf)
+    return run_lo.reshape(shape), run_hi.reshape(shape)
 
 
 # ------------------------------------------------------------------ mixtures

@@ -5,8 +5,8 @@ The numpy kernel builds (states x samples x changes x grid times) arrays; for a 
 one run a frame (the return's band of a mixture's tens of components) that is tens of
 milliseconds of temporaries. Here each sample's grid is swept in place: the z1 interval at each
 grid time (the vertical one first, the horizontal one only where it is not empty, in the same
-stable root forms), the running minimum of the lower ends while every
-interval is a ray, and a sort and sweep only for a sample with a finite interval. The normal
+stable root forms), each run of violating grid times merged into one interval as it goes, and
+a sort and sweep only for a sample with several runs. The normal
 CDF is ``0.5 erfc(-x / sqrt 2)`` (scipy's ``ndtr`` to rounding). Results equal the numpy
 kernel's to rounding (``tests/tracker/test_avoid.py``). Imported only where numba is
 installed; compiled code is cached on disk.
@@ -46,74 +46,98 @@ def band_kernel(cond_mu, cond_sd, px, py, bx, by, q0, wq, paths, path_of, t, dth
         for j in range(n_j):
             acc = 0.0
             for m in range(n_m):
-                n_int = 0
-                bounded = False
-                first = inf
+                n_run = 0
+                in_run = False
+                run_lo = inf
+                run_hi = inf
                 pxm, pym, bxm, bym = px[s, m], py[s, m], bx[s, m], by[s, m]
                 q0m, wqm = q0[s, m], wq[s, m]
-                for g in range(n_g):
-                    tg = t[g]
-                    # Vertical: dz - zthr <= q / z1 <= dz + zthr
-                    q = q0m + wqm * tg
-                    dz = paths[ps, j, g, 2]
-                    va = dz - zthr
-                    vb = dz + zthr
-                    if q > 0.0:
-                        if vb <= 0.0:
-                            continue
-                        low = q / vb
-                        high = q / va if va > 0.0 else inf
-                    elif q < 0.0:
-                        if va >= 0.0:
-                            continue
-                        low = q / va
-                        high = q / vb if vb < 0.0 else inf
-                    else:
-                        if va > 0.0 or vb < 0.0:
-                            continue
-                        low = 0.0
-                        high = inf
-                    ax = pxm + bxm * tg
-                    ay = pym + bym * tg
-                    a = ax * ax + ay * ay
-                    dx = paths[ps, j, g, 0]
-                    dy = paths[ps, j, g, 1]
-                    b = ax * dx + ay * dy
-                    c = dx * dx + dy * dy - d2
-                    disc = b * b - a * c
-                    if c < 0.0:  # a ray: every z1 beyond the positive root
-                        root = math.sqrt(max(disc, 0.0))
-                        h_low = a / (b + root) if b >= 0.0 else (b - root) / c
-                        h_high = inf
-                    elif disc >= 0.0 and b > 0.0:  # a finite interval
-                        root = math.sqrt(disc)
-                        h_low = a / (b + root)
-                        h_high = (b + root) / c if c > 0.0 else inf
-                    else:
-                        continue
-                    if h_low > low:
-                        low = h_low
-                    if h_high < high:
-                        high = h_high
-                    if not (low <= high) or not math.isfinite(low):
-                        continue
-                    lo[n_int] = low
-                    hi[n_int] = high
-                    n_int += 1
-                    if high < inf:
-                        bounded = True
-                    if low < first:
-                        first = low
-                if n_int == 0:
+                for g in range(n_g + 1):
+                    valid = False
+                    if g < n_g:
+                        tg = t[g]
+                        # Vertical: dz - zthr <= q / z1 <= dz + zthr
+                        q = q0m + wqm * tg
+                        dz = paths[ps, j, g, 2]
+                        va = dz - zthr
+                        vb = dz + zthr
+                        v_ok = True
+                        if q > 0.0:
+                            if vb <= 0.0:
+                                v_ok = False
+                            else:
+                                low = q / vb
+                                high = q / va if va > 0.0 else inf
+                        elif q < 0.0:
+                            if va >= 0.0:
+                                v_ok = False
+                            else:
+                                low = q / va
+                                high = q / vb if vb < 0.0 else inf
+                        else:
+                            if va > 0.0 or vb < 0.0:
+                                v_ok = False
+                            else:
+                                low = 0.0
+                                high = inf
+                        if v_ok:
+                            ax = pxm + bxm * tg
+                            ay = pym + bym * tg
+                            a = ax * ax + ay * ay
+                            dx = paths[ps, j, g, 0]
+                            dy = paths[ps, j, g, 1]
+                            b = ax * dx + ay * dy
+                            c = dx * dx + dy * dy - d2
+                            disc = b * b - a * c
+                            h_ok = True
+                            if c < 0.0:  # a ray: every z1 beyond the positive root
+                                root = math.sqrt(max(disc, 0.0))
+                                h_low = a / (b + root) if b >= 0.0 else (b - root) / c
+                                h_high = inf
+                            elif disc >= 0.0 and b > 0.0:  # a finite interval
+                                root = math.sqrt(disc)
+                                h_low = a / (b + root)
+                                h_high = (b + root) / c if c > 0.0 else inf
+                            else:
+                                h_ok = False
+                            if h_ok:
+                                if h_low > low:
+                                    low = h_low
+                                if h_high < high:
+                                    high = h_high
+                                valid = low <= high and math.isfinite(low)
+                    if valid:  # a grid time in violation: its run's interval grows
+                        if in_run:
+                            if low < run_lo:
+                                run_lo = low
+                            if high > run_hi:
+                                run_hi = high
+                        else:
+                            in_run = True
+                            run_lo, run_hi = low, high
+                    elif in_run:  # a run of violating times ends: one interval of z1
+                        lo[n_run] = run_lo
+                        hi[n_run] = run_hi
+                        n_run += 1
+                        in_run = False
+                if n_run == 0:
                     continue
                 mu = cond_mu[s, m]
-                if not bounded:
-                    acc += _phi((mu - first) / sd)
+                if n_run == 1:
+                    top = 1.0 if hi[0] == inf else _phi((hi[0] - mu) / sd)
+                    acc += top - _phi((lo[0] - mu) / sd)
                     continue
-                order = np.argsort(lo[:n_int], kind="mergesort")
+                # Several runs (a violation, a gap, another): sort by lower end and sweep
+                for i in range(1, n_run):
+                    a_lo, a_hi = lo[i], hi[i]
+                    k = i - 1
+                    while k >= 0 and lo[k] > a_lo:
+                        lo[k + 1], hi[k + 1] = lo[k], hi[k]
+                        k -= 1
+                    lo[k + 1], hi[k + 1] = a_lo, a_hi
                 covered = -inf
                 mass = 0.0
-                for i in order:
+                for i in range(n_run):
                     start = lo[i] if lo[i] > covered else covered
                     if hi[i] > start:
                         top = 1.0 if hi[i] == inf else _phi((hi[i] - mu) / sd)

@@ -62,7 +62,9 @@ DEFAULT_TURN_RATE_DPS = 3.0  # DAIDALUS's default kinematic own-ship turn rate
 DEFAULT_CLEAR_PROBABILITY = 0.1
 DEFAULT_CLEAR_CONFIRM_S = 5.0
 DEFAULT_TIE_TOLERANCE = 0.02
-DEFAULT_TIME_STEP_S = 0.1
+# The bands' time grid: against a 0.02 s grid the bands move by at most 0.008 (0.003 at the
+# 99th percentile) on tests/tracker/test_avoid.py's states, far below the 32 samples' own error
+DEFAULT_TIME_STEP_S = 0.25
 DEFAULT_ESCALATE_PROBABILITY = 0.1
 DEFAULT_VERTICAL_SPEED_MPS = 500 * 0.3048 / 60  # DAIDALUS's vertical rate, 500 fpm
 DEFAULT_ALTITUDE_CHANGE_M = 150.0
@@ -73,6 +75,8 @@ CAPTURED_RAD = math.radians(2.0)  # a heading this close to its target is held
 CAPTURED_M = 5.0  # an altitude this close to the plan's is the plan's
 REVIEW_S = 0.5  # how often a held maneuver and the return are reviewed
 LOST_TRACK_RULES = ("propagate", "hold")
+# Maneuvers evaluated at a time, in order of preference, until the choice is settled
+ORDERED_CHUNKS = (3, 4, 8)
 
 NOMINAL, AVOIDING, RETURNING = 0, 1, 2
 STAGES = ("base", "escalated", "recovery")
@@ -184,17 +188,39 @@ def maneuver_set(cfg: AvoidConfig, escalated: bool) -> Maneuvers:
     return Maneuvers(ch, vert, np.full(ch.size, escalated))
 
 
-def choose(p, changes_rad, tie_tolerance=DEFAULT_TIE_TOLERANCE, vertical=None, first=None):
-    """Index (N,) of the chosen maneuver per row of bands p (N, J): the most preferred (smaller
-    change, level, right, climb first; ``first`` (J,) bool, e.g. the maneuver being flown,
-    before all) whose band is within ``tie_tolerance`` of the row's lowest; -1 for a row
-    without bands."""
-    p = np.asarray(p, float)
+def preference(changes_rad, vertical=None, first=None):
+    """The maneuvers' indices in order of preference: ``first`` (J,) bool (the maneuver being
+    flown) before all, then the smaller change, level before vertical, right before left,
+    climb before descent."""
     changes = np.asarray(changes_rad, float)
     vert = np.zeros(changes.size) if vertical is None else np.asarray(vertical, float)
     lead = np.zeros(changes.size) if first is None else -np.asarray(first, float)
-    pref = np.lexsort((-vert, -np.sign(changes), np.abs(vert), np.round(np.abs(changes), 12),
+    return np.lexsort((-vert, -np.sign(changes), np.abs(vert), np.round(np.abs(changes), 12),
                        lead))
+
+
+def settled(p, order, tie_tolerance):
+    """Whether the choice from bands p (N, J), evaluated for some maneuvers only (NaN: not
+    yet), is the choice from all of them (N,): the first in ``order`` with a band within the
+    tolerance of 0 (no band is lower than 0) has every more preferred band above the lowest
+    so far plus the tolerance (no lower band can bring one of those within it)."""
+    pp = np.asarray(p, float)[:, order]
+    best = np.nanmin(np.where(np.isfinite(pp), pp, np.inf), axis=1)
+    low = np.isfinite(pp) & (pp <= tie_tolerance)
+    has = low.any(axis=1)
+    c0 = np.argmax(low, axis=1)
+    before = np.arange(pp.shape[1])[None, :] < c0[:, None]
+    clear_before = np.all(~before | (np.isfinite(pp) & (pp > best[:, None] + tie_tolerance)),
+                          axis=1)
+    return has & clear_before
+
+
+def choose(p, changes_rad, tie_tolerance=DEFAULT_TIE_TOLERANCE, vertical=None, first=None):
+    """Index (N,) of the chosen maneuver per row of bands p (N, J) (NaN: not evaluated): the
+    most preferred (``preference``) whose band is within ``tie_tolerance`` of the row's
+    lowest; -1 for a row without bands."""
+    p = np.asarray(p, float)
+    pref = preference(changes_rad, vertical, first)
     pp = p[:, pref]
     best = np.nanmin(np.where(np.isfinite(pp), pp, np.inf), axis=1)
     ok = np.isfinite(pp) & (pp <= best[:, None] + tie_tolerance)
@@ -319,12 +345,79 @@ class Avoidance:
                                   volume or cfg.volume, cfg.samples, cfg.mixture_mass,
                                   cfg.sample_mass, cfg.light_samples)
 
-    def _decide(self, t, track, sel, kind, held=None):
-        """Choose for runs sel (a new decision, or a review with the held maneuver's columns
-        ``held`` (change, rate, height (n, 1) each)); records and applies every change."""
+    def _ordered_bands(self, track, sel, cols, order, volume=None, below=None):
+        """Bands (n, J) of runs sel's maneuvers (cols: change, rate, height (n, J) each)
+        evaluated in ``order`` a few at a time, each run only until its choice is settled
+        (``settled``; with ``below``, until a band is below it): NaN where not evaluated."""
+        cfg = self.cfg
+        n, n_j = cols[0].shape
+        p = np.full((n, n_j), np.nan)
+        active = np.arange(n)
+        a = 0
+        for size in ORDERED_CHUNKS + (n_j,):
+            if a >= n_j or not active.size:
+                break
+            idx = order[a:a + size]
+            p[np.ix_(active, idx)] = self._bands(track, sel[active],
+                                                 tuple(c[np.ix_(active, idx)] for c in cols),
+                                                 volume)
+            a += size
+            done = (np.nanmin(np.where(np.isfinite(p[active]), p[active], np.inf), axis=1)
+                    < below) if below is not None else settled(p[active], order,
+                                                               cfg.tie_tolerance)
+            active = active[~done]
+        return p
+
+    def _local_columns(self, own, sel):
+        """The held maneuver's neighbours, from where the own-ship is: its heading 15 deg to
+        either side, and (without a vertical maneuver flying) with the climb and the descent;
+        at the run's rate: (n, J) change, rate, height."""
+        cfg = self.cfg
+        held = wrap_pi(self.target[sel] - own.heading[sel])
+        step = math.radians(15.0)
+        change = [held - step, held + step]
+        height = [self.target_height[sel]] * 2
+        if cfg.vertical:
+            level = np.isnan(self.target_height[sel])
+            for side in (1.0, -1.0):
+                change.append(held)
+                height.append(np.where(level, side * cfg.altitude_change_m,
+                                       self.target_height[sel]))
+        change = np.stack(change, axis=1)
+        return change, np.broadcast_to(self.rate[sel][:, None], change.shape), \
+            np.stack(height, axis=1)
+
+    def _review(self, t, track, sel, held):
+        """A review's choice between the held maneuver and its neighbours (``_local_columns``;
+        the held one first)."""
         cfg = self.cfg
         own = track[3]
-        escalate = self.escalated[sel].copy()
+        local = self._local_columns(own, sel)
+        cols = tuple(np.concatenate([h, c], axis=1) for h, c in zip(held, local, strict=True))
+        n_j = cols[0].shape[1]
+        first = np.zeros(n_j, bool)
+        first[0] = True
+        for r, i in enumerate(sel):
+            change = cols[0][r]
+            # a maneuver's vertical counts as level for the preference where it is the one held
+            vert_r = np.where(np.isnan(cols[2][r]) | (cols[2][r] == self.target_height[i]),
+                              0.0, np.sign(np.nan_to_num(cols[2][r])))
+            order = preference(change, vert_r, first)
+            p = self._ordered_bands(track, sel[r:r + 1], tuple(c[r:r + 1] for c in cols),
+                                    order)[0]
+            pick = choose(p[None], change, cfg.tie_tolerance, vert_r, first)[0]
+            if pick >= 0:
+                self._apply(t, own, i, "review", "escalated" if self.escalated[i] else "base",
+                            self.escalated[i], tuple(c[r] for c in cols), p, pick, None, True)
+
+    def _decide(self, t, track, sel, kind, held=None, escalate=None):
+        """Choose for runs sel (a new decision, or a review with the held maneuver's columns
+        ``held`` (change, rate, height (n, 1) each) in the whole set, escalated where
+        ``escalate``); records and applies every change."""
+        cfg = self.cfg
+        own = track[3]
+        escalate = self.escalated[sel].copy() if escalate is None else \
+            self.escalated[sel] | np.asarray(escalate, bool)
         results = [None] * sel.size
         # The base set where the run is not escalated; then the escalated set where it is or
         # where the base set's choice is not clear enough
@@ -343,7 +436,7 @@ class Avoidance:
                              zip((h_change, h_rate, h_height), cols, strict=True))
                 change, vert = np.concatenate([[0.0], change]), np.concatenate([[0.0], vert])
                 first = np.concatenate([[True], np.zeros(len(man), bool)])
-            p = self._bands(track, sel[rows], cols)
+            p = self._ordered_bands(track, sel[rows], cols, preference(change, vert, first))
             pick = choose(p, change, cfg.tie_tolerance, vert, first)
             chosen = p[np.arange(rows.size), np.maximum(pick, 0)]
             for j, r in enumerate(rows):
@@ -372,28 +465,27 @@ class Avoidance:
         Returns ((cylinder index, its bands), pick)."""
         cfg = self.cfg
         vols = self.recovery
-        memo = {}
         cols2 = tuple(c[None] for c in cols)
+        change = cols[0] if first is None else np.concatenate([[0.0], cols[0][1:]])
+        order = preference(change, vert, first)
 
-        def bands(k):
-            if k not in memo:
-                memo[k] = self._bands(track, sel, cols2, vols[k])[0]
-            return memo[k]
+        def clear_at(k):  # some maneuver below the alert probability at cylinder k
+            p = self._ordered_bands(track, sel, cols2, order, vols[k], cfg.alert_probability)
+            return np.nanmin(np.where(np.isfinite(p), p, np.inf)) < cfg.alert_probability
 
         last = len(vols) - 1
         k = last
-        if np.nanmin(bands(last)) < cfg.alert_probability:
+        if clear_at(last):
             lo, hi = -1, last  # lo: saturated (-1: the well-clear volume), hi: not
             while hi - lo > 1:
                 mid = (lo + hi) // 2
-                if np.nanmin(bands(mid)) < cfg.alert_probability:
+                if clear_at(mid):
                     hi = mid
                 else:
                     lo = mid
             k = hi
-        pick = choose(bands(k)[None], cols[0] if first is None else
-                      np.concatenate([[0.0], cols[0][1:]]), cfg.tie_tolerance, vert, first)[0]
-        return (k, bands(k)), pick
+        p = self._ordered_bands(track, sel, cols2, order, vols[k])[0]
+        return (k, p), choose(p[None], change, cfg.tie_tolerance, vert, first)[0]
 
     def _apply(self, t, own, i, kind, stage, escalated, cols, bands, pick, level, review):
         change, rate, height = (c[pick] for c in cols)
@@ -488,12 +580,18 @@ class Avoidance:
             cols = tuple(np.concatenate([a, b], axis=1) for a, b in zip(held, back, strict=True))
             p = np.nan_to_num(self._bands(track, sel, cols), nan=1.0)
             ret[sel] = p[:, 1]
-            # Another maneuver can only win by more than the tolerance over the held one
+            # Another maneuver can only win by more than the tolerance over the held one: its
+            # neighbours are reviewed; where its band is at the escalation's level, the whole
+            # escalated set (and the recovery where nothing is clear)
             again = (p[:, 0] > cfg.tie_tolerance) & ~np.isin(sel, new)
-            if again.any():
-                rows = sel[again]
-                self.reconsidered[rows] += 1
-                self._decide(t, track, rows, "review", held=tuple(h[again] for h in held))
+            high = again & (p[:, 0] >= cfg.escalate_probability)
+            near = again & ~high
+            self.reconsidered[sel[again]] += 1
+            if near.any():
+                self._review(t, track, sel[near], tuple(h[near] for h in held))
+            if high.any():
+                self._decide(t, track, sel[high], "review", held=tuple(h[high] for h in held),
+                             escalate=np.ones(high.sum(), bool))
             self.reviewed[sel] = t
         lost = np.flatnonzero(due & ~live)
         for i in lost:

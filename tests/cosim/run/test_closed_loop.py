@@ -132,9 +132,9 @@ def test_the_mitigated_arms_avoid_and_return(head_on_arms):
             pick = first["chosen"]
             assert changes[pick] == pytest.approx(first["change_deg"])
             tol = closed_loop.AvoidConfig().tie_tolerance
-            assert bands[pick] <= bands.min() + tol
+            assert bands[pick] <= np.nanmin(bands) + tol
             smaller = np.abs(changes) < abs(first["change_deg"]) - 1e-9
-            assert np.all(bands[smaller] > bands.min() + tol)  # no smaller change would do
+            assert np.all(bands[smaller] > np.nanmin(bands) + tol)  # no smaller change would do
             side = np.sign(first["change_deg"])
             track = np.degrees(np.unwrap(np.arctan2(enc.uav_velocity[:, 1],
                                                     enc.uav_velocity[:, 0])))
