@@ -549,6 +549,12 @@ class Avoidance:
              own_position=None, planned_altitude=None):
         cfg = self.cfg
         n = self.mode.size
+        live = np.asarray(live, bool)
+        alert = np.asarray(alert, bool) & live
+        if not (alert.any() or (self.mode != NOMINAL).any()):  # the plan flies everywhere
+            self.last_track = [None] * n
+            none = np.full(n, np.nan)
+            return self._record(none, none, none, none)
         v = np.asarray(own_velocity, float)
         pos = np.zeros((n, 3)) if own_position is None else np.asarray(own_position, float)
         plan_alt = np.zeros(n) if planned_altitude is None else \
@@ -556,13 +562,8 @@ class Avoidance:
         own = _Own(np.arctan2(v[:, 1], v[:, 0]), np.hypot(v[:, 0], v[:, 1]), -v[:, 2],
                    -pos[:, 2] - plan_alt, pos, v)
         planned = np.asarray(planned_heading, float)
-        live = np.asarray(live, bool)
-        alert = np.asarray(alert, bool) & live
         track = (np.asarray(log_weights, float), np.asarray(z, float), np.asarray(P, float),
                  own)
-        for i in np.flatnonzero(live):  # the last live track, for a lost track's return
-            self.last_track[i] = (float(t), track[0][i].copy(), track[1][i].copy(),
-                                  track[2][i].copy(), pos[i].copy(), v[i].copy())
         # A new decision on a confirmed alert where the plan or the return flies
         new = np.flatnonzero(alert & (self.mode != AVOIDING))
         if new.size:
@@ -578,7 +579,8 @@ class Avoidance:
             held = self._held_columns(own, sel)
             back = self._return_columns(own, sel, planned)
             cols = tuple(np.concatenate([a, b], axis=1) for a, b in zip(held, back, strict=True))
-            p = np.nan_to_num(self._bands(track, sel, cols), nan=1.0)
+            p = self._bands(track, sel, cols)
+            p = np.where(np.isnan(p), 1.0, p)  # a track the kernel cannot read: not clear
             ret[sel] = p[:, 1]
             # Another maneuver can only win by more than the tolerance over the held one: its
             # neighbours are reviewed; where its band is at the escalation's level, the whole
@@ -596,7 +598,8 @@ class Avoidance:
         lost = np.flatnonzero(due & ~live)
         for i in lost:
             if cfg.lost_track == "propagate" and self.last_track[i] is not None:
-                ret[i] = np.nan_to_num(self._propagated_return(t, i, own, planned), nan=1.0)
+                p_back = self._propagated_return(t, i, own, planned)
+                ret[i] = 1.0 if np.isnan(p_back) else p_back
             self.reviewed[i] = t
         checked = np.flatnonzero(due)
         if checked.size:
@@ -611,6 +614,10 @@ class Avoidance:
                 self.mode[i] = RETURNING
                 self.end_time[i] = t
                 self.clear_since[i] = np.nan
+        # The last live track while avoiding, for a lost track's return
+        for i in np.flatnonzero(live & (self.mode == AVOIDING)):
+            self.last_track[i] = (float(t), track[0][i].copy(), track[1][i].copy(),
+                                  track[2][i].copy(), pos[i].copy(), v[i].copy())
         back_on = (self.mode == RETURNING) & (np.abs(wrap_pi(planned - own.heading))
                                               < CAPTURED_RAD)
         back_on &= ~self.vertical_used | (np.abs(own.height) < CAPTURED_M)
@@ -630,6 +637,9 @@ class Avoidance:
         vs[up], alt[up] = cfg.vertical_speed_mps, self.target_height[up]
         down = rt & self.vertical_used
         vs[down], alt[down] = cfg.vertical_speed_mps, 0.0
+        return self._record(cmd, vs, alt, ret)
+
+    def _record(self, cmd, vs, alt, ret):
         self.vertical_speed_cmd, self.altitude_cmd = vs, alt
         self.return_band.append(ret)
         self.commands.append(cmd)
