@@ -5,15 +5,17 @@
   guidance holds (deg);
 - ``plots/avoid/turn``: the guidance's turn-rate command, the turn rate flown, and (JSBSim) the
   bank angle with the autopilot's bank limit (deg/s, deg);
+- ``plots/avoid/vertical``: the UAV's height above the plan's altitude, the height commanded
+  and the vertical speed commanded (m, m/s), where a vertical maneuver flew;
 - ``plots/avoid/return``: the return's band (p_lowc of turning back to the planned heading)
   while the avoidance heading is held, with the clear probability;
-- ``plots/avoid/bands``: the bands of the latest decision as a bar chart, one bar per heading
-  change (0, +15, -15, ... +90, -90 deg, in that order);
-- ``world/avoid/bands`` and ``map/avoid/bands``: at each decision, one ray per heading change
-  from the UAV, 3 km long, coloured from green (band 0) to red (band 1), the chosen one wide,
-  until the clear;
-- ``events/avoid``: the decisions (change, its band, the straight line's), the clear and the
-  capture of the planned heading.
+- ``plots/avoid/bands``: the bands of the latest decision as a bar chart, one bar per maneuver
+  evaluated, in the decision's order (``maneuvers`` of its record; 0 where not evaluated);
+- ``world/avoid/bands`` and ``map/avoid/bands``: at each decision, one ray per maneuver from
+  the UAV, 3 km long (a climb or descent tilted 10 deg up or down), coloured from green
+  (band 0) to red (band 1), grey where not evaluated, the chosen one wide, until the clear;
+- ``events/avoid``: the decisions (maneuver, its stage, its band, the straight line's), the
+  clear and the capture of the planned heading.
 """
 
 from __future__ import annotations
@@ -91,6 +93,14 @@ def log_avoid(rec, enc, facts, columns, scenario):
         colors += [TRUE_COLOR, PLAN_COLOR, PLAN_COLOR]
         widths += [1.5, 1.0, 1.0]
     out += _series(rec, f"{AVOID_PLOTS}/turn", t, np.column_stack(cols), names, colors, widths)
+    vs_cmd = np.asarray(columns.get("avoid_vertical_speed_cmd_mps", np.full(len(t), np.nan)),
+                        float)
+    if np.isfinite(vs_cmd).any():
+        height = -enc.uav_position[:, 2] + enc.uav_position[0, 2]
+        out += _series(rec, f"{AVOID_PLOTS}/vertical", t, np.column_stack([
+            height, np.asarray(columns["avoid_altitude_cmd_m"], float), vs_cmd]),
+            ["height above the plan (m)", "height commanded", "vertical speed commanded (m/s)"],
+            [UAV_COLOR, HOLD_COLOR, TRUE_COLOR], [2.0, 1.0, 1.0])
     ret = np.asarray(columns["avoid_return_p_lowc"], float)
     clear = np.where(np.isfinite(ret), scenario["daa"]["clear_probability"], np.nan)
     out += _series(rec, f"{AVOID_PLOTS}/return", t, np.column_stack([ret, clear]),
@@ -108,26 +118,28 @@ def _unwrap_like(deg, ref):
 
 
 def _bands(rec, enc, t, decisions, clear_s=None):
-    from tracker.avoid import HEADING_CHANGES_DEG
-
     times = np.array([d["t_s"] for d in decisions])
-    bars = np.array([d["bands"] for d in decisions], float)
-    for when, row in zip(times, bars, strict=True):  # one chart per decision
-        rec.set_time(TIMELINE, duration=_ns([when])[0])
-        rec.log(f"{AVOID_PLOTS}/bands", rr.BarChart(row), strict=True)
+    for d in decisions:  # one chart per decision
+        rec.set_time(TIMELINE, duration=_ns([d["t_s"]])[0])
+        rec.log(f"{AVOID_PLOTS}/bands", rr.BarChart(np.nan_to_num(np.asarray(d["bands"], float))),
+                strict=True)
     rec.reset_time()
     points, points_map, counts, colors, radii = [], [], [], [], []
     for d in decisions:
         k = int(np.clip(np.searchsorted(t, d["t_s"] - 1e-9), 0, len(t) - 1))
         origin = enc.uav_position[k]
-        for change, p in zip(HEADING_CHANGES_DEG, d["bands"], strict=True):
+        man = d["maneuvers"]
+        for j, (change, height, p) in enumerate(zip(man["change_deg"], man["altitude_m"],
+                                                     d["bands"], strict=True)):
             h = math.radians(d["heading_deg"] + change)
-            end = origin + RAY_M * np.array([math.cos(h), math.sin(h), 0.0])
+            tilt = 0.0 if height is None else math.copysign(math.radians(10.0), height)
+            end = origin + RAY_M * np.array([math.cos(h) * math.cos(tilt),
+                                             math.sin(h) * math.cos(tilt), -math.sin(tilt)])
             points.append(np.stack([origin, end]))
             points_map.append(map_xy(np.stack([origin, end])))
-            colors.append(_rgba(band_color(p)))
-            radii.append(6.0 if abs(change - d["change_deg"]) < 1e-9 else 1.5)
-        counts.append(len(HEADING_CHANGES_DEG))
+            colors.append(_rgba(band_color(p) if np.isfinite(p) else PLAN_COLOR))
+            radii.append(6.0 if j == d["chosen"] else 1.5)
+        counts.append(len(d["bands"]))
     if clear_s is not None:  # the rays go at the clear
         times = np.append(times, clear_s)
         counts.append(0)
@@ -144,15 +156,29 @@ def _bands(rec, enc, t, decisions, clear_s=None):
     return [f"{AVOID_PLOTS}/bands", BANDS_3D, BANDS_MAP]
 
 
+def _maneuver_text(d):
+    side = "right" if d["change_deg"] > 0 else "left" if d["change_deg"] < 0 else "straight"
+    text = (f"turn {side} {abs(d['change_deg']):.0f} deg to "
+            f"{d['heading_deg'] + d['change_deg']:.0f} deg at {d['turn_rate_dps']:.1f} deg/s")
+    if d.get("altitude_m") is not None:
+        text += f", {'climb' if d['altitude_m'] > 0 else 'descend'} to {d['altitude_m']:+.0f} m"
+    return text
+
+
 def _events(rec, t, facts, decisions, mode):
     times, texts, levels = [], [], []
     for d in decisions:
         bands = np.asarray(d["bands"], float)
-        side = "right" if d["change_deg"] > 0 else "left" if d["change_deg"] < 0 else "straight"
+        stage = {"base": "", "escalated": "escalated, ",
+                 "recovery": "recovery: no maneuver clear, "}[d["stage"]]
+        extra = ""
+        if d["stage"] == "recovery":
+            extra = (f"; it keeps clear of {d['recovery_dthr_m']:.0f} m / "
+                     f"{d['recovery_zthr_m']:.0f} m with p_lowc "
+                     f"{d['recovery_bands'][d['chosen']]:.3f}")
         times.append(d["t_s"])
-        texts.append(f"avoid: turn {side} {abs(d['change_deg']):.0f} deg to "
-                     f"{d['heading_deg'] + d['change_deg']:.0f} deg (its band p_lowc "
-                     f"{bands[_index(d)]:.3f}; straight on {bands[0]:.3f})")
+        texts.append(f"avoid: {_maneuver_text(d)} ({d['kind']}, {stage}its band p_lowc "
+                     f"{bands[d['chosen']]:.3f}; straight on {_straight(d):.3f}{extra})")
         levels.append("WARN")
     if facts.get("avoid_end_s") is not None:
         times.append(facts["avoid_end_s"])
@@ -168,7 +194,10 @@ def _events(rec, t, facts, decisions, mode):
     return log_text_events(rec, EVENTS, list(zip(times, levels, texts, strict=True)), t[-1])
 
 
-def _index(d):
-    from tracker.avoid import HEADING_CHANGES_DEG
-
-    return int(np.argmin(np.abs(np.asarray(HEADING_CHANGES_DEG) - d["change_deg"])))
+def _straight(d):
+    """The band of flying straight on, level (NaN where the decision did not evaluate it)."""
+    man = d["maneuvers"]
+    for change, height, p in zip(man["change_deg"], man["altitude_m"], d["bands"], strict=True):
+        if abs(change) < 1e-9 and height is None:
+            return float(p)
+    return float("nan")

@@ -479,3 +479,41 @@ def test_a_lost_track_holds_until_the_intruder_has_passed():
     # With the "hold" rule a lost track never clears
     av2, h2 = fly_loop(**kw, cfg=avoid.AvoidConfig(lost_track="hold", **AIRFRAME))
     assert np.isnan(av2.end_time[0]) and h2["mode"][-1] == avoid.AVOIDING
+
+
+def test_light_components_move_a_band_by_their_share_of_the_weight():
+    """The components beyond the largest holding ``sample_mass`` of the weight are read with
+    ``light_samples`` points: a band then moves by exactly the light components' weighted
+    difference between their two readings, so by at most their share of the weight
+    (1 - sample_mass = 0.1); on this broad mixture (a prior's spread of ranges) by far less."""
+    z0, P0 = synthetic_states()[0]
+    rng = np.random.default_rng(7)
+    comps = []
+    for scale in np.geomspace(0.5, 2.0, 12):  # twelve ranges, the same bearings and time to go
+        z = z0.copy()
+        z[0] /= scale
+        z[1] += rng.normal(0.0, 0.01)
+        comps.append((z, P0 * np.outer([1 / scale] + [1] * 5, [1 / scale] + [1] * 5)))
+    z = np.stack([c[0] for c in comps])[None]
+    P = np.stack([c[1] for c in comps])[None]
+    w = np.exp(-0.3 * np.arange(12))
+    w /= w.sum()
+    logw = np.log(w)[None]
+    cfg = avoid.AvoidConfig(**AIRFRAME)
+    v = np.array([[50.0, 0.0, 0.0]])
+    fast = avoid.band_probabilities(logw, z, P, v, CHANGES, cfg)[0]
+    full = avoid.band_probabilities(logw, z, P, v, CHANGES,
+                                    avoid.AvoidConfig(sample_mass=1.0, **AIRFRAME))[0]
+    kept, light = bands._split_components(w[None], cfg.mixture_mass, cfg.sample_mass)
+    assert 2 <= light.sum() <= 10  # some of each
+    each = {m: np.stack([avoid.band_probabilities(np.zeros((1, 1)), z[:, c:c + 1],
+                                                  P[:, c:c + 1], v, CHANGES,
+                                                  avoid.AvoidConfig(samples=m, **AIRFRAME))[0]
+                         for c in range(12)]) for m in (cfg.light_samples, cfg.samples)}
+    moved = (kept[0] * light[0]) @ (each[cfg.light_samples] - each[cfg.samples])
+    np.testing.assert_allclose(fast - full, moved, rtol=0, atol=1e-12)
+    share = float((kept[0] * light[0]).sum())
+    assert share <= 1.0 - cfg.sample_mass + 1e-12
+    assert np.max(np.abs(fast - full)) <= share
+    assert np.max(np.abs(fast - full)) < 0.02  # measured: far below the bound
+    assert np.ptp(full) > 0.3  # bands that differ
