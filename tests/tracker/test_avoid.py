@@ -506,10 +506,12 @@ def test_light_components_move_a_band_by_their_share_of_the_weight():
                                     avoid.AvoidConfig(sample_mass=1.0, **AIRFRAME))[0]
     kept, light = bands._split_components(w[None], cfg.mixture_mass, cfg.sample_mass)
     assert 2 <= light.sum() <= 10  # some of each
-    each = {m: np.stack([avoid.band_probabilities(np.zeros((1, 1)), z[:, c:c + 1],
-                                                  P[:, c:c + 1], v, CHANGES,
-                                                  avoid.AvoidConfig(samples=m, **AIRFRAME))[0]
-                         for c in range(12)]) for m in (cfg.light_samples, cfg.samples)}
+    # Each component's band read with 8 and with 32 points, by the kernel itself
+    t = avoid.time_grid(cfg.lookahead_s, cfg.time_step_s)
+    paths = paths_of(v, CHANGES, np.full(CHANGES.size, np.nan), cfg.turn_rate_rad_s, t)[0]
+    each = {m: bands._block_probability(z[0], P[0], paths[None], np.zeros(12, int), cfg.volume,
+                                        t, daa.standard_normal_points(cfg.samples)[:m])
+            for m in (cfg.light_samples, cfg.samples)}
     moved = (kept[0] * light[0]) @ (each[cfg.light_samples] - each[cfg.samples])
     np.testing.assert_allclose(fast - full, moved, rtol=0, atol=1e-12)
     share = float((kept[0] * light[0]).sum())
