@@ -345,23 +345,24 @@ class Avoidance:
                                   volume or cfg.volume, cfg.samples, cfg.mixture_mass,
                                   cfg.sample_mass, cfg.light_samples)
 
-    def _ordered_bands(self, track, sel, cols, order, volume=None, below=None):
+    def _ordered_bands(self, track, sel, cols, order, volume=None, below=None, known=None):
         """Bands (n, J) of runs sel's maneuvers (cols: change, rate, height (n, J) each)
         evaluated in ``order`` a few at a time, each run only until its choice is settled
-        (``settled``; with ``below``, until a band is below it): NaN where not evaluated."""
+        (``settled``; with ``below``, until a band is below it): NaN where not evaluated.
+        ``known`` (n, J): bands already evaluated (NaN elsewhere), not evaluated again."""
         cfg = self.cfg
         n, n_j = cols[0].shape
-        p = np.full((n, n_j), np.nan)
+        p = np.full((n, n_j), np.nan) if known is None else np.array(known, float)
         active = np.arange(n)
         a = 0
         for size in ORDERED_CHUNKS + (n_j,):
             if a >= n_j or not active.size:
                 break
-            idx = order[a:a + size]
-            p[np.ix_(active, idx)] = self._bands(track, sel[active],
-                                                 tuple(c[np.ix_(active, idx)] for c in cols),
-                                                 volume)
+            idx = np.array([j for j in order[a:a + size] if np.isnan(p[active, j]).any()], int)
             a += size
+            if idx.size:
+                p[np.ix_(active, idx)] = self._bands(
+                    track, sel[active], tuple(c[np.ix_(active, idx)] for c in cols), volume)
             done = (np.nanmin(np.where(np.isfinite(p[active]), p[active], np.inf), axis=1)
                     < below) if below is not None else settled(p[active], order,
                                                                cfg.tie_tolerance)
@@ -370,26 +371,27 @@ class Avoidance:
 
     def _local_columns(self, own, sel):
         """The held maneuver's neighbours, from where the own-ship is: its heading 15 deg to
-        either side, and (without a vertical maneuver flying) with the climb and the descent;
-        at the run's rate: (n, J) change, rate, height."""
+        either side, and its heading with the climb and the descent (with a vertical maneuver
+        flying: the other one, and back to the plan's altitude); at the run's rate: (n, J)
+        change, rate, height."""
         cfg = self.cfg
         held = wrap_pi(self.target[sel] - own.heading[sel])
         step = math.radians(15.0)
         change = [held - step, held + step]
         height = [self.target_height[sel]] * 2
-        if cfg.vertical:
-            level = np.isnan(self.target_height[sel])
-            for side in (1.0, -1.0):
+        if cfg.vertical:  # level: the climb and the descent; climbing: the other and level
+            flown = self.target_height[sel]
+            level = np.isnan(flown)
+            for up, other in ((cfg.altitude_change_m, -flown), (-cfg.altitude_change_m, 0.0)):
                 change.append(held)
-                height.append(np.where(level, side * cfg.altitude_change_m,
-                                       self.target_height[sel]))
+                height.append(np.where(level, up, other))
         change = np.stack(change, axis=1)
         return change, np.broadcast_to(self.rate[sel][:, None], change.shape), \
             np.stack(height, axis=1)
 
-    def _review(self, t, track, sel, held):
-        """A review's choice between the held maneuver and its neighbours (``_local_columns``;
-        the held one first)."""
+    def _review(self, t, track, sel, held, held_band):
+        """A review's choice between the held maneuver (its band ``held_band`` (n,)) and its
+        neighbours (``_local_columns``; the held one first)."""
         cfg = self.cfg
         own = track[3]
         local = self._local_columns(own, sel)
@@ -403,8 +405,10 @@ class Avoidance:
             vert_r = np.where(np.isnan(cols[2][r]) | (cols[2][r] == self.target_height[i]),
                               0.0, np.sign(np.nan_to_num(cols[2][r])))
             order = preference(change, vert_r, first)
+            known = np.full((1, n_j), np.nan)
+            known[0, 0] = held_band[r]
             p = self._ordered_bands(track, sel[r:r + 1], tuple(c[r:r + 1] for c in cols),
-                                    order)[0]
+                                    order, known=known)[0]
             pick = choose(p[None], change, cfg.tie_tolerance, vert_r, first)[0]
             if pick >= 0:
                 self._apply(t, own, i, "review", "escalated" if self.escalated[i] else "base",
@@ -590,7 +594,7 @@ class Avoidance:
             near = again & ~high
             self.reconsidered[sel[again]] += 1
             if near.any():
-                self._review(t, track, sel[near], tuple(h[near] for h in held))
+                self._review(t, track, sel[near], tuple(h[near] for h in held), p[near, 0])
             if high.any():
                 self._decide(t, track, sel[high], "review", held=tuple(h[high] for h in held),
                              escalate=np.ones(high.sum(), bool))
