@@ -227,4 +227,5 @@ def test_a_runs_own_record_tracked_with_its_scenario_gives_its_estimates(tmp_pat
         assert same(run[f"sigma_z{j}"], trk[f"sigma_z{j}"]), j
     assert same(run["p_lowc"], trk["p_lowc"])
     assert run["track_id"] == trk["track_id"]
-    assert np.isfinite(np.array(run["est_z1"], float)).sum() > 200
+    # (a track of 15 s and more: the avoidance may turn the intruder out of view after it)
+    assert np.isfinite(np.array(run["est_z1"], float)).sum() > 150
