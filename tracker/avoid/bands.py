@@ -49,6 +49,7 @@ sum over the light components of w_c (p_c,8 - p_c,32), at most their weight (1 -
 from __future__ import annotations
 
 import functools
+from dataclasses import dataclass
 
 import numpy as np
 from scipy.special import ndtr
@@ -132,13 +133,17 @@ def _block_probability(z, P, paths, path_of, volume: Volume, t, xi, compiled=Tru
     """p_lowc (S, J) for S Gaussians z (S, 6), P (S, 6, 6), state s with the own-ship offsets
     paths[path_of[s]] ((J, G, 3) north, east, up on the grid t (G,)): compiled where numba is
     (``compiled``), else numpy."""
+    return _sampled_block(*_samples(z, P, xi), paths, path_of, volume, t, compiled)
+
+
+def _sampled_block(cond_mu, sd, traj, paths, path_of, volume: Volume, t, compiled=True):
+    """``_block_probability`` of Gaussians already sampled (``_samples``)."""
     kernel = _compiled() if compiled else None
     if kernel is not None:
-        cond_mu, sd, traj = _samples(z, P, xi)
         return kernel(cond_mu, sd, *(np.ascontiguousarray(a) for a in traj),
                       np.ascontiguousarray(paths), np.ascontiguousarray(path_of),
                       np.ascontiguousarray(t), volume.dthr_m, volume.zthr_m)
-    return _block_probability_numpy(z, P, paths[path_of], volume, t, xi)
+    return _sampled_block_numpy(cond_mu, sd, traj, paths[path_of], volume, t)
 
 
 def vertical_interval(q, dz, zthr):
@@ -157,7 +162,11 @@ def vertical_interval(q, dz, zthr):
 
 def _block_probability_numpy(z, P, offsets, volume: Volume, t, xi):
     """``_block_probability`` in numpy arrays (states x samples x paths x times)."""
-    cond_mu, sd, (px, py, bx, by, q0, wq) = _samples(z, P, xi)
+    return _sampled_block_numpy(*_samples(z, P, xi), offsets, volume, t)
+
+
+def _sampled_block_numpy(cond_mu, sd, traj, offsets, volume: Volume, t):
+    px, py, bx, by, q0, wq = traj
     cond_sd = np.broadcast_to(sd[:, None], cond_mu.shape)
     tt = t[None, None, :]
     ax = px[..., None] + bx[..., None] * tt  # (S, M, G)
@@ -251,6 +260,87 @@ def _split_components(w, mass, heavy_mass=1.0):
         return w / w.sum(axis=1, keepdims=True), light
 
 
+@dataclass
+class TrackSamples:
+    """Tracks read as the kernel's samples, for any number of paths: per tier (the largest
+    components holding ``sample_mass`` of a mixture's weight, the others), each component's
+    run (0..n-1), weight and samples (``_samples``)."""
+
+    n: int
+    runs: np.ndarray  # the runs with a live, finite track
+    tiers: list  # (run (S,), weight (S,), cond_mu (S, M), sd (S,), traj: 6 arrays (S, M))
+
+    @staticmethod
+    def concat(parts):
+        """The tracks of ``parts`` (each TrackSamples) as one batch, in their order."""
+        n = 0
+        runs, tiers = [], {}
+        for part in parts:
+            runs.append(part.runs + n)
+            for k, (r, w, mu, sd, traj) in enumerate(part.tiers):
+                tiers.setdefault(k, []).append((r + n, w, mu, sd, traj))
+            n += part.n
+        out = []
+        for k in sorted(tiers):
+            items = tiers[k]
+            out.append((np.concatenate([x[0] for x in items]),
+                        np.concatenate([x[1] for x in items]),
+                        np.concatenate([x[2] for x in items]),
+                        np.concatenate([x[3] for x in items]),
+                        tuple(np.concatenate([x[4][i] for x in items]) for i in range(6))))
+        return TrackSamples(n, np.concatenate(runs) if runs else np.zeros(0, int), out)
+
+
+def track_samples(log_weights, z, P, samples=32, mixture_mass=1.0 - 1e-3, sample_mass=0.9,
+                  light_samples=8, live=None) -> TrackSamples:
+    """N tracks (mixtures) as ``TrackSamples``: the largest components holding
+    ``sample_mass`` of a mixture's weight with ``samples`` points, the others (up to
+    ``mixture_mass``) with the first ``light_samples`` of them."""
+    z = np.asarray(z, float)
+    P = np.asarray(P, float)
+    n = z.shape[0]
+    w, runs = normalised_weights(log_weights, z, P, live)
+    tiers = []
+    if runs.size:
+        light_n = min(light_samples, samples)
+        w, light = _split_components(w, mixture_mass, sample_mass if light_n < samples else 1.0)
+        for is_light, m in ((False, samples), (True, light_n)):
+            comp_run, comp = np.nonzero((w[runs] > 0) & (light[runs] == is_light))
+            if not comp_run.size:
+                continue
+            comp_run = runs[comp_run]
+            xi = standard_normal_points(samples)[:m]
+            cond_mu, sd, traj = _samples(z[comp_run, comp], P[comp_run, comp], xi)
+            tiers.append((comp_run, w[comp_run, comp], cond_mu, sd,
+                          tuple(np.ascontiguousarray(a) for a in traj)))
+    return TrackSamples(n, runs, tiers)
+
+
+def sampled_probabilities(ts: TrackSamples, paths, t, volume: Volume, compiled=True):
+    """p_lowc (N, J) of ``TrackSamples`` with the own-ship on each of its run's paths
+    (N, J, G, 3) (offsets north, east, up on the grid t (G,)); NaN where a run has no live,
+    finite track."""
+    paths = np.asarray(paths, float)
+    n, n_j = paths.shape[0], paths.shape[1]
+    out = np.full((n, n_j), np.nan)
+    if not ts.runs.size:
+        return out
+    total = np.zeros((n, n_j))
+    for comp_run, w, cond_mu, sd, traj in ts.tiers:
+        m = cond_mu.shape[1]
+        p = np.empty((comp_run.size, n_j))
+        # (the numpy kernel's temporaries grow with the block; the compiled one has none)
+        block = comp_run.size if compiled and _compiled() is not None else \
+            max(1, BLOCK_SAMPLE_TIMES // (m * n_j * t.size))
+        for a in range(0, comp_run.size, block):
+            sl = slice(a, a + block)
+            p[sl] = _sampled_block(cond_mu[sl], sd[sl], tuple(x[sl] for x in traj), paths,
+                                   comp_run[sl], volume, t, compiled)
+        np.add.at(total, comp_run, w[:, None] * p)
+    out[ts.runs] = total[ts.runs]
+    return out
+
+
 def path_probabilities(log_weights, z, P, paths, t, volume: Volume, samples=32,
                        mixture_mass=1.0 - 1e-3, sample_mass=0.9, light_samples=8, live=None,
                        compiled=True):
@@ -258,38 +348,9 @@ def path_probabilities(log_weights, z, P, paths, t, volume: Volume, samples=32,
     (N, J, G, 3) (offsets north, east, up on the grid t (G,)); NaN where a run has no live,
     finite track. The largest components holding ``sample_mass`` of a mixture's weight are
     read with ``samples`` points, the others (up to ``mixture_mass``) with ``light_samples``."""
-    z = np.asarray(z, float)
-    P = np.asarray(P, float)
-    paths = np.asarray(paths, float)
-    n, n_j = paths.shape[0], paths.shape[1]
-    out = np.full((n, n_j), np.nan)
-    w, runs = normalised_weights(log_weights, z, P, live)
-    if not runs.size:
-        return out
-    light_n = min(light_samples, samples)
-    w, light = _split_components(w, mixture_mass, sample_mass if light_n < samples else 1.0)
-    path = np.full(n, -1)
-    path[runs] = np.arange(runs.size)
-    run_paths = paths[runs]
-    total = np.zeros((n, n_j))
-    for is_light, m in ((False, samples), (True, light_n)):
-        sel = (w[runs] > 0) & (light[runs] == is_light)
-        comp_run, comp = np.nonzero(sel)
-        if not comp_run.size:
-            continue
-        comp_run = runs[comp_run]
-        comp_path = path[comp_run]
-        xi = standard_normal_points(samples)[:m]
-        zf, Pf = z[comp_run, comp], P[comp_run, comp]
-        p = np.empty((comp_run.size, n_j))
-        block = max(1, BLOCK_SAMPLE_TIMES // (m * n_j * t.size))
-        for a in range(0, comp_run.size, block):
-            sl = slice(a, a + block)
-            p[sl] = _block_probability(zf[sl], Pf[sl], run_paths, comp_path[sl], volume, t,
-                                       xi, compiled)
-        np.add.at(total, comp_run, w[comp_run, comp][:, None] * p)
-    out[runs] = total[runs]
-    return out
+    ts = track_samples(log_weights, z, P, samples, mixture_mass, sample_mass, light_samples,
+                       live)
+    return sampled_probabilities(ts, paths, t, volume, compiled)
 
 
 def band_probabilities(log_weights, z, P, own_velocity, changes_rad, config, live=None,

@@ -53,7 +53,12 @@ from dataclasses import dataclass
 import numpy as np
 
 from ..daa import NMAC, VOLUMES, Volume
-from .bands import path_probabilities, time_grid
+from .bands import (
+    TrackSamples,
+    sampled_probabilities,
+    time_grid,
+    track_samples,
+)
 from .paths import airframe_turn_rate, capture_rate, own_offsets, vertical_offsets, wrap_pi
 
 HEADING_CHANGES_DEG = (0.0, 15.0, -15.0, 30.0, -30.0, 45.0, -45.0, 60.0, -60.0, 75.0, -75.0,
@@ -284,7 +289,8 @@ class Avoidance:
         self.start_time = np.full(n, np.nan)  # the first avoidance's start
         self.end_time = np.full(n, np.nan)  # the last clear (the return begins)
         self.decisions = [[] for _ in range(n)]  # dicts: t_s, heading, maneuver, bands, ...
-        self.last_track = [None] * n  # (t, logw, z, P, position, velocity) of the last live
+        # (t, logw, z, P, position, velocity) of the last live track reviewed
+        self.last_track = [None] * n
         self.return_band = []  # per step (N,): the return's p_lowc while avoiding, else NaN
         self.commands = []  # per step (N,)
         self.vertical_commands = []  # per step (N,) m/s
@@ -294,6 +300,7 @@ class Avoidance:
         self.reconsidered = np.zeros(n, int)  # reviews that evaluated the whole set again
         self.vertical_speed_cmd = np.full(n, np.nan)
         self.altitude_cmd = np.full(n, np.nan)
+        self._samples_cache = {}
 
     # ----- evaluation
 
@@ -334,16 +341,29 @@ class Avoidance:
                         np.nan)[:, None]
         return change, np.full(change.shape, cfg.turn_rate_rad_s), back
 
+    def _track_samples(self, track, sel):
+        """Runs sel's tracks as the kernel's samples, each run's drawn once a step."""
+        logw, z, P, _ = track
+        cfg = self.cfg
+        parts = []
+        for i in sel:
+            part = self._samples_cache.get(int(i))
+            if part is None:
+                part = self._samples_cache[int(i)] = track_samples(
+                    logw[i:i + 1], z[i:i + 1], P[i:i + 1], cfg.samples, cfg.mixture_mass,
+                    cfg.sample_mass, cfg.light_samples)
+            parts.append(part)
+        return TrackSamples.concat(parts)
+
     def _bands(self, track, sel, columns, volume=None):
         """p_lowc (n, J) of runs sel's tracks on the maneuvers' paths (columns: change, rate,
         height (n, J) each)."""
-        logw, z, P, own = track
+        own = track[3]
         cfg = self.cfg
         paths = self._paths(own, sel, *columns, self.t_grid)
         self.band_evaluations += paths.shape[0] * paths.shape[1]
-        return path_probabilities(logw[sel], z[sel], P[sel], paths, self.t_grid,
-                                  volume or cfg.volume, cfg.samples, cfg.mixture_mass,
-                                  cfg.sample_mass, cfg.light_samples)
+        return sampled_probabilities(self._track_samples(track, sel), paths, self.t_grid,
+                                     volume or cfg.volume)
 
     def _ordered_bands(self, track, sel, cols, order, volume=None, below=None, known=None):
         """Bands (n, J) of runs sel's maneuvers (cols: change, rate, height (n, J) each)
@@ -531,7 +551,12 @@ class Avoidance:
         """The return's band for run i from its last live track, carried forward: the
         own-ship's offsets from the straight line it flew then, as flown since (navigation)
         and as the return would fly from now."""
-        t_l, logw, z, P, p_l, v_l = self.last_track[i]
+        t_l, logw, z, P, p_l, v_l = self.last_track[i][:6]
+        cfg = self.cfg
+        if len(self.last_track[i]) == 6:  # its samples, drawn once
+            self.last_track[i] += (track_samples(logw[None], z[None], P[None], cfg.samples,
+                                                 cfg.mixture_mass, cfg.sample_mass,
+                                                 cfg.light_samples),)
         s_now = t - t_l
         grid = s_now + self.t_grid
         flown = own.position[i] - p_l - v_l * s_now  # NED
@@ -542,10 +567,7 @@ class Avoidance:
         cols = self._return_columns(own, sel, planned)
         paths = self._paths(own, sel, *cols, grid, base_offset=base)
         self.band_evaluations += 1
-        cfg = self.cfg
-        return path_probabilities(logw[None], z[None], P[None], paths, grid, cfg.volume,
-                                  cfg.samples, cfg.mixture_mass, cfg.sample_mass,
-                                  cfg.light_samples)[0, 0]
+        return sampled_probabilities(self.last_track[i][6], paths, grid, cfg.volume)[0, 0]
 
     # ----- the step
 
@@ -566,18 +588,49 @@ class Avoidance:
         own = _Own(np.arctan2(v[:, 1], v[:, 0]), np.hypot(v[:, 0], v[:, 1]), -v[:, 2],
                    -pos[:, 2] - plan_alt, pos, v)
         planned = np.asarray(planned_heading, float)
-        track = (np.asarray(log_weights, float), np.asarray(z, float), np.asarray(P, float),
-                 own)
-        # A new decision on a confirmed alert where the plan or the return flies
+        # A new decision on a confirmed alert where the plan or the return flies; the reviews
+        # of the maneuvers held (the held band and the return's) every review_s, a decision
+        # being the first
         new = np.flatnonzero(alert & (self.mode != AVOIDING))
-        if new.size:
-            self._decide(t, track, new, "decision")
-        # Reviews of the maneuvers held: the held band and the return's, every review_s
-        ret = np.full(n, np.nan)
-        holding = self.mode == AVOIDING
-        due = holding & ~(t - self.reviewed < cfg.review_s - 1e-9)
-        due[new] = holding[new]  # a decision is also the first review
-        ret[holding & ~due] = self.last_return[holding & ~due]
+        due_time = t - self.reviewed >= cfg.review_s - 1e-9
+        ret = np.where(self.mode == AVOIDING, self.last_return, np.nan)
+        if new.size or (due_time & (self.mode == AVOIDING)).any():
+            track = (np.asarray(log_weights, float), np.asarray(z, float),
+                     np.asarray(P, float), own)
+            self._samples_cache = {}  # each run's track drawn once a step
+            if new.size:
+                self._decide(t, track, new, "decision")
+            holding = self.mode == AVOIDING
+            due = holding & due_time
+            due[new] = holding[new]
+            self._review_held(t, track, due, live, new, planned, ret)
+        back_on = (self.mode == RETURNING) & (np.abs(wrap_pi(planned - own.heading))
+                                              < CAPTURED_RAD)
+        back_on &= ~self.vertical_used | (np.abs(own.height) < CAPTURED_M)
+        if back_on.any():
+            self.mode[back_on] = NOMINAL
+            self.escalated[back_on] = False
+            self.vertical_used[back_on] = False
+            self.target_height[back_on] = np.nan
+            self.rate[back_on] = cfg.turn_rate_rad_s
+        av = self.mode == AVOIDING
+        rt = self.mode == RETURNING
+        target = np.where(av, self.target, planned)
+        rate = np.where(av, self.rate, cfg.turn_rate_rad_s)
+        cmd = np.where(av | rt, capture_rate(own.heading, target, rate), np.nan)
+        up = av & np.isfinite(self.target_height)
+        down = rt & self.vertical_used
+        vs = np.where(up | down, cfg.vertical_speed_mps, np.nan)
+        alt = np.where(up, self.target_height, np.where(down, 0.0, np.nan))
+        return self._record(cmd, vs, alt, ret)
+
+    def _review_held(self, t, track, due, live, new, planned, ret):
+        """The reviews of the runs ``due`` (N,) bool: with a live track its held maneuver's
+        and the return's bands, and a review of the choice where another could be better;
+        with a lost track the return's band from the last live track carried forward. Then
+        the clear: writes ``ret`` (N,), the return's bands."""
+        cfg = self.cfg
+        own = track[3]
         sel = np.flatnonzero(due & live)
         if sel.size:
             held = self._held_columns(own, sel)
@@ -599,8 +652,12 @@ class Avoidance:
                 self._decide(t, track, sel[high], "review", held=tuple(h[high] for h in held),
                              escalate=np.ones(high.sum(), bool))
             self.reviewed[sel] = t
-        lost = np.flatnonzero(due & ~live)
-        for i in lost:
+            for i in sel:  # the last live track reviewed, for a lost track's return
+                self.last_track[i] = (float(t), track[0][i].copy(), track[1][i].copy(),
+                                      track[2][i].copy(), own.position[i].copy(),
+                                      own.velocity[i].copy())
+        for i in np.flatnonzero(due & ~live):
+            ret[i] = np.nan
             if cfg.lost_track == "propagate" and self.last_track[i] is not None:
                 p_back = self._propagated_return(t, i, own, planned)
                 ret[i] = 1.0 if np.isnan(p_back) else p_back
@@ -618,30 +675,6 @@ class Avoidance:
                 self.mode[i] = RETURNING
                 self.end_time[i] = t
                 self.clear_since[i] = np.nan
-        # The last live track while avoiding, for a lost track's return
-        for i in np.flatnonzero(live & (self.mode == AVOIDING)):
-            self.last_track[i] = (float(t), track[0][i].copy(), track[1][i].copy(),
-                                  track[2][i].copy(), pos[i].copy(), v[i].copy())
-        back_on = (self.mode == RETURNING) & (np.abs(wrap_pi(planned - own.heading))
-                                              < CAPTURED_RAD)
-        back_on &= ~self.vertical_used | (np.abs(own.height) < CAPTURED_M)
-        self.mode[back_on] = NOMINAL
-        self.escalated[back_on] = False
-        self.vertical_used[back_on] = False
-        self.target_height[back_on] = np.nan
-        self.rate[back_on] = cfg.turn_rate_rad_s
-        cmd = np.full(n, np.nan)
-        av = self.mode == AVOIDING
-        cmd[av] = capture_rate(own.heading[av], self.target[av], self.rate[av])
-        rt = self.mode == RETURNING
-        cmd[rt] = capture_rate(own.heading[rt], planned[rt], cfg.turn_rate_rad_s)
-        vs = np.full(n, np.nan)
-        alt = np.full(n, np.nan)
-        up = av & np.isfinite(self.target_height)
-        vs[up], alt[up] = cfg.vertical_speed_mps, self.target_height[up]
-        down = rt & self.vertical_used
-        vs[down], alt[down] = cfg.vertical_speed_mps, 0.0
-        return self._record(cmd, vs, alt, ret)
 
     def _record(self, cmd, vs, alt, ret):
         self.vertical_speed_cmd, self.altitude_cmd = vs, alt
