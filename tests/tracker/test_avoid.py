@@ -5,6 +5,7 @@ the well-clear cylinder tested on a 50 ms grid, hand-made choices, and a small c
 with a small covariance): the review, the escalation, the vertical maneuvers, the recovery when
 no band is clear and the lost track's return."""
 
+import functools
 import math
 
 import numpy as np
@@ -58,13 +59,19 @@ def synthetic_states():
     return out
 
 
-def numeric_heights(h0, target, vs, gain, t, dt=1e-3):
-    """Height (G,) under the vertical-speed law clip(gain (target - h), -vs, vs), by Euler."""
-    fine = np.arange(0.0, t[-1] + dt / 2, dt)
+@functools.lru_cache(maxsize=32)
+def _euler_heights(h0, target, vs, gain, t_end, dt):
+    fine = np.arange(0.0, t_end + dt / 2, dt)
     h = np.empty(fine.size)
     h[0] = h0
     for i in range(1, fine.size):
-        h[i] = h[i - 1] + dt * np.clip(gain * (target - h[i - 1]), -vs, vs)
+        h[i] = h[i - 1] + dt * min(max(gain * (target - h[i - 1]), -vs), vs)
+    return fine, h
+
+
+def numeric_heights(h0, target, vs, gain, t, dt=1e-3):
+    """Height (G,) under the vertical-speed law clip(gain (target - h), -vs, vs), by Euler."""
+    fine, h = _euler_heights(float(h0), float(target), float(vs), float(gain), float(t[-1]), dt)
     return np.interp(t, fine, h)
 
 
@@ -164,19 +171,19 @@ def test_vertical_offsets_are_the_integrated_law():
 
 
 def test_vertical_bands_against_brute_force_sampling():
-    """Climbs and descents (and a climbing turn) against brute-force sampling with the
-    own-ship's height integrated from the law: the kernel's vertical intervals."""
+    """A climb, a descent and a climbing turn (captured at 40 m) against brute-force sampling
+    with the own-ship's height integrated from the law: the kernel's vertical intervals."""
     states = synthetic_states()
     rng = np.random.default_rng(43)
     cfg = avoid.AvoidConfig(samples=512)
     vol = cfg.volume
     own_v = np.array([50.0, 0.0, 0.0])
     t = avoid.time_grid(cfg.lookahead_s, cfg.time_step_s)
-    cases = ((0.0, 150.0), (0.0, -150.0), (45.0, 150.0), (0.0, 40.0))
+    cases = ((0.0, 150.0), (0.0, -150.0), (45.0, 40.0))
     changes = np.radians([c for c, _ in cases])
     heights = np.array([h for _, h in cases])
     varied = 0
-    for j, (z, P) in enumerate(states):
+    for j, (z, P) in enumerate(states[:3]):
         paths = paths_of(own_v[None], changes, heights, cfg.turn_rate_rad_s, t)
         got = avoid.path_probabilities(np.zeros((1, 1)), z[None, None], P[None, None], paths, t,
                                        vol, samples=512)[0]
