@@ -203,6 +203,10 @@ def default_blueprint(enc, res, i=0):
                                axis_x=run_window(t_range), plot_legend=hidden),
             rrb.BarChartView(origin=f"{PLOTS}/avoid/bands", plot_legend=hidden,
                              name="Bands: p_lowc per turn (deg, + right)")]
+        if res.loop.facts[i].get("max_altitude_change_m"):  # a vertical maneuver flew
+            avoid_views.append(rrb.TimeSeriesView(
+                origin=f"{PLOTS}/avoid/vertical", name="Avoidance: height (m), vertical speed",
+                axis_x=run_window(t_range), plot_legend=hidden))
     rows = math.ceil((len(specs) + len(avoid_views)) / 2)
     plot_px = (right_w / 2 - PLOT_CHROME_PX[0], grid_h / rows - PLOT_CHROME_PX[1])
     plots = [time_series_view(s, series, t_range, plot_px) for s in specs] + avoid_views

@@ -12,7 +12,6 @@ import pytest
 from cosim.cli import main
 from cosim.io import avoid_recording, events
 from tests.cosim.io.test_recording import Rec, assert_one_window, event_rows, rerun_verify
-from tracker.avoid import HEADING_CHANGES_DEG
 
 # A kinematic head-on conflict the UAV avoids (fast), alerted at 1.4 s: before thesis-C's
 # planned S-turn (right at 4 deg/s over 5-9 s), which the avoidance suspends.
@@ -68,10 +67,15 @@ def test_the_bands_chart_is_over_the_heading_change_in_degrees(recorded):
     assert len(values) == len(decisions) > 0
     np.testing.assert_array_equal(rec.times(entity), [round(d["t_s"] * 1e9) for d in decisions])
     for x, v, d in zip(abscissa, values, decisions, strict=True):
-        assert x == sorted(HEADING_CHANGES_DEG) and x[0] == -90.0 and x[-1] == 90.0
-        band = dict(zip(HEADING_CHANGES_DEG, d["bands"], strict=True))
-        np.testing.assert_allclose(v, [band[c] for c in x], rtol=1e-6)
-    assert min(d["change_deg"] for d in decisions) in x
+        assert list(x) == sorted(x) and x[0] == -90.0 and x[-1] == 90.0
+        man = d["maneuvers"]
+        rate = man["turn_rate_dps"][d["chosen"]]
+        level = [(c, abs(r - rate) > 1e-9, p) for c, h, r, p in zip(
+            man["change_deg"], man["altitude_m"], man["turn_rate_dps"], d["bands"], strict=True)
+            if h is None]
+        band = {c: p for c, _, p in sorted(level, key=lambda m: m[1], reverse=True)}
+        np.testing.assert_allclose(v, [np.nan_to_num(band[c]) for c in x], rtol=1e-6)
+    assert any(d["change_deg"] in x for d in decisions)
 
 
 def test_a_maneuver_the_avoidance_suspended_is_listed_as_suspended(recorded):
