@@ -164,3 +164,14 @@ def test_readme_particle_reference_block(tmp_path, monkeypatch):
     ref = scope["ref"]
     assert ref.z_mean.shape[0] == 2 and ref.z_mean.shape[-1] == 6
     assert os.listdir(tmp_path) == []
+
+
+def test_the_one_process_flag_the_readme_names_works():
+    """The README's way to run the suite in one process works with the project's pytest
+    options (``-p no:xdist`` does not: they name xdist's -n, and pytest exits 4)."""
+    (flag,) = re.findall(r"`([^`]+)` runs it in one process", README.read_text())
+    res = subprocess.run([sys.executable, "-m", "pytest", "-q", *shlex.split(flag),
+                          "tests/tracker/test_msc.py"], cwd=ROOT, capture_output=True,
+                         text=True, timeout=600)
+    assert res.returncode == 0 and " passed" in res.stdout, res.stdout[-2000:] + res.stderr
+    assert "created: " not in res.stdout  # no xdist workers

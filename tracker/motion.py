@@ -19,15 +19,16 @@ from __future__ import annotations
 import numpy as np
 
 
-def turn_blocks(omega, dt):
-    """F and G of a target coordinated turn, each (..., 3, 3); omega = 0 gives CV."""
+def turn_blocks(omega, dt, fn=np):
+    """F and G of a target coordinated turn, each (..., 3, 3); omega = 0 gives CV. ``fn``:
+    numpy, or ``tracker.portable`` (the simulated truth: the same bits on every machine)."""
     omega, dt = np.broadcast_arrays(np.asarray(omega, float), np.asarray(dt, float))
     wt = omega * dt
     small = np.abs(wt) < 1e-9
     safe = np.where(small, 1.0, omega)
-    s = np.where(small, dt, np.sin(wt) / safe)  # sin(wT)/w -> T
-    c = np.where(small, 0.5 * omega * dt**2, (1.0 - np.cos(wt)) / safe)  # (1-cos wT)/w -> w T^2/2
-    cw, sw = np.cos(wt), np.sin(wt)
+    cw, sw = fn.cos(wt), fn.sin(wt)
+    s = np.where(small, dt, sw / safe)  # sin(wT)/w -> T
+    c = np.where(small, 0.5 * omega * dt**2, (1.0 - cw) / safe)  # (1-cos wT)/w -> w T^2/2
     F = np.zeros(omega.shape + (3, 3))
     G = np.zeros(omega.shape + (3, 3))
     F[..., 0, 0], F[..., 0, 1] = s, -c

@@ -29,10 +29,12 @@ def wrap_angle(a):
     return (np.asarray(a) + np.pi) % (2.0 * np.pi) - np.pi
 
 
-def los_basis(az, el):
-    """Unit line of sight u and the orthonormal tangent vectors e_az, e_el, each (..., 3)."""
-    ca, sa = np.cos(az), np.sin(az)
-    ce, se = np.cos(el), np.sin(el)
+def los_basis(az, el, fn=np):
+    """Unit line of sight u and the orthonormal tangent vectors e_az, e_el, each (..., 3).
+    ``fn``: where sin, cos (and arctan2, hypot below) come from: numpy, or
+    ``tracker.portable`` for the same bits on every machine (the simulated truth)."""
+    ca, sa = fn.cos(az), fn.sin(az)
+    ce, se = fn.cos(el), fn.sin(el)
     # Filled in place rather than np.stack-ed: this is on every filter step's hot path.
     u = np.empty(np.shape(ca) + (3,))
     e_az = np.empty_like(u)
@@ -43,11 +45,11 @@ def los_basis(az, el):
     return u, e_az, e_el
 
 
-def bearing_of(vec):
+def bearing_of(vec, fn=np):
     """Azimuth and elevation of NED vectors (..., 3)."""
     vec = np.asarray(vec, dtype=float)
-    az = np.arctan2(vec[..., 1], vec[..., 0])
-    el = np.arctan2(-vec[..., 2], np.hypot(vec[..., 0], vec[..., 1]))
+    az = fn.arctan2(vec[..., 1], vec[..., 0])
+    el = fn.arctan2(-vec[..., 2], fn.hypot(vec[..., 0], vec[..., 1]))
     return az, el
 
 
@@ -67,13 +69,13 @@ def msc_to_cartesian(z):
     return np.concatenate([p, v], axis=-1)
 
 
-def cartesian_to_msc(x):
+def cartesian_to_msc(x, fn=np):
     """f_Z: Cartesian relative state (..., 6) to the MSC state (..., 6)."""
     x = np.asarray(x, dtype=float)
     p, v = x[..., :3], x[..., 3:]
     r = np.linalg.norm(p, axis=-1)
-    az, el = bearing_of(p)
-    u, e_az, e_el = los_basis(az, el)
+    az, el = bearing_of(p, fn)
+    u, e_az, e_el = los_basis(az, el, fn)
     z = np.empty(x.shape)
     z[..., 0] = 1.0 / r
     z[..., 1] = az

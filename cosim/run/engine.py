@@ -16,7 +16,7 @@ import numpy as np
 from scipy.interpolate import CubicSpline
 from scipy.spatial.transform import Rotation, Slerp
 
-from tracker import metrics
+from tracker import metrics, portable
 from tracker.initialisation import head_on_guess, velocity_frame
 from tracker.msc import cartesian_to_msc
 from tracker.records import BearingRecord
@@ -157,7 +157,7 @@ def simulate(scenario, seed_sequence) -> Encounter:
             realism[f"nav_{axis}_m"] = nav_pos[:, j]
         for j, axis in enumerate(("north", "east", "down")):
             realism[f"nav_v_{axis}_mps"] = nav_vel[:, j]
-    z_true = cartesian_to_msc(np.concatenate([pt - pu, vt - vu], axis=1))
+    z_true = cartesian_to_msc(np.concatenate([pt - pu, vt - vu], axis=1), portable)
     return Encounter(t, pu, vu, att, pt, vt, az, el, valid, z_true, float(errors[0, 0]),
                      float(errors[0, 1]), scenario, drawn, mounting, nav_attitude,
                      initial_errors=errors, **extra, **nav, draws=draws,
@@ -204,7 +204,7 @@ def kinematic_truth(scenario, t, rngs):
     heading = np.deg2rad(g["uav_heading_deg"])
     wind = environment.wind_ned(scenario["environment"])
     p_uav0 = np.array([0.0, 0.0, -g["altitude_m"]])
-    v_uav0 = g["uav_speed_mps"] * np.array([np.cos(heading), np.sin(heading), 0.0])
+    v_uav0 = g["uav_speed_mps"] * np.array([portable.cos(heading), portable.sin(heading), 0.0])
     rel_p0, v_tgt0 = target_start(g["range_m"], np.deg2rad(g["az0_deg"]),
                                   np.deg2rad(g["el0_deg"]), np.deg2rad(g["alpha_deg"]),
                                   np.deg2rad(g["beta_deg"]), g["target_speed_mps"], heading)

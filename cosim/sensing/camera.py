@@ -19,9 +19,41 @@ What a DAA camera adds (all off by default, each drawn from its own stream of th
 from __future__ import annotations
 
 import numpy as np
-from scipy.spatial.transform import Rotation
 
+from tracker import portable
 from tracker.msc import bearing_of
+
+
+def body_to_ned(attitude):
+    """The rotation matrices (..., 3, 3) of roll, pitch, yaw angles (..., 3) (yaw, then pitch,
+    then roll: scipy's ``from_euler("ZYX", [yaw, pitch, roll])``), through
+    ``tracker.portable``: the same bits on every machine."""
+    att = np.asarray(attitude, float)
+    cr, sr = portable.cos(att[..., 0]), portable.sin(att[..., 0])
+    cp, sp = portable.cos(att[..., 1]), portable.sin(att[..., 1])
+    cy, sy = portable.cos(att[..., 2]), portable.sin(att[..., 2])
+    m = np.empty(att.shape[:-1] + (3, 3))
+    m[..., 0, 0], m[..., 1, 0], m[..., 2, 0] = cp * cy, cp * sy, -sp
+    m[..., 0, 1] = sr * sp * cy - cr * sy
+    m[..., 1, 1] = sr * sp * sy + cr * cy
+    m[..., 2, 1] = sr * cp
+    m[..., 0, 2] = cr * sp * cy + sr * sy
+    m[..., 1, 2] = cr * sp * sy - sr * cy
+    m[..., 2, 2] = cr * cp
+    return m
+
+
+def _times(a, b):
+    """a @ b for (..., 3, 3) stacks, term by term (no BLAS: the same bits anywhere)."""
+    return np.stack([np.stack([a[..., i, 0] * b[..., 0, j] + a[..., i, 1] * b[..., 1, j]
+                               + a[..., i, 2] * b[..., 2, j] for j in range(3)], axis=-1)
+                     for i in range(3)], axis=-2)
+
+
+def _transposed_times(m, v):
+    """m^T v for (..., 3, 3) and (..., 3), term by term."""
+    return np.stack([m[..., 0, j] * v[..., 0] + m[..., 1, j] * v[..., 1] + m[..., 2, j] * v[..., 2]
+                     for j in range(3)], axis=-1)
 
 
 def camera_bearings(relative_position, attitude, mounting, sigma_az, sigma_el, fov_az, fov_el,
@@ -29,14 +61,12 @@ def camera_bearings(relative_position, attitude, mounting, sigma_az, sigma_el, f
     """relative_position (K, 3) NED target minus own-ship; attitude (K, 3) roll, pitch, yaw;
     mounting (3,) camera-to-body roll, pitch, yaw; misalignment (3,) roll, pitch, yaw of the
     true camera frame in the nominal one (rad). Returns az, el (K,) and valid (K,)."""
-    att = np.asarray(attitude, float)
-    body_to_ned = Rotation.from_euler("ZYX", att[:, ::-1])
-    cam_to_body = Rotation.from_euler("ZYX", np.asarray(mounting, float)[::-1])
+    cam_to_body = body_to_ned(mounting)
     if misalignment is not None:
-        cam_to_body = cam_to_body * Rotation.from_euler(
-            "ZYX", np.asarray(misalignment, float)[::-1])
-    los_cam = (body_to_ned * cam_to_body).inv().apply(np.asarray(relative_position, float))
-    az, el = bearing_of(los_cam)
+        cam_to_body = _times(cam_to_body, body_to_ned(misalignment))
+    los_body = _transposed_times(body_to_ned(attitude), np.asarray(relative_position, float))
+    los_cam = _transposed_times(cam_to_body, los_body)
+    az, el = bearing_of(los_cam, portable)
     valid = (np.abs(az) < fov_az) & (np.abs(el) < fov_el)
     if rng is not None:
         az = az + rng.normal(0.0, sigma_az, az.shape)

@@ -41,6 +41,8 @@ import math
 
 import numpy as np
 
+from tracker import portable
+
 FT = 0.3048
 KT = 1852.0 / 3600.0
 
@@ -66,7 +68,7 @@ def wind_ned(environment) -> np.ndarray:
     ``wind_from_deg`` (it blows towards from + 180 deg)."""
     to = math.radians(environment["wind_from_deg"] + 180.0)
     v = environment["wind_speed_mps"]
-    return np.array([v * math.cos(to), v * math.sin(to), 0.0])
+    return np.array([v * float(portable.cos(to)), v * float(portable.sin(to)), 0.0])
 
 
 def turbulent(environment) -> bool:

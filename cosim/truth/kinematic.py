@@ -18,6 +18,7 @@ import math
 
 import numpy as np
 
+from tracker import portable
 from tracker.motion import process_noise, turn_blocks
 
 from .maneuvers import TurnSchedule
@@ -39,12 +40,12 @@ def fly(t, position0, velocity0, schedule: TurnSchedule | None = None, noise_sig
     h = np.diff(edges)
     w = np.zeros_like(h) if schedule is None else schedule.rate(0.5 * (edges[:-1] + edges[1:]))
     psi = np.concatenate([[0.0], np.cumsum(w * h)])  # heading change at every edge
-    c, s = np.cos(psi), np.sin(psi)
+    c, s = portable.cos(psi), portable.sin(psi)  # the truth's angles: the same bits anywhere
     v = np.empty((len(edges), 3))
     v[:, 0] = c * v0[0] - s * v0[1]
     v[:, 1] = s * v0[0] + c * v0[1]
     v[:, 2] = v0[2]
-    F, _ = turn_blocks(w, h)  # (pieces, 3, 3)
+    F, _ = turn_blocks(w, h, portable)  # (pieces, 3, 3)
     dp = np.einsum("kij,kj->ki", F, v[:-1])
     p = p0 + np.concatenate([np.zeros((1, 3)), np.cumsum(dp, axis=0)])
     on_grid = np.searchsorted(edges, t)
@@ -160,7 +161,7 @@ class CommandedTurnFlight:
 
 
 def heading_of(velocity):
-    return np.arctan2(velocity[..., 1], velocity[..., 0])
+    return portable.arctan2(velocity[..., 1], velocity[..., 0])
 
 
 def unbanked_attitude(velocity):
@@ -174,9 +175,13 @@ def target_start(range_m, az0, el0, alpha, beta, target_speed, uav_heading=0.0):
     """Target position and velocity (NED) relative to a UAV at the origin flying at
     ``uav_heading``, from docs/design.md's geometry: the target at (range, az0, el0) in the UAV's
     heading frame, its velocity V_t * (-cos b cos a, cos b sin a, -sin b) there."""
-    ca, sa, cb, sb = np.cos(alpha), np.sin(alpha), np.cos(beta), np.sin(beta)
-    los = np.array([np.cos(el0) * np.cos(az0), np.cos(el0) * np.sin(az0), -np.sin(el0)])
+    cos, sin = portable.cos, portable.sin
+    ca, sa, cb, sb = cos(alpha), sin(alpha), cos(beta), sin(beta)
+    los = np.array([cos(el0) * cos(az0), cos(el0) * sin(az0), -sin(el0)])
     vel = target_speed * np.array([-cb * ca, cb * sa, -sb])
-    ch, sh = np.cos(uav_heading), np.sin(uav_heading)
-    rot = np.array([[ch, -sh, 0.0], [sh, ch, 0.0], [0.0, 0.0, 1.0]])
-    return rot @ (range_m * los), rot @ vel
+    ch, sh = cos(uav_heading), sin(uav_heading)
+
+    def turned(v):  # the heading's rotation, term by term (no BLAS: the same bits anywhere)
+        return np.array([ch * v[0] - sh * v[1], sh * v[0] + ch * v[1], v[2]])
+
+    return turned(range_m * los), turned(vel)
