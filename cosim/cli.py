@@ -12,6 +12,7 @@ from __future__ import annotations
 
 import argparse
 import os
+import re
 import sys
 import time
 from pathlib import Path
@@ -21,7 +22,14 @@ from tracker.records import record_columns
 from .io import outputs
 from .run import batch as batch_mod
 from .run import folders
-from .scenario import ScenarioError, builtin_descriptions, builtin_names, resolve, to_toml
+from .scenario import (
+    ScenarioError,
+    builtin_descriptions,
+    builtin_names,
+    did_you_mean,
+    resolve,
+    to_toml,
+)
 
 EPILOG_MAIN = """examples:
   cosim list
@@ -29,7 +37,7 @@ EPILOG_MAIN = """examples:
   cosim run thesis-A --seed 1 --out out/run1
   cosim run jsbsim-A --seed 1 --rrd encounter.rrd      # then: rerun encounter.rrd
   cosim batch thesis-A --runs 30 --seed 1 --out out/A --set tracker.filter="imm"
-  cosim track flight.csv --out out/track --init-range-m 3000 --init-closing-speed-mps 150
+  cosim track out/run1/record.parquet --out out/track   # the record cosim run wrote
 
 built-in scenarios: {names} (cosim list describes them)
 """
@@ -38,6 +46,32 @@ built-in scenarios: {names} (cosim list describes them)
 class UsageError(Exception):
     pass
 
+
+class Parser(argparse.ArgumentParser):
+    """argparse, with a "did you mean" for a mistyped command or choice, and numbers such as
+    -1e9 or -inf taken as an option's value (argparse takes only -1 and -1.5 for numbers)."""
+
+    def __init__(self, *args, **kwargs):
+        super().__init__(*args, **kwargs)
+        self._negative_number_matcher = re.compile(
+            r"^-(\d+\.?\d*|\.\d+)([eE][-+]?\d+)?$|^-(inf|infinity|nan)$", re.I)
+
+    def error(self, message):
+        choice = re.match(r"argument (\S+): invalid choice: '([^']*)' \(choose from (.*)\)$",
+                          message)
+        if choice:
+            message += did_you_mean(choice.group(2), re.findall(r"'([^']*)'", choice.group(3)))
+        super().error(message)
+
+    def unrecognized(self, extra):
+        """Exit 2 with this (sub)command's usage, naming the arguments it does not take and
+        the closest flag."""
+        flags = [f for a in self._actions for f in a.option_strings]
+        hint = "".join(did_you_mean(x.split("=")[0], flags) for x in extra if x.startswith("-"))
+        self.error("unrecognized arguments: " + " ".join(extra) + hint.replace("?; did", "? did"))
+
+
+DEFAULT_SEED = 0  # every command that draws: cosim run, batch, risk
 
 # A batch streams its runs to disk chunk by chunk, but the merge holds one row of facts per run
 # (about 1 kB) in memory: a million runs is about a gigabyte.
@@ -180,12 +214,12 @@ def _job_inputs(args, command, read_meta, noun):
     if not args.scenario:
         raise UsageError("NAME|FILE: missing; allowed: a built-in scenario or a TOML file "
                          "(or --resume DIR)")
-    for flag, value in (("--runs", args.runs), ("--seed", args.seed), ("--out", args.out)):
+    for flag, value in (("--runs", args.runs), ("--out", args.out)):
         if value is None:
             raise UsageError(f"{flag}: required (except with --resume DIR); allowed: see "
                              f"cosim {command} --help")
     sc = _scenario(args)
-    runs, seed = args.runs, args.seed
+    runs, seed = args.runs, DEFAULT_SEED if args.seed is None else args.seed
     if runs < 1 or runs > MAX_RUNS:
         raise UsageError(f"--runs: got {runs}; allowed: an integer in [1, {MAX_RUNS}]")
     if seed < 0:
@@ -420,7 +454,7 @@ def _fmt(v):
 
 def build_parser():
     names = ", ".join(builtin_names())
-    p = argparse.ArgumentParser(
+    p = Parser(
         prog="cosim",
         description="UAV sense-and-avoid encounters with angle-only tracking: simulate, "
                     "track, summarise.",
@@ -450,8 +484,9 @@ def build_parser():
         common(sp, optional=True)
         need = sp.add_argument_group("required (except with --resume DIR)")
         need.add_argument("--runs", type=int, metavar="N", help=f"number of {what}")
-        need.add_argument("--seed", type=int, metavar="S", help="root seed")
         need.add_argument("--out", metavar="DIR", help="output folder")
+        sp.add_argument("--seed", type=int, metavar="S", help=f"root seed (default "
+                        f"{DEFAULT_SEED}; with --resume: the folder's)")
         sp.add_argument("--workers", type=int, default=None,
                         help="worker processes (default: all cores)")
         sp.add_argument("--backend", choices=batch_mod.BACKENDS, default="processes",
@@ -471,18 +506,25 @@ def build_parser():
     common(sp)
     sp.set_defaults(func=cmd_show)
 
-    sp = sub.add_parser("run", help="one encounter: run.parquet and summary.json",
+    sp = sub.add_parser("run", help="one encounter: run.parquet, record.parquet, summary.json",
                         description="Simulate and track one encounter; write DIR/run.parquet "
                                     "(one row per sample: truth, bearing, estimate, sigma, "
-                                    "model probabilities) and DIR/summary.json.",
+                                    "model probabilities), DIR/record.parquet (what the "
+                                    "tracker was given: bearings and own-ship navigation, the "
+                                    "input of cosim track, docs/record-format.md) and "
+                                    "DIR/summary.json (DIR: --out, default out/run).",
                         epilog="examples:\n  cosim run thesis-A --seed 1 --out out/run1\n"
+                               "  cosim track out/run1/record.parquet --out out/track   "
+                               "# track its bearings again, without truth\n"
                                "  cosim run jsbsim-A --seed 1 --rrd encounter.rrd   "
                                "# then: rerun encounter.rrd",
                         formatter_class=argparse.RawDescriptionHelpFormatter)
     common(sp)
-    sp.add_argument("--seed", type=int, default=0, help="root seed (default 0); the run is "
-                    "run 0 of a batch with this seed")
-    sp.add_argument("--out", default="out/run", metavar="DIR", help="output folder")
+    sp.add_argument("--seed", type=int, default=DEFAULT_SEED, metavar="S",
+                    help=f"root seed (default {DEFAULT_SEED}); the run is run 0 of a batch with "
+                         "this seed")
+    sp.add_argument("--out", default="out/run", metavar="DIR",
+                    help="output folder (default: out/run)")
     sp.add_argument("--overwrite", action="store_true",
                     help="replace another job's files in --out DIR (otherwise a folder that "
                          "holds another run, batch or track is refused)")
@@ -501,7 +543,7 @@ def build_parser():
                                "--workers 2\n  cosim batch --resume out/A\n"
                                "  cosim batch thesis-A --runs 5000 --seed 1 --out out/big "
                                "--backend dask --scheduler tcp://host:8786",
-                        usage="cosim batch NAME|FILE --runs N --seed S --out DIR [options]\n"
+                        usage="cosim batch NAME|FILE --runs N --out DIR [--seed S] [options]\n"
                               "       cosim batch --resume DIR [--workers N] [--backend ...]",
                         formatter_class=argparse.RawDescriptionHelpFormatter)
     job_options(sp, "runs", "the batch", "replace another job's files in --out DIR "
@@ -527,7 +569,7 @@ def build_parser():
                                     "print the table (docs/avoidance.md).",
                         epilog="examples:\n  cosim risk daa-risk --runs 500 --seed 1 --out out/risk"
                                "\n  cosim risk --resume out/risk",
-                        usage="cosim risk NAME|FILE --runs N --seed S --out DIR [options]\n"
+                        usage="cosim risk NAME|FILE --runs N --out DIR [--seed S] [options]\n"
                               "       cosim risk --resume DIR [--workers N] [--backend ...]",
                         formatter_class=argparse.RawDescriptionHelpFormatter)
     job_options(sp, "encounters", "the study", "replace another job's files in --out DIR "
@@ -541,7 +583,8 @@ def build_parser():
                                     "sigmas, range, range rate, time to go, the estimated "
                                     "target position, NIS, model probabilities) and "
                                     "DIR/summary.json. No truth is needed.",
-                        epilog="examples:\n  cosim track flight.csv --out out/track\n"
+                        epilog="examples:\n  cosim run thesis-A --seed 1 --out out/run1 && "
+                               "cosim track out/run1/record.parquet --out out/track\n"
                                "  cosim track flight.csv --out out/track --init-range-m 3000 "
                                "   # a range guess narrows the prior\n"
                                "  cosim run daa-crossing --seed 5 --out D && cosim track "
@@ -598,7 +641,11 @@ def main(argv=None):
     folder that cannot be used, checked before the work starts); 128 + N stopped by signal N
     (130 SIGINT, 143 SIGTERM), the batch folder resumable."""
     parser = build_parser()
-    args = parser.parse_args(argv)
+    args, extra = parser.parse_known_args(argv)
+    if extra:
+        subcommands = next(a for a in parser._actions
+                           if isinstance(a, argparse._SubParsersAction))
+        subcommands.choices[args.command].unrecognized(extra)
     try:
         return args.func(args)
     except (ScenarioError, UsageError, batch_mod.BatchError, folders.FolderRefused,

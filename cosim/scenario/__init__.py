@@ -7,6 +7,7 @@ from .schema import (
     ScenarioError,
     builtin_descriptions,
     builtin_names,
+    did_you_mean,
     parse_override,
     resolve,
     resolve_table,
@@ -14,5 +15,5 @@ from .schema import (
 )
 
 __all__ = ["DEFAULTS", "SCHEMA", "ScenarioError", "builtin_descriptions",
-           "builtin_names", "parse_override", "resolve",
+           "builtin_names", "did_you_mean", "parse_override", "resolve",
            "resolve_table", "to_toml"]

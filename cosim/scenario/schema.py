@@ -37,6 +37,17 @@ class ScenarioError(ValueError):
     """A scenario that cannot run; the message names the key and what is allowed."""
 
 
+def did_you_mean(word, choices, prefix=""):
+    """"; did you mean X?" for the choice closest to ``word`` (a case-insensitive match first,
+    then difflib's closest), or "" when none is close."""
+    import difflib
+
+    choices = [str(c) for c in choices]
+    same = [c for c in choices if c.lower() == str(word).lower()]
+    close = same or difflib.get_close_matches(str(word), choices, n=1, cutoff=0.6)
+    return f"; did you mean {prefix}{close[0]}?" if close else ""
+
+
 def _tracker_defaults():
     """The ``tracker.*`` defaults, in scenario units, from ``tracker.TrackerConfig``'s: one
     source for the API and the scenarios. ``initial_guess = "truth"`` and ``sigma_q_mps2 =
@@ -437,10 +448,11 @@ def imm_model_rates_dps(scenario):
 
 
 def deep_merge(base, over, prefix=""):
-    """base with over's values; dicts merge key by key, everything else (lists) is replaced."""
+    """base with over's values; dicts merge key by key, everything else (lists) is replaced,
+    and so is a ``[sample]`` entry: a redefined distribution replaces the base's whole."""
     out = copy.deepcopy(base)
     for k, v in over.items():
-        if isinstance(v, dict) and isinstance(out.get(k), dict):
+        if isinstance(v, dict) and isinstance(out.get(k), dict) and prefix != "sample.":
             out[k] = deep_merge(out[k], v, f"{prefix}{k}.")
         else:
             out[k] = copy.deepcopy(v)
@@ -462,7 +474,8 @@ def _check_segments(key, segs):
         fields = SEGMENTS[kind]
         for f in seg:
             if f != "kind" and f not in fields:
-                raise ScenarioError(f"{k}.{f}: unknown key for kind {kind!r}; allowed: "
+                raise ScenarioError(f"{k}.{f}: unknown key for kind {kind!r}"
+                                    + did_you_mean(f, fields, f"{k}.") + "; allowed: "
                                     + ", ".join(fields))
         clean = {"kind": kind}
         for f, rule in fields.items():
@@ -513,7 +526,8 @@ def validate(raw, schema=SCHEMA, prefix=""):
     for k, v in raw.items():
         key = prefix + k
         if k not in schema:
-            raise ScenarioError(f"{key}: unknown key; allowed here: " + ", ".join(schema))
+            raise ScenarioError(f"{key}: unknown key" + did_you_mean(k, schema, prefix)
+                                + "; allowed here: " + ", ".join(schema))
         rule = schema[k]
         if isinstance(rule, dict):
             out[k] = validate(v, rule, key + ".")
@@ -554,11 +568,15 @@ def apply_override(scenario, path, value):
     node = scenario
     for i, part in enumerate(path[:-1]):
         if not isinstance(node.get(part), dict):
-            raise ScenarioError(f"{'.'.join(path[:i + 1])}: unknown table; --set can only "
-                                "reach keys the scenario has")
+            tables = [k for k, v in node.items() if isinstance(v, dict)]
+            raise ScenarioError(f"{'.'.join(path[:i + 1])}: unknown table"
+                                + did_you_mean(part, tables, ".".join([*path[:i], ""]))
+                                + "; --set can only reach keys the scenario has")
         node = node[part]
     if path[-1] not in node:
-        raise ScenarioError(f"{'.'.join(path)}: unknown key; allowed here: " + ", ".join(node))
+        raise ScenarioError(f"{'.'.join(path)}: unknown key"
+                            + did_you_mean(path[-1], node, ".".join([*path[:-1], ""]))
+                            + "; allowed here: " + ", ".join(node))
     node[path[-1]] = value
 
 
@@ -612,8 +630,9 @@ def _read(name_or_file, relative_to=None):
         if relative_to is not None and not path.is_absolute():
             path = Path(relative_to) / path
         if not path.exists():
-            raise ScenarioError(f"scenario {name_or_file!r}: neither a built-in ("
-                                + ", ".join(builtin_names()) + ") nor a file")
+            raise ScenarioError(f"scenario {name_or_file!r}: neither a built-in nor a file"
+                                + did_you_mean(name_or_file, builtin_names())
+                                + "; built-ins: " + ", ".join(builtin_names()))
     if path.is_dir():
         raise ScenarioError(f"scenario {name_or_file}: is a directory; allowed: a built-in "
                             "name or a TOML file")
@@ -639,7 +658,15 @@ def read_layers(name_or_file, _chain=(), _relative_to=None):
     """The raw table of a scenario with its ``base`` resolved: ``base = "NAME"`` (a built-in or
     another file, relative to this one) is read first (its own base before it), and this
     file's keys go over it (tables key by key, lists whole). A loop of bases is refused."""
-    path, table = _read(name_or_file, _relative_to)
+    try:
+        path, table = _read(name_or_file, _relative_to)
+    except ScenarioError as exc:
+        if not _chain:
+            raise
+        why = str(exc)
+        for named in (f"scenario {name_or_file!r}: ", f"scenario {name_or_file}: "):
+            why = why.removeprefix(named)
+        raise ScenarioError(f"{_chain[-1]}: base = {name_or_file!r}: {why}") from None
     here = path.resolve()
     if here in _chain:
         loop = " -> ".join(str(p) for p in (*_chain, here))

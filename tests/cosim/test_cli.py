@@ -212,7 +212,7 @@ def test_a_file_can_build_on_a_builtin(tmp_path, capsys):
 @pytest.mark.parametrize("files, message", [
     ({"a.toml": 'base = "a.toml"\n'}, "is its own base"),
     ({"a.toml": 'base = "b.toml"\n', "b.toml": 'base = "a.toml"\n'}, "is its own base"),
-    ({"a.toml": 'base = "nowhere"\n'}, "scenario 'nowhere': neither a built-in"),
+    ({"a.toml": 'base = "nowhere"\n'}, "a.toml: base = 'nowhere': neither a built-in"),
     ({"a.toml": "base = 3\n"}, "base: got 3"),
     ({"a.toml": 'base = "thesis-A"\n[tracker]\nfilter = "ukf"\n'}, "tracker.filter"),
 ])
@@ -226,10 +226,10 @@ def test_bad_bases(tmp_path, capsys, files, message):
 
 def test_batch_help_marks_its_required_options():
     out = cosim("batch", "--help").stdout
-    assert "cosim batch NAME|FILE --runs N --seed S --out DIR" in out
+    assert "cosim batch NAME|FILE --runs N --out DIR [--seed S]" in out
     assert "required (except with --resume DIR)" in out
-    err = cosim("batch", "thesis-A", "--runs", "2", "--out", "x").stderr.strip()
-    assert err == ("cosim batch: error: --seed: required (except with --resume DIR); allowed: "
+    err = cosim("batch", "thesis-A", "--seed", "2", "--out", "x").stderr.strip()
+    assert err == ("cosim batch: error: --runs: required (except with --resume DIR); allowed: "
                    "see cosim batch --help")
     assert "required: --out" in cosim("track", "f.csv").stderr
 

@@ -34,7 +34,9 @@ def test_daa_builtins_are_the_documented_world():
     for name in ("daa-head-on", "daa-crossing", "daa-overtake", "daa-random", "daa-risk"):
         sc = resolve(name)
         assert sc["name"] == name and sc["truth"] == "jsbsim"
-        assert sc["daa"]["avoid"] == "turn" and sc["daa"]["avoid_turn_rate_dps"] == 3.0
+        # daa-random scores alerting on the flights they warn of: open loop by default
+        assert sc["daa"]["avoid"] == ("off" if name == "daa-random" else "turn")
+        assert sc["daa"]["avoid_turn_rate_dps"] == 3.0
         assert sc["geometry"]["kind"] == "cpa"
         assert sc["environment"]["turbulence"] == "moderate"
         assert 5.0 <= sc["environment"]["wind_speed_mps"] <= 10.0 or "sample" in sc and \
@@ -101,7 +103,8 @@ def test_user_file_over_defaults(tmp_path):
      r"^uav.maneuvers\[0\].direction: missing"),
     ("uav.maneuvers=[{kind=\"s-turn\", start_s=1, duration_s=4, rate_dps=4, direction=\"up\"}]",
      r"^uav.maneuvers\[0\].direction: got 'up'; allowed: 'left' \| 'right'$"),
-    ("tracker.filtr=\"imm\"", r"^tracker.filtr: unknown key; allowed here: filter, "),
+    ("tracker.filtr=\"imm\"", r"^tracker.filtr: unknown key; did you mean tracker.filter\?; "
+                                r"allowed here: filter, "),
     ("tracker.filter=\"ukf\"", r"^tracker.filter: got 'ukf'; allowed: 'msc-ekf' \| 'imm'$"),
     ("duration_s=\"long\"", r"^duration_s: got 'long'; allowed: a number"),
     ("tracker.random_initial_errors=1", r"^tracker.random_initial_errors: got 1; allowed: true"),
