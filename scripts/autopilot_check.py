@@ -10,6 +10,7 @@ targets beside the same S-turn flown on a timer; then 30 s of straight and level
 
 from __future__ import annotations
 
+import argparse
 import math
 
 from cosim.truth.autopilot_check import (
@@ -22,7 +23,11 @@ from cosim.truth.autopilot_check import (
 S_TURN_S = 4.0
 
 
-def main() -> None:
+def main(argv=None) -> None:
+    argparse.ArgumentParser(
+        description=__doc__.split("\n\n")[0] + " " + __doc__.split("\n\n")[1].replace("\n", " "),
+        epilog="example:\n  python scripts/autopilot_check.py",
+        formatter_class=argparse.RawDescriptionHelpFormatter).parse_args(argv)
     header = (
         f"{'aircraft':9} {'side':5} {'cmd':>6} {'rate':>7} {'|beta|':>6} {'roll-in':>7} "
         f"{'alt':>5} {'speed':>5} {'bank':>5} {'roll-in':>7} {'S peak':>11} {'S end':>6} "

@@ -192,7 +192,8 @@ def run_batch_to_dir(scenario, runs, seed, out, workers=None, backend="processes
                     progress.start(runs, sum(len(plan[i]) for i in done))
                 lost = {}
                 gen = iter_chunks(scenario, seed, work, workers, backend, scheduler, out=out,
-                                  record=record, batch_id=bid, arm=arm)
+                                  record=record, batch_id=bid, arm=arm,
+                                  on_progress=None if progress is None else progress.running)
                 with contextlib.closing(gen):
                     for chunk in gen:
                         if chunk.lost:

@@ -119,7 +119,7 @@ def loop_arm(scenario, arm=None):
 
 
 def run_chunk(scenario, seed, runs, index=0, keep_arrays=False, record=None,
-              keep_encounters=False, heartbeat=None, arm=None) -> ChunkResult:
+              keep_encounters=False, heartbeat=None, arm=None, progress=None) -> ChunkResult:
     """Simulate and track the given runs (a worker's unit of work); with ``record`` (a
     RecordSpec) also write the chosen runs' Rerun recordings (in this process: the run's arrays
     are here). ``keep_encounters``: also keep the runs' Encounters and the result view (to
@@ -127,14 +127,18 @@ def run_chunk(scenario, seed, runs, index=0, keep_arrays=False, record=None,
     after each run's flight, after the chunk's tracking, after each run's tables (the pool
     takes a worker whose heartbeat stops for a hung one; the closed loop beats every frame). A
     scenario that avoids, or an ``arm`` of ``closed_loop.ARMS``, flies the closed loop
-    (``cosim.run.closed_loop``)."""
+    (``cosim.run.closed_loop``). ``progress(phase, done)`` says how far the chunk is, run by
+    run (``PHASES``; the progress bar's, nothing else depends on it)."""
     beat = heartbeat or _no_beat
+    report = progress or _no_progress
     arm = loop_arm(scenario, arm)
     if arm is not None:
         return _run_loop_chunk(scenario, seed, runs, index, keep_arrays, record,
-                               keep_encounters, arm, beat)
+                               keep_encounters, arm, beat, report)
     failed, encs, ok = {}, [], []
-    for r in runs:
+    for flown, r in enumerate(runs):
+        if flown:
+            report("flights", flown)
         beat()
         try:
             enc = engine.simulate(scenario, run_seed(seed, r))
@@ -144,6 +148,7 @@ def run_chunk(scenario, seed, runs, index=0, keep_arrays=False, record=None,
             ok.append(r)
         except Exception as exc:  # noqa: BLE001 - a run's failure is data, not a crash
             failed[r] = _reason(exc)
+    report("flights", len(runs))
     beat()
     try:
         pairs = [(ok, encs, engine.track(scenario, encs))] if encs else []
@@ -155,11 +160,12 @@ def run_chunk(scenario, seed, runs, index=0, keep_arrays=False, record=None,
                 pairs.append(([r], [enc], engine.track(scenario, [enc])))
             except Exception as exc:  # noqa: BLE001
                 failed[r] = _reason(exc)
+    report("tracking", len(runs))
     beat()
     t = engine.sample_times(scenario)
     try:
         return _assemble(scenario, seed, index, t, pairs, failed, keep_arrays, record,
-                         keep_encounters, beat)
+                         keep_encounters, beat, report=report)
     except Exception:  # noqa: BLE001 - a run whose estimate breaks the summaries (a singular
         # covariance in its NEES, say) fails alone: find it one run at a time
         good = []
@@ -180,21 +186,41 @@ def _no_beat():
     pass
 
 
+# A chunk's phases, in order: each run's flight, the chunk's tracking, its DAA and summaries,
+# each run's tables (a closed loop flies, tracks and avoids its runs together, frame by frame:
+# its "flights" count frames in runs' worth)
+PHASES = ("flights", "tracking", "summaries", "tables")
+
+
+def _no_progress(phase, done):
+    pass
+
+
 def _run_loop_chunk(scenario, seed, runs, index, keep_arrays, record, keep_encounters, arm,
-                    beat):
+                    beat, report=_no_progress):
     """A chunk flown in the closed loop: its runs fly, track and avoid together."""
     from . import closed_loop
 
     t = engine.sample_times(scenario)
+    beats = [0]
+
+    def frame_beat():  # after each run's start, then once a frame
+        beats[0] += 1
+        frames = beats[0] - len(runs)
+        if frames > 0:
+            report("flights", len(runs) * min(1.0, frames / len(t)))
+        beat()
+
     try:
         loop = closed_loop.fly_chunk(scenario, [run_seed(seed, r) for r in runs], runs, arm,
-                                     heartbeat=beat)
+                                     heartbeat=frame_beat)
     except Exception as exc:  # noqa: BLE001 - the loop's failure fails its runs
         return ChunkResult(index, [], t, [], [], {r: _reason(exc) for r in runs})
     pairs = [(loop.runs, loop.encounters, loop.track)] if loop.runs else []
+    report("tracking", len(runs))
     try:
         return _assemble(scenario, seed, index, t, pairs, loop.failed, keep_arrays, record,
-                         keep_encounters, beat, loop=loop)
+                         keep_encounters, beat, loop=loop, report=report)
     except Exception as exc:  # noqa: BLE001 - runs flown together fail together
         why = _reason(exc)
         return ChunkResult(index, [], t, [], [], {**loop.failed, **dict.fromkeys(loop.runs,
@@ -202,7 +228,7 @@ def _run_loop_chunk(scenario, seed, runs, index, keep_arrays, record, keep_encou
 
 
 def _assemble(scenario, seed, index, t, pairs, failed, keep_arrays, record, keep_encounters,
-              beat=_no_beat, loop=None):
+              beat=_no_beat, loop=None, report=_no_progress):
     """The ChunkResult of tracked runs: run tables, facts, metric sums (and recordings); a
     closed loop's (``loop``) also its DAA as acted on and its avoidance facts and columns."""
     if not pairs:
@@ -232,8 +258,11 @@ def _assemble(scenario, seed, index, t, pairs, failed, keep_arrays, record, keep
         loop.check_daa(chunk_daa.est)
     view.daa = chunk_daa  # recordings draw it
     view.loop = loop
+    report("summaries", len(keep_encs) + len(failed))
     columns, facts = [], []
     for i, enc in enumerate(keep_encs):
+        if i:
+            report("tables", i)
         beat()
         columns.append(engine.run_table_columns(enc, view, i, nees[i]))
         f = engine.geometry_facts(enc)

@@ -33,7 +33,7 @@ from concurrent.futures.process import BrokenProcessPool
 
 from ..io import outputs
 from . import engine
-from .chunks import ChunkResult, run_chunk
+from .chunks import PHASES, ChunkResult, run_chunk
 from .errors import BatchError
 from .parts import write_part
 
@@ -68,6 +68,9 @@ def default_workers():
 ATTEMPTS = 2  # a chunk whose worker died is run once more; then it is reported unfinished
 _STARTED = None  # in a worker: the queue on which it says which chunk it starts
 _BEATS = None  # in a worker: the shared heartbeat times, one per chunk
+_DONE = None  # in a worker: the shared runs' worth done, one per chunk (the progress bar's)
+# in a worker: each phase's share of a chunk's time (chunks.PHASES), measured on its last chunk
+_PHASE_SHARES = dict(zip(PHASES, (0.3, 0.3, 0.3, 0.1), strict=True))
 
 
 class Interrupted(KeyboardInterrupt):
@@ -117,25 +120,54 @@ def _die_with_parent(parent_pid):
     threading.Thread(target=watch, name="cosim-parent-watch", daemon=True).start()
 
 
-def _worker_init(parent_pid, started, barrier, beats=None):
+def _worker_init(parent_pid, started, barrier, beats=None, done=None):
     """A pool worker's start: Ctrl-C is the parent's to handle (it stops the workers, so a
     Ctrl-C to the process group prints no traceback per worker); die with the parent; wait
     until every worker of the pool is up, so a small batch is spread over all of them."""
-    global _STARTED, _BEATS
+    global _STARTED, _BEATS, _DONE
     signal.signal(signal.SIGINT, signal.SIG_IGN)
     signal.pthread_sigmask(signal.SIG_UNBLOCK, {signal.SIGINT, signal.SIGTERM})
     _die_with_parent(parent_pid)
     _STARTED = started
     _BEATS = beats
+    _DONE = done
     try:
         barrier.wait(timeout=60.0)
     except threading.BrokenBarrierError:
         pass  # a worker that did not come up: go on without it
 
 
-def _run_chunk_task(args):
+class ChunkProgress:
+    """A chunk's progress in runs' worth (a float up to its runs), from its phases
+    (``chunks.PHASES``) weighted by their share of the time of this worker's last chunk;
+    ``tell(runs_worth)`` passes it on (to the parent's shared array, or the bar itself)."""
+
+    def __init__(self, runs, tell):
+        self.runs, self.tell = max(1, len(runs)), tell
+        self.t0 = time.perf_counter()
+        self.ends = {}
+
+    def __call__(self, phase, done):
+        self.ends[phase] = time.perf_counter()
+        i = PHASES.index(phase)
+        before = sum(_PHASE_SHARES[p] for p in PHASES[:i])
+        self.tell(self.runs * (before + _PHASE_SHARES[phase] * min(1.0, done / self.runs)))
+
+    def finished(self):
+        """Measure this chunk's phases for the next one."""
+        end, last, spans = time.perf_counter(), self.t0, {}
+        for phase in PHASES:
+            at = self.ends.get(phase, end if phase == PHASES[-1] else last)
+            spans[phase], last = max(0.0, at - last), max(last, at)
+        total = sum(spans.values())
+        if total > 0 and all(p in self.ends for p in PHASES[:-1]):
+            _PHASE_SHARES.update({p: spans[p] / total for p in PHASES})
+
+
+def _run_chunk_task(args, tell=None):
     """A worker's task. With an output folder the worker writes the chunk's part files itself
-    (in parallel with the others) and returns only what the progress bar needs."""
+    (in parallel with the others) and returns only what the progress bar needs. Its progress
+    goes to the parent's shared array (a pool's worker) or to ``tell`` (run in the parent)."""
     scenario, seed, runs, index, keep, out, record = args[:7]
     batch_id = args[7] if len(args) > 7 else None
     arm = args[8] if len(args) > 8 else None
@@ -144,10 +176,17 @@ def _run_chunk_task(args):
         def beat(beats=_BEATS):
             beats[index] = time.monotonic()
         beat()
+    if _DONE is not None:
+        def tell(runs_worth, done=_DONE):
+            done[index] = runs_worth
+    progress = None if tell is None else ChunkProgress(runs, tell)
     if _STARTED is not None:
         _STARTED.put((index, os.getpid()))
     t0 = time.perf_counter()
-    chunk = run_chunk(scenario, seed, runs, index, keep, record, heartbeat=beat, arm=arm)
+    chunk = run_chunk(scenario, seed, runs, index, keep, record, heartbeat=beat, arm=arm,
+                      progress=progress)
+    if progress is not None:
+        progress.finished()
     chunk.worker = {"pid": os.getpid(), "host": socket.gethostname(),
                     "seconds": round(time.perf_counter() - t0, 3)}
     if out is None:
@@ -160,23 +199,26 @@ def _run_chunk_task(args):
 
 
 def iter_chunks(scenario, seed, work, workers, backend="processes", scheduler=None,
-                keep_arrays=False, out=None, record=None, batch_id=None, arm=None):
+                keep_arrays=False, out=None, record=None, batch_id=None, arm=None,
+                on_progress=None):
     """Yield ChunkResults as they finish (any order). ``work``: [(index, runs), ...]. With
     ``out`` each chunk's parts are written there by its worker (the folder must be reachable
     from the workers: a shared file system on a cluster). A chunk that could not be finished
-    (its worker died twice, or it raised outside a run) comes back with ``lost`` set."""
+    (its worker died twice, or it raised outside a run) comes back with ``lost`` set.
+    ``on_progress(runs_worth)``: the runs' worth done in the chunks still running, run by run
+    (local processes; Dask and Ray report whole chunks)."""
     tasks = [(scenario, seed, runs, i, keep_arrays, None if out is None else str(out), record,
               batch_id, arm) for i, runs in work]
     check_backend(backend, scheduler)
     if backend == "processes" and (workers == 1 or len(tasks) <= 1):
         for task in tasks:
             try:
-                result = _run_chunk_task(task)
+                result = _run_chunk_task(task, on_progress)
             except Exception as exc:  # noqa: BLE001 - the chunk's own fault
                 result = _lost(task, scenario, _task_error(exc))
             yield result
     elif backend == "processes":
-        yield from _iter_pool(tasks, workers, scenario)
+        yield from _iter_pool(tasks, workers, scenario, on_progress)
     elif backend == "dask":
         yield from _iter_dask(tasks, workers, scheduler, scenario)
     else:
@@ -218,7 +260,7 @@ def _quiet_pool_manager_race(args):
 _PREVIOUS_EXCEPTHOOK = threading.excepthook
 
 
-def _iter_pool(tasks, workers, scenario):
+def _iter_pool(tasks, workers, scenario, on_progress=None):
     """Local worker processes (spawn). A worker that dies breaks the pool: its finished chunks
     are kept, the pool is rebuilt and every unfinished chunk is submitted again; the chunk that
     was running on the dead worker is charged one attempt (``ATTEMPTS`` in all). A worker whose
@@ -242,7 +284,7 @@ def _iter_pool(tasks, workers, scenario):
         try:
             pool = ProcessPoolExecutor(max_workers=n, mp_context=ctx, initializer=_worker_init,
                                        initargs=(os.getpid(), started, ctx.Barrier(n),
-                                                 beats.times))
+                                                 beats.times, beats.done))
             for i in sorted(pending):
                 futures[pool.submit(_run_chunk_task, pending[i])] = i
         except (BrokenProcessPool, OSError):
@@ -278,6 +320,8 @@ def _iter_pool(tasks, workers, scenario):
                     results.append(result)
                 if not broken:
                     beats.kill_hung(running, procs)
+                if on_progress is not None:
+                    on_progress(sum(beats.done[i] for i in running if i in pending))
                 yield from results
         finally:
             mask = signal.pthread_sigmask(signal.SIG_BLOCK, {signal.SIGINT, signal.SIGTERM})
@@ -338,6 +382,7 @@ class Heartbeats:
 
     def __init__(self, ctx, size, runs_of):
         self.times = ctx.RawArray("d", size)
+        self.done = ctx.RawArray("d", size)  # runs' worth done per chunk (the progress bar's)
         self.runs_of = runs_of
         self.per_run_s = None  # the slowest seconds per run of the finished chunks
         self.floor = hung_floor_s()

@@ -150,3 +150,16 @@ def test_daa_random_flies_the_open_loop_by_default():
 
     assert resolve("daa-random")["daa"]["avoid"] == "off"
     assert resolve("daa-head-on")["daa"]["avoid"] == "turn"
+
+
+def test_autopilot_check_help_prints_help_and_flies_nothing():
+    from pathlib import Path
+
+    script = Path(__file__).resolve().parents[2] / "scripts" / "autopilot_check.py"
+    res = subprocess.run([sys.executable, str(script), "--help"], capture_output=True,
+                         text=True, timeout=120)
+    assert res.returncode == 0 and res.stdout.startswith("usage: autopilot_check.py")
+    assert "Steady turns" not in res.stdout and "c172x" in res.stdout  # said, not flown
+    res = subprocess.run([sys.executable, str(script), "--fast"], capture_output=True,
+                         text=True, timeout=120)
+    assert res.returncode == 2 and "unrecognized arguments: --fast" in res.stderr
