@@ -9,7 +9,9 @@ platforms' floating point may do, and a real change of the tracker shows.
 A metric fails when it got *worse* by more than its tolerance: an RMSE rose by more than its
 relative tolerance, ANEES or ANIS moved further from its degrees of freedom (6, 2) by more than
 its absolute tolerance, or more runs failed. Improvements pass (and are reported), so
-``--update`` can pin them.
+``--update`` can pin them; a golden no run of the case could have given (negative, a count
+that is not one of the case's runs, or more than ``IMPLAUSIBLE`` times the run's own value,
+which would let anything pass as "better") is an error naming the file.
 
 Nothing passes for want of a comparison: a case without a golden, a metric the golden lacks (or
 the run no longer gives), and a ``--case`` that names no case all fail; only ``--update``
@@ -34,6 +36,9 @@ from .scenario.schema import BUILTIN_DIR, load_toml, not_a_regular_file, resolve
 SUITE_DIR = Path(__file__).resolve().parent / "regression"
 RMSE_TIMES_S = (5.0, 8.0, 10.0, 12.0, 15.0)
 DEFAULT_TOLERANCE = {"rmse_rel": 0.02, "anees_abs": 0.25, "anis_abs": 0.08}
+# A golden RMSE, ANEES or ANIS more than this many times the run's own is not this case's (a
+# real improvement of that size changes the case: pin it with --update)
+IMPLAUSIBLE = 10.0
 
 
 class RegressError(Exception):
@@ -165,7 +170,29 @@ def read_golden(path):
         if v is not None and not math.isfinite(v):
             raise RegressError(f"{path}: metrics.{name}: got {v}; allowed: a finite number or "
                                "null (as --update writes it)")
+        if v is not None and v < 0:
+            raise RegressError(f"{path}: metrics.{name}: got {v:g}; allowed: a number >= 0 "
+                               "(as --update writes it)")
+        runs = golden["case"].get("runs")
+        if name == "failed_runs" and v is not None and not (
+                float(v).is_integer() and (not isinstance(runs, int) or v <= runs)):
+            raise RegressError(f"{path}: metrics.{name}: got {v:g}; allowed: a count of the "
+                               f"case's runs (0 .. {runs})")
     return golden
+
+
+def check_plausible(path, golden, now):
+    """Refuse a golden that lets anything pass as "better": an RMSE, ANEES or ANIS more than
+    ``IMPLAUSIBLE`` times the run's own value."""
+    for metric, g in golden.items():
+        n = now.get(metric)
+        if g is None or n is None or not metric.startswith(("rmse", "anees", "anis")):
+            continue
+        if g > IMPLAUSIBLE * max(n, 1e-12):
+            raise RegressError(f"{path}: metrics.{metric}: got {g:g}, {g / max(n, 1e-12):.3g} "
+                               f"times this run's {n:.6g}: not a golden of this case; allowed: "
+                               f"within {IMPLAUSIBLE:g}x of the run's value (rewrite it with "
+                               "cosim regress --update after a change you mean)")
 
 
 def compare(name, golden, now, tol):
@@ -233,6 +260,7 @@ def run_suite(suite_dir=SUITE_DIR, update=False, workers=1, only=None):
             checks.append(Check(case["name"], "case", None, None, "same set-up", False,
                                 "the case changed since its golden: run with --update"))
             continue
+        check_plausible(path, golden["metrics"], now)
         checks += compare(case["name"], golden["metrics"], now, tol)
     return checks
 

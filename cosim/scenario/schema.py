@@ -1015,14 +1015,16 @@ def _check_sample_range(scenario, key, path, spec):
 
 
 def _rule_at(scenario, path):
-    """The schema rule of a key path (a Num, Choice, ...), or None where it is not a plain
-    rule (a rate-table's list entries)."""
+    """The schema rule of a key path (a Num, Choice, ...; a rate-table's entries: its rates'
+    and times' rules), or None where it is not a plain rule."""
     rule, node = SCHEMA, scenario
     for p in path:
         if isinstance(rule, dict):
             rule = rule.get(p)
         elif rule == "segments" and isinstance(p, int):
             rule = SEGMENTS.get(node[p].get("kind"), {}) if isinstance(node[p], dict) else None
+        elif rule in ("rates", "times") and isinstance(p, int):  # a rate-table's entries
+            rule = RATE if rule == "rates" else TIME
         else:
             return None
         try:

@@ -182,3 +182,23 @@ def test_a_golden_made_better_than_now_fails_the_command(pinned, capsys):
     assert main(["regress", "--suite", str(pinned)]) == 0
     assert "0 worse than their golden, 1 better (pin them with --update)" in \
         capsys.readouterr().out
+
+
+@pytest.mark.parametrize("metric, value, says", [
+    ("rmse_rrel@5s", 1e9, "metrics.rmse_rrel@5s: got 1e+09, "),
+    ("anees_mean", 1e9, "metrics.anees_mean: got 1e+09, "),
+    ("rmse_ttg@10s", -0.5, "metrics.rmse_ttg@10s: got -0.5; allowed: a number >= 0"),
+    ("failed_runs", 7, "metrics.failed_runs: got 7; allowed: a count of the case's runs"),
+    ("failed_runs", 0.5, "metrics.failed_runs: got 0.5"),
+])
+def test_an_implausible_golden_is_an_error_not_better(pinned, capsys, metric, value, says):
+    """A golden no run of the case could give (an RMSE of 1e9 would let anything pass as
+    better) is one line naming the file, exit 2."""
+    golden = pinned / "golden" / "tiny.json"
+    doc = json.loads(golden.read_text())
+    doc["metrics"][metric] = value
+    golden.write_text(json.dumps(doc))
+    assert main(["regress", "--suite", str(pinned)]) == 2
+    captured = capsys.readouterr()
+    assert captured.err.startswith(f"cosim regress: error: {golden}: {says}"), captured.err
+    assert captured.err.count("\n") == 1 and "better" not in captured.out
