@@ -11,9 +11,12 @@ work and returns its own status.
 from __future__ import annotations
 
 import argparse
+import contextlib
 import os
 import re
+import signal
 import sys
+import threading
 import time
 from pathlib import Path
 
@@ -133,9 +136,9 @@ def cmd_list(args):
     return 0
 
 
-def _rrd_target(text):
+def _rrd_target(text, out):
     """--rrd FILE, checked before the run: a .rrd name, not a folder, in a folder that exists
-    and takes new files."""
+    and takes new files, and not in another job's folder (in ``out``, this job's, it may)."""
     rrd = Path(text)
     if rrd.suffix != ".rrd":
         raise UsageError(f"--rrd {text}: allowed: a file name ending in .rrd")
@@ -143,8 +146,50 @@ def _rrd_target(text):
         raise UsageError(f"--rrd {text}: is a directory; allowed: a file name ending in .rrd")
     if not rrd.parent.is_dir():
         raise UsageError(f"--rrd {text}: the folder {rrd.parent} does not exist")
+    folders.check_outside_other_jobs(rrd, "--rrd", out)
     outputs.ensure_folder(rrd.parent, "--rrd", label=f"--rrd {text}")
     return rrd
+
+
+class Stopped(KeyboardInterrupt):
+    """SIGINT or SIGTERM ended the command; ``note`` says what it left."""
+
+    def __init__(self, signum, note=""):
+        super().__init__(signal.Signals(signum).name)
+        self.signum, self.note = signum, note
+
+
+def _raise_stopped(signum, frame):
+    raise Stopped(signum)
+
+
+@contextlib.contextmanager
+def _claimed(out, command, job, what, **kwargs):
+    """``folders.claim_folder``, and on SIGINT or SIGTERM a ``Stopped`` that says what the
+    folder holds once the claim has let it go (nothing, or the unfinished job to redo)."""
+    with folders.claim_folder(out, command, job, what, **kwargs) as claim:
+        try:
+            yield claim
+        except KeyboardInterrupt as exc:
+            signum = getattr(exc, "signum", signal.SIGINT)
+            note = (f"; {out} holds the unfinished {command}: the same command again redoes "
+                    "it" if claim.holds_output() else f"; nothing was kept in {out}")
+            raise Stopped(signum, note) from None
+
+
+def _write_all(out, files, what, also=()):
+    """Write ``files`` ({name: (writer, content)}) into ``out``, all or none: a write that
+    fails (a full disk) removes every one of them (an earlier run's of the same job too) and
+    the files in ``also`` (its recording), and the error says so."""
+    try:
+        for name, (write, content) in files.items():
+            write(out / name, content)
+    except outputs.OutputError as exc:
+        for path in [*(out / name for name in files), *also]:
+            outputs.remove_quietly(path)
+        kept = f"nothing of the {what} was kept in {out}" + (
+            f" (nor {', '.join(map(str, also))})" if also else "")
+        raise outputs.OutputError(exc.path, f"{exc.cause}; {kept}") from None
 
 
 def cmd_run(args):
@@ -153,10 +198,10 @@ def cmd_run(args):
         raise UsageError("--seed: allowed: an integer >= 0")
     out = _out_dir(args.out)
     batch_mod.check_fits(sc, 1, 1, 1)
-    rrd = _rrd_target(args.rrd) if args.rrd else None
+    rrd = _rrd_target(args.rrd, out) if args.rrd else None
     job = folders.job_digest("run", sc, args.seed, None if rrd is None else str(rrd))
-    with folders.claim_folder(out, "run", job, f"{sc['name']}, seed {args.seed}",
-                              overwrite=args.overwrite, rerun=True) as claim:
+    with _claimed(out, "run", job, f"{sc['name']}, seed {args.seed}",
+                  overwrite=args.overwrite, rerun=True) as claim:
         return _run_into(claim, sc, args.seed, rrd)
 
 
@@ -166,13 +211,9 @@ def _run_into(claim, sc, seed, rrd):
     if result.failed:
         print(f"cosim run: the run failed: {result.failed[0]}", file=sys.stderr)
         return 1
-    outputs.write_table(out / "run.parquet", result.columns[0])
-    # What the tracker was given (bearings, navigation, mounting): cosim track reproduces the
-    # run's estimates from it alone.
-    outputs.write_table(out / "record.parquet", record_columns(result.encounters[0].record()))
     summary = outputs.run_summary(result, sc, seed)
-    status = 0
-    if rrd is not None:  # after the run's table: a recording that fails loses nothing else
+    status, recorded = 0, []
+    if rrd is not None:  # a recording that fails loses nothing else
         spec = batch_mod.RecordSpec(str(rrd.parent), frozenset([0]), targets=((0, str(rrd)),))
         written = batch_mod.record_run(spec, sc, seed, 0, result.encounters[0],
                                        result.view, 0)
@@ -181,8 +222,14 @@ def _run_into(claim, sc, seed, rrd):
             print(f"cosim run: {written[len('error: '):]}", file=sys.stderr)
             status = 1
         else:
+            recorded.append(rrd)
             say(f"wrote {written} (open it with: rerun {written})")
-    outputs.write_json(out / "summary.json", summary)
+    # What the tracker was given (bearings, navigation, mounting): cosim track reproduces the
+    # run's estimates from it alone.
+    _write_all(out, {"run.parquet": (outputs.write_table, result.columns[0]),
+                     "record.parquet": (outputs.write_table,
+                                        record_columns(result.encounters[0].record())),
+                     "summary.json": (outputs.write_json, summary)}, "run", recorded)
     claim.finish()
     rr = summary["rrel_at_s"]
     say(f"{sc['name']} seed {seed}: {summary['bearings']} bearings, closest approach "
@@ -234,7 +281,7 @@ def cmd_batch(args):
     if args.workers is not None and args.workers < 1:
         raise UsageError("--workers: allowed: an integer >= 1")
     workers = args.workers or batch_mod.default_workers()
-    record = _record_spec(args, runs)
+    record = _record_spec(args, runs, out)
     t0 = time.perf_counter()
     doc = batch_mod.run_batch_to_dir(sc, runs, seed, out, workers, args.backend,
                                      args.scheduler, resume=bool(args.resume),
@@ -246,10 +293,13 @@ def cmd_batch(args):
         say(line)
     for f in doc["failed"]:
         print(f"  run {f['run']} failed: {f['reason']}", file=sys.stderr)
-    if record is not None:
-        _report_recordings(out)
+    lost = _report_recordings(out) if record is not None else (0, 0)
     say(f"{wall:.1f} s on {workers} workers ({args.backend}); wrote {out}/metrics.json, "
         "runs.parquet, run_facts.parquet, scenario.toml, versions.json, chunks.json")
+    if lost[0]:  # a write during the work failed: the batch's own files are complete
+        print(f"cosim batch: error: {lost[0]} of {lost[1]} recordings could not be written "
+              f"(above); the batch's results in {out} are complete", file=sys.stderr)
+        return 1
     return 0 if doc["runs_ok"] else 1
 
 
@@ -281,7 +331,7 @@ def cmd_risk(args):
     return 0 if doc["runs"]["in_every_arm"] else 1
 
 
-def _record_spec(args, runs):
+def _record_spec(args, runs, out):
     if not args.rrd_dir:
         if args.rrd_runs or args.rrd_failed:
             raise UsageError("--rrd-runs/--rrd-failed: allowed only with --rrd-dir DIR")
@@ -292,6 +342,7 @@ def _record_spec(args, runs):
     folder = Path(args.rrd_dir)
     if folder.exists() and not folder.is_dir():
         raise UsageError(f"--rrd-dir {args.rrd_dir}: exists and is not a directory")
+    folders.check_outside_other_jobs(folder, "--rrd-dir", out, folder=True)
     return batch_mod.RecordSpec(str(folder), frozenset(chosen), bool(args.rrd_failed))
 
 
@@ -321,21 +372,26 @@ def parse_run_list(text, runs):
 
 
 def _report_recordings(out):
+    """Print each recording of the batch; returns (failed, recorded)."""
     import pyarrow.parquet as pq
 
     path = Path(out) / "run_facts.parquet"
     if not path.exists():
-        return
+        return 0, 0
     facts = pq.read_table(path).to_pydict()
     n = len(facts["run"])
+    failed = total = 0
     for run, rec, why in zip(facts["run"], facts.get("recording", [None] * n),
                              facts.get("recorded_because", [None] * n), strict=True):
         if rec is None:
             continue
+        total += 1
         if rec.startswith("error: "):
+            failed += 1
             print(f"  run {run}: recording failed: {rec[len('error: '):]}", file=sys.stderr)
         else:
             say(f"  run {run}: {rec} ({why})")
+    return failed, total
 
 
 def cmd_track(args):
@@ -354,7 +410,7 @@ def cmd_track(args):
     tracking.check_start(sc, args.init_range_m, args.init_closing_speed_mps)
     out = _out_dir(args.out)
     if args.rrd:
-        _rrd_target(args.rrd)
+        _rrd_target(args.rrd, out)
     try:
         record = load_record(args.file)
     except FileNotFoundError:
@@ -362,15 +418,15 @@ def cmd_track(args):
     except (RecordError, OSError, ValueError) as exc:  # pyarrow's parse errors are ValueErrors
         first = str(exc).strip().splitlines()[0] if str(exc).strip() else type(exc).__name__
         first = first.removeprefix(f"{args.file}: ")  # named once
-        raise UsageError(f"{args.file}: {first}") from None
+        raise UsageError(f"{args.file}: {_printable(first)}") from None
     job = folders.job_digest("track", folders.file_sha256(args.file), sc, args.init_range_m,
                              args.init_closing_speed_mps, args.rrd)
     what = ", ".join([Path(args.file).name] + [
         f"{name} {value:g} {unit}" for name, value, unit in (
             ("initial range", args.init_range_m, "m"),
             ("closing speed", args.init_closing_speed_mps, "m/s")) if value is not None])
-    with folders.claim_folder(out, "track", job, what, overwrite=args.overwrite,
-                              rerun=True) as claim:
+    with _claimed(out, "track", job, what, overwrite=args.overwrite, rerun=True,
+                  inputs=[args.file]) as claim:
         return _track_into(claim, args, record, sc)
 
 
@@ -386,8 +442,8 @@ def _track_into(claim, args, record, sc):
     if args.scenario:
         init["scenario"] = args.scenario
     summary = tracking.track_summary(record, res, sc, init, args.file)
-    outputs.write_table(out / "track.parquet", tracking.track_columns(record, res))
-    outputs.write_json(out / "summary.json", summary)
+    _write_all(out, {"track.parquet": (outputs.write_table, tracking.track_columns(record, res)),
+                     "summary.json": (outputs.write_json, summary)}, "track")
     claim.finish()
     if args.rrd:
         from .io.recording import RecordingError, RecordScene, write_run_recording
@@ -446,6 +502,12 @@ def cmd_regress(args):
         + (f", {len(unmatched)} without a comparison" if unmatched else "")
         + (f", {len(better)} better (pin them with --update)" if better else ""))
     return 1 if failures else 0
+
+
+def _printable(text):
+    """``text`` with control characters (a NUL from a binary file, say) escaped: one clean
+    line for the terminal."""
+    return "".join(c if c.isprintable() else repr(c)[1:-1] for c in text)
 
 
 def _fmt(v):
@@ -640,27 +702,36 @@ def main(argv=None):
     write during the work, a regression); 2 bad input (a scenario key, a flag, a file or
     folder that cannot be used, checked before the work starts); 128 + N stopped by signal N
     (130 SIGINT, 143 SIGTERM), the batch folder resumable."""
-    parser = build_parser()
-    args, extra = parser.parse_known_args(argv)
-    if extra:
-        subcommands = next(a for a in parser._actions
-                           if isinstance(a, argparse._SubParsersAction))
-        subcommands.choices[args.command].unrecognized(extra)
+    main_thread = threading.current_thread() is threading.main_thread()
+    old = signal.signal(signal.SIGTERM, _raise_stopped) if main_thread else None
+    command = "cosim"
     try:
+        parser = build_parser()
+        args, extra = parser.parse_known_args(argv)
+        command = f"cosim {args.command}"
+        if extra:
+            subcommands = next(a for a in parser._actions
+                               if isinstance(a, argparse._SubParsersAction))
+            subcommands.choices[args.command].unrecognized(extra)
         return args.func(args)
     except (ScenarioError, UsageError, batch_mod.BatchError, folders.FolderRefused,
             outputs.UnusableFolder) as exc:
-        print(f"cosim {args.command}: error: {exc}", file=sys.stderr)
+        print(f"{command}: error: {exc}", file=sys.stderr)
         return 2
     except (batch_mod.BatchIncomplete, outputs.OutputError) as exc:
-        print(f"cosim {args.command}: error: {exc}", file=sys.stderr)
+        print(f"{command}: error: {exc}", file=sys.stderr)
         return 1
     except batch_mod.BatchInterrupted as exc:
-        print(f"cosim {args.command}: {exc}", file=sys.stderr)
+        print(f"{command}: {exc}", file=sys.stderr)
         return 128 + exc.signum
-    except KeyboardInterrupt:
-        print(f"cosim {args.command}: interrupted", file=sys.stderr)
-        return 130
+    except KeyboardInterrupt as exc:  # SIGINT, or SIGTERM (Stopped) outside a batch's pool
+        signum = getattr(exc, "signum", signal.SIGINT)
+        print(f"{command}: interrupted by {signal.Signals(signum).name}"
+              f"{getattr(exc, 'note', '')}", file=sys.stderr)
+        return 128 + signum
+    finally:
+        if old is not None:
+            signal.signal(signal.SIGTERM, old)
 
 
 if __name__ == "__main__":

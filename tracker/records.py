@@ -203,8 +203,9 @@ def check_units(num):
         col = num.get(name)
         if col is None:
             continue
-        with np.errstate(invalid="ignore"):
-            bad = np.flatnonzero(np.abs(col) > limit + ANGLE_SLACK)
+        with np.errstate(invalid="ignore"):  # a non-finite bearing is no measurement; a
+            # non-finite navigation or mounting cell is refused by name in validate()
+            bad = np.flatnonzero(np.isfinite(col) & (np.abs(col) > limit + ANGLE_SLACK))
         if bad.size:
             row = int(bad[0])
             raise RecordError(
@@ -294,6 +295,14 @@ def load_record(path) -> BearingRecord:
         raise RecordError(f"{path}: is {kind}, not a regular file; allowed: a .csv or .parquet "
                           "file")
     if suffix == ".csv":
+        with open(path, "rb") as fh:
+            head = fh.read(4096)
+        if head.startswith(b"PAR1"):
+            raise RecordError(f"{path}: is a Parquet file (it starts with PAR1), not CSV; "
+                              "allowed: name it .parquet")
+        if b"\0" in head:
+            raise RecordError(f"{path}: is binary (it holds NUL bytes), not CSV text; allowed: "
+                              "a CSV text file or a .parquet file")
         table = pacsv.read_csv(path)
     elif suffix in (".parquet", ".pq"):
         table = pq.read_table(path)

@@ -29,8 +29,13 @@ first). The claim:
   in the reverse order of ``COMMAND_FILES`` (results first, the files that define the job and
   the marker last), so an error midway leaves the old job as a smaller one of its kind (a
   batch with fewer parts still resumes), never a folder that hints a resume that fails.
+- never removes a file the job reads (``inputs``: ``cosim track D/record.parquet --out D
+  --overwrite`` is refused, not left without its record).
 - leaves nothing behind when refused or when the job ends without writing a file: the
   folders it made, its lock file and its marker are removed again.
+
+A file a job writes outside its folder (``--rrd FILE``, ``--rrd-dir``) may not lie in another
+job's folder either (``check_outside_other_jobs``).
 """
 
 from __future__ import annotations
@@ -174,13 +179,14 @@ class Claim:
 
 @contextlib.contextmanager
 def claim_folder(out, command, job, what, *, overwrite=False, resume=False, rerun=False,
-                 resumable=False, flag="--out", within=None):
+                 resumable=False, flag="--out", within=None, inputs=()):
     """Claim ``out`` for one job of ``command`` (see the module's description); yields a
     Claim. ``what``: the job in a few words, for messages (a batch: "thesis-A, 45 runs, seed
     7"); ``resumable``: the command finishes an unfinished job of its own with --resume (the
     way out a refusal names). Raises FolderRefused or FolderBusy (nothing changed),
     outputs.UnusableFolder (a folder that cannot be written). ``within``: the Claim of the job
-    this one is a part of (a risk study's arm batch), whose folder may hold this one."""
+    this one is a part of (a risk study's arm batch), whose folder may hold this one.
+    ``inputs``: files the job reads, which ``overwrite`` must not remove."""
     out = Path(out)
     label = f"{flag} {out}"
     files = COMMAND_FILES[command]
@@ -215,7 +221,7 @@ def claim_folder(out, command, job, what, *, overwrite=False, resume=False, reru
                           command and holder.state != "complete" else "")
                 raise FolderRefused(f"{label}: holds {holder.text(out, ' already')}; allowed: "
                                     f"{finish}--overwrite to replace it, or another {flag}")
-            _remove_job(out, holder, label)
+            _remove_job(out, holder, label, inputs)
         if not resume or holder.legacy:
             claim.write_marker("unfinished")
             wrote_marker = True
@@ -253,15 +259,23 @@ def _missing_dirs(path):
     return missing[::-1]
 
 
-def _remove_job(out, holder, label):
+def _remove_job(out, holder, label, inputs=()):
     """Remove the files of the job that holds ``out``, once every one is known to be
-    removable; results first, the defining files and the marker last."""
+    removable (and none is one of ``inputs``, the files the new job reads); results first,
+    the defining files and the marker last."""
     names = [n for n in reversed(holder.files)
              if n != MARKER and ((out / n).exists() or (out / n).is_symlink())]
     if not holder.legacy:
         names.append(MARKER)
+    read = [Path(p).resolve() for p in inputs]
     for name in names:
         path = out / name
+        target = path.resolve()
+        for used in read:
+            if used == target or target in used.parents:
+                raise FolderRefused(f"{label}: --overwrite would remove {path}, which this "
+                                    "command reads; nothing was removed; allowed: copy it out "
+                                    "of the folder first, or another --out")
         _check_removable(out, label, path)
         if path.is_dir() and not path.is_symlink():
             for root, dirs, fnames in os.walk(path):
@@ -283,6 +297,28 @@ def _remove_job(out, holder, label):
             where = exc.filename or path
             raise FolderRefused(f"{label}: cannot remove {where} ({outputs.os_cause(exc)}); "
                                 "the rest of the old job is kept") from None
+
+
+def check_outside_other_jobs(path, flag, own, folder=False):
+    """Refuse a file (or, with ``folder``, a folder) a job writes besides its own folder
+    ``own`` (``--rrd FILE``, ``--rrd-dir DIR``) where it would lie in another job's folder: a
+    folder that holds another job (its marker or its files), or one inside such a folder. In
+    ``own`` (or below it) it is the job's own."""
+    path, own = Path(path).resolve(), Path(own).resolve()
+    if path == own or own in path.parents:
+        return
+    where = path if folder else path.parent
+    try:
+        holder = read_holder(where) if where.is_dir() else None
+    except OSError:
+        holder = None
+    found = (where, holder) if holder is not None else enclosing_job(where)
+    if found is not None:
+        folder, holder = found
+        held = holder.text(folder) if holder is not None else "a job"
+        raise FolderRefused(f"{flag} {path}: lies in the folder of another job ({folder} "
+                            f"holds {held}); allowed: a path outside it, or in the command's "
+                            f"own folder {own}")
 
 
 def _part_of(folder):
