@@ -419,6 +419,8 @@ def cmd_track(args):
         first = str(exc).strip().splitlines()[0] if str(exc).strip() else type(exc).__name__
         first = first.removeprefix(f"{args.file}: ")  # named once
         raise UsageError(f"{args.file}: {_printable(first)}") from None
+    batch_mod.check_memory(sc, len(record), 1, 1, f"{args.file} has {len(record)} rows",
+                           "fewer mixture components (tracker.mixture_*)")
     job = folders.job_digest("track", folders.file_sha256(args.file), sc, args.init_range_m,
                              args.init_closing_speed_mps, args.rrd)
     what = ", ".join([Path(args.file).name] + [

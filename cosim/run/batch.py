@@ -37,6 +37,7 @@ from .chunks import (  # noqa: F401 - the batch's names, used from here
     RecordSpec,
     ResultView,
     check_fits,
+    check_memory,
     chunk_plan,
     chunk_size,
     chunks,

@@ -20,6 +20,7 @@ chunk that cannot fit in memory.
 
 from __future__ import annotations
 
+import math
 import os
 import traceback
 from dataclasses import dataclass, field
@@ -375,8 +376,11 @@ def _env_chunk_runs():
 
 # Memory a chunk holds per run and sample time while it is tracked (estimate, covariance,
 # truth, bearings, run table): 1.2-1.5 kB measured with tracemalloc for kinematic, IMM and
-# JSBSim runs; rounded up.
+# JSBSim runs; rounded up. A bearings start holds a mixture: per component and sample, 412-495
+# bytes more (peak RSS of a 50-run thesis-A chunk: 0.90 GB with the default 128 components,
+# 2.76 GB with 512; tracemalloc 0.49 kB at 512-2048 components); rounded up.
 BYTES_PER_RUN_SAMPLE = 2048
+BYTES_PER_COMPONENT_SAMPLE = 512
 
 
 def _physical_memory():
@@ -392,19 +396,90 @@ def check_fits(scenario, runs, workers, chunk_runs):
     from ..scenario.schema import check_trackable
 
     check_trackable(scenario)
+    check_flyable(scenario)
+    k = len(engine.sample_times(scenario))
+    check_memory(scenario, k, min(chunk_runs, runs), max(1, min(workers, -(-runs // chunk_runs))),
+                 f"duration_s {scenario['duration_s']:g} at sensor.rate_hz "
+                 f"{scenario['sensor']['rate_hz']:g} is {k} samples per run")
+
+
+def mixture_components(tracker):
+    """The components a track's start holds: the bearings start's mixture, else one."""
+    if tracker["initial_guess"] != "bearings":
+        return 1
+    return tracker["mixture_ranges"] * tracker["mixture_headings"] * tracker["mixture_speeds"]
+
+
+def check_memory(scenario, k, chunk_runs, parallel, samples_text,
+                 allowed="fewer mixture components, a shorter duration_s, a lower "
+                         "sensor.rate_hz, fewer --workers or a smaller COSIM_CHUNK_RUNS"):
+    """Refuse tracking that this machine cannot hold at once: ``parallel`` chunks of
+    ``chunk_runs`` runs of ``k`` samples, each run with its mixture's components (each chunk
+    would fail with MemoryError, or page for hours)."""
     memory = _physical_memory()
     if not memory:
         return
-    k = len(engine.sample_times(scenario))
-    per_chunk = min(chunk_runs, runs) * k * BYTES_PER_RUN_SAMPLE
-    parallel = max(1, min(workers, -(-runs // chunk_runs)))
+    m = mixture_components(scenario["tracker"])
+    per_chunk = chunk_runs * k * (BYTES_PER_RUN_SAMPLE + m * BYTES_PER_COMPONENT_SAMPLE)
     if per_chunk * parallel > memory:
         gb = 1e9
+        trk = scenario["tracker"]
+        mixture = (f", with a mixture of {m} components (tracker.mixture_ranges "
+                   f"{trk['mixture_ranges']} x mixture_headings {trk['mixture_headings']} x "
+                   f"mixture_speeds {trk['mixture_speeds']})" if m > 1 else "")
+        runs = f"a chunk of {chunk_runs} runs" if chunk_runs > 1 else "a run"
+        on = f", on each of {parallel} workers," if parallel > 1 else ""
         raise BatchError(
-            f"duration_s {scenario['duration_s']:g} at sensor.rate_hz "
-            f"{scenario['sensor']['rate_hz']:g} is {k} samples per run: a chunk of "
-            f"{min(chunk_runs, runs)} runs needs about {per_chunk / gb:.1f} GB, on each of "
-            f"{parallel} workers, and this machine has {memory / gb:.1f} GB; allowed: a "
-            "shorter duration_s, a lower sensor.rate_hz, fewer --workers or a smaller "
-            "COSIM_CHUNK_RUNS")
+            f"{samples_text}{mixture}: {runs} needs about {per_chunk / gb:.3g} GB{on} and this "
+            f"machine has {memory / gb:.1f} GB; allowed: {allowed}")
 
+
+def trim_speeds(model, altitude_lo, altitude_hi):
+    """(lowest, highest) true airspeed at which ``model`` trims straight and level at every
+    altitude in [altitude_lo, altitude_hi] (``aircraft.TRIM_ENVELOPES``, edges interpolated;
+    (inf, -inf) above its last row), or None for a model without a measured envelope."""
+    from ..truth.aircraft import TRIM_ENVELOPES
+
+    rows = TRIM_ENVELOPES.get(model)
+    if rows is None:
+        return None
+    if altitude_hi > rows[-1][0]:
+        return math.inf, -math.inf
+    alts = np.array([r[0] for r in rows])
+    at = np.unique(np.clip(np.concatenate([[altitude_lo, altitude_hi],
+                                           alts[(alts > altitude_lo) & (alts < altitude_hi)]]),
+                           alts[0], alts[-1]))
+    lo = np.interp(at, alts, [r[1] for r in rows])
+    hi = np.interp(at, alts, [r[2] for r in rows])
+    return float(lo.max()), float(hi.min())
+
+
+def check_flyable(scenario):
+    """Refuse up front JSBSim runs whose airframe cannot fly the scenario's speed (fixed or
+    sampled) at its altitude: each such run would fail its trim on its own. Names the key,
+    the airframe and where it trims."""
+    from ..scenario.schema import key_range
+
+    if scenario["truth"] != "jsbsim":
+        return
+    alt_lo, alt_hi, _ = key_range(scenario, "geometry.altitude_m")
+    for side in ("uav", "target"):
+        key = f"geometry.{side}_speed_mps"
+        model = scenario[side]["aircraft"]
+        edges = trim_speeds(model, alt_lo, alt_hi)
+        if edges is None:
+            continue
+        v_lo, v_hi, sampled = key_range(scenario, key)
+        lo, hi = edges
+        if lo <= v_lo and v_hi <= hi:
+            continue
+        alt = f"{alt_lo:g} m" if alt_lo == alt_hi else f"{alt_lo:g}-{alt_hi:g} m"
+        got = (f"sample.{key}: draws {v_lo:g}-{v_hi:g} m/s" if sampled
+               else f"{key}: got {v_lo:g} m/s")
+        if lo <= hi:
+            where, allowed = f"trims in level flight at {lo:g}-{hi:g} m/s", "speeds in that range"
+        else:
+            where, allowed = "does not trim in level flight", "a lower geometry.altitude_m"
+        raise BatchError(f"{got}, but the {side}'s {model} {where} at {alt} "
+                         f"(geometry.altitude_m); allowed: {allowed}, or another "
+                         f"{side}.aircraft")

@@ -934,6 +934,21 @@ def check_samples(scenario, samples):
 NORMAL_SIGMAS = 4.0
 
 
+def key_range(scenario, key):
+    """(lo, hi, sampled): the values a numeric key takes in a scenario's runs: its value, or
+    over its ``[sample]`` entry's draws (a normal's to mean +- NORMAL_SIGMAS sigma)."""
+    spec = scenario.get("sample", {}).get(key)
+    if spec is None:
+        value = float(_get(scenario, parse_path(key), key))
+        return value, value, False
+    if spec["dist"] == "normal":
+        reach = NORMAL_SIGMAS * spec["sigma"]
+        return spec["mean"] - reach, spec["mean"] + reach, True
+    if spec["dist"] == "piecewise-uniform":
+        return spec["edges"][0], spec["edges"][-1], True
+    return spec["low"], spec["high"], True
+
+
 def _support(spec):
     if spec["dist"] == "normal":
         return -math.inf, math.inf

@@ -207,6 +207,20 @@ AIRCRAFT_TYPES: dict[str, AircraftType] = {
     ),
 }
 
+# Where each airframe trims straight and level (FGTrim's full trim, as ``Aircraft`` trims it):
+# (altitude m, lowest, highest true airspeed m/s), measured by
+# ``python scripts/autopilot_check.py --envelope`` (edges bisected to 0.25 m/s, rounded inward
+# to 0.5 m/s); between rows the edges are interpolated, and above the last row the airframe
+# does not trim. A climb or descent narrows the envelope (the T-6 at 1500 m: 48.5-135.5 m/s
+# at +5 deg, 49.7-172.7 m/s at -5 deg but not at 70-90 m/s; the c172x 28.5-48.3 and
+# 43.7-75.2 m/s).
+TRIM_ENVELOPES: dict[str, tuple[tuple[float, float, float], ...]] = {
+    "c172x": ((100.0, 21.5, 65.5), (1500.0, 22.5, 64.5), (3000.0, 24.5, 64.0),
+              (5000.0, 27.5, 61.0), (8000.0, 42.0, 51.5)),
+    "t6texan2": ((100.0, 46.0, 151.0), (1500.0, 49.5, 154.5), (3000.0, 53.5, 158.0),
+                 (5000.0, 59.0, 156.0), (8000.0, 70.0, 160.5), (12000.0, 97.0, 147.5)),
+}
+
 
 @dataclass(frozen=True)
 class Geodetic:

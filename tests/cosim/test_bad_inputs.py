@@ -216,7 +216,8 @@ def test_a_fifo_is_refused_before_it_is_opened(tmp_path, what):
     elif what == "base":
         user = tmp_path / "user.toml"
         user.write_text('base = "s.toml"\n')
-        argv, says = ["run", user, "--out", out], "scenario s.toml: is a FIFO (named pipe), "
+        argv, says = ["run", user, "--out", out], f"{user}: base = 's.toml': is a FIFO (named " \
+                                                  "pipe), "
     elif what == "record":
         argv, says = ["track", fifo, "--out", out, *TRACK], f"{fifo}: is a FIFO (named pipe), " \
                                                             "not a regular file"

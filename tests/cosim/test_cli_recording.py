@@ -36,12 +36,13 @@ def test_batch_records_the_chosen_runs_and_the_inconsistent_ones(tmp_path):
                                                                   "run-000005.rrd"]
     # The thesis's P2 start: inconsistent in some runs.
     assert main(["batch", "thesis-A", "--runs", "8", "--seed", "1", "--out", str(tmp_path / "f"),
-                 "--workers", "1", "--rrd-dir", str(out / "rrdf"), "--rrd-failed",
+                 "--workers", "1", "--rrd-dir", str(tmp_path / "rrdf"), "--rrd-failed",
                  "--set", "tracker.p_init=P2", "--set", "tracker.initial_guess=thesis"]) == 0
     facts = pq.read_table(tmp_path / "f" / "run_facts.parquet").to_pydict()
     recorded = {r for r, rec in zip(facts["run"], facts["recording"], strict=True) if rec}
     assert recorded  # the rule has something to find here
-    assert recorded == {p for p in range(8) if (out / "rrdf" / f"run-{p:06d}.rrd").exists()}
+    assert recorded == {p for p in range(8)
+                        if (tmp_path / "rrdf" / f"run-{p:06d}.rrd").exists()}
     # Every recorded run says why; no other run was recorded.
     why = dict(zip(facts["run"], facts["recorded_because"], strict=True))
     assert {r for r, w in why.items() if w} == recorded
