@@ -144,6 +144,8 @@ def _rrd_target(text, out):
         raise UsageError(f"--rrd {text}: allowed: a file name ending in .rrd")
     if rrd.is_dir():
         raise UsageError(f"--rrd {text}: is a directory; allowed: a file name ending in .rrd")
+    if rrd.parent.resolve() == Path(out).resolve():
+        return rrd  # in the command's own folder, which its claim makes and checks
     if not rrd.parent.is_dir():
         raise UsageError(f"--rrd {text}: the folder {rrd.parent} does not exist")
     folders.check_outside_other_jobs(rrd, "--rrd", out)
@@ -400,13 +402,17 @@ def cmd_track(args):
     from tracker.records import RecordError, load_record
 
     from .run import tracking
+    from .run.engine import tracker_config
 
+    sc = tracking.tracking_scenario(args.set or [], args.scenario)
+    fastest = tracker_config(sc).max_relative_speed_mps  # a track faster than this has diverged
     for flag, value, ok, allowed in (
             ("--init-range-m", args.init_range_m, lambda v: v > 0, "a number > 0"),
-            ("--init-closing-speed-mps", args.init_closing_speed_mps, lambda v: True, "a number")):
+            ("--init-closing-speed-mps", args.init_closing_speed_mps,
+             lambda v: abs(v) <= fastest, f"a number in [-{fastest:g}, {fastest:g}] (m/s, "
+             f"positive closing; the tracker ends a track faster than {fastest:g} m/s)")):
         if value is not None and not (math.isfinite(value) and ok(value)):
             raise UsageError(f"{flag}: got {value:g}; allowed: {allowed}")
-    sc = tracking.tracking_scenario(args.set or [], args.scenario)
     tracking.check_start(sc, args.init_range_m, args.init_closing_speed_mps)
     out = _out_dir(args.out)
     if args.rrd:

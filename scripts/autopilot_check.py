@@ -6,6 +6,12 @@ command (measured 5-20 s into the turn), the roll-in time, and a 4 s S-turn flow
 targets beside the same S-turn flown on a timer; then 30 s of straight and level flight.
 
     python scripts/autopilot_check.py
+
+``--envelope`` measures instead where each airframe trims straight and level, by altitude
+(cosim.truth.aircraft.TRIM_ENVELOPES): a 10 m/s grid from 10 to 300 m/s, each edge bisected
+to 0.25 m/s, printed rounded inward to 0.5 m/s.
+
+    python scripts/autopilot_check.py --envelope [--models c172x] [--altitudes 1500,3000]
 """
 
 from __future__ import annotations
@@ -23,11 +29,77 @@ from cosim.truth.autopilot_check import (
 S_TURN_S = 4.0
 
 
+def trims(model, airspeed_mps, altitude_m):
+    """Whether ``model`` trims straight and level at this true airspeed and altitude."""
+    from cosim.truth.aircraft import Aircraft, Geodetic, TrimError
+
+    try:
+        Aircraft(model, origin=Geodetic(math.radians(58.41), math.radians(15.62), 0.0),
+                 airspeed_mps=airspeed_mps, start_ned_m=(0.0, 0.0, -altitude_m))
+    except TrimError:
+        return False
+    return True
+
+
+def trim_envelope(model, altitude_m, grid=range(10, 301, 10), step=0.25):
+    """(lowest, highest) airspeed that trims on the grid, each edge bisected to ``step``; None
+    where none does."""
+    ok = [v for v in grid if trims(model, float(v), altitude_m)]
+    if not ok:
+        return None
+
+    def edge(inside, outside):
+        while abs(outside - inside) > step:
+            mid = 0.5 * (inside + outside)
+            inside, outside = (mid, outside) if trims(model, mid, altitude_m) else (inside, mid)
+        return inside
+
+    return edge(float(ok[0]), ok[0] - float(grid.step)), edge(float(ok[-1]),
+                                                               ok[-1] + float(grid.step))
+
+
+def print_envelopes(models, altitudes):
+    print("Straight and level trim envelope (true airspeed, m/s; rounded inward to 0.5)")
+    print(f"{'aircraft':9} {'alt m':>6} {'lowest':>7} {'highest':>7}")
+    for model in models:
+        for alt in altitudes:
+            env = trim_envelope(model, alt)
+            if env is None:
+                print(f"{model:9} {alt:6.0f} {'none':>7} {'none':>7}")
+            else:
+                lo, hi = math.ceil(env[0] * 2) / 2, math.floor(env[1] * 2) / 2
+                print(f"{model:9} {alt:6.0f} {lo:7.1f} {hi:7.1f}")
+
+
 def main(argv=None) -> None:
-    argparse.ArgumentParser(
-        description=__doc__.split("\n\n")[0] + " " + __doc__.split("\n\n")[1].replace("\n", " "),
-        epilog="example:\n  python scripts/autopilot_check.py",
-        formatter_class=argparse.RawDescriptionHelpFormatter).parse_args(argv)
+    parts = __doc__.split("\n\n")
+    parser = argparse.ArgumentParser(
+        description=" ".join(p.replace("\n", " ") for p in parts[:2]),
+        epilog="examples:\n  python scripts/autopilot_check.py\n"
+               "  python scripts/autopilot_check.py --envelope --models t6texan2 "
+               "--altitudes 1500",
+        formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser.add_argument("--envelope", action="store_true",
+                        help="measure the straight-and-level trim envelopes instead")
+    parser.add_argument("--models", default=",".join(CHECK_CONDITIONS),
+                        help="with --envelope: aircraft, comma-separated")
+    parser.add_argument("--altitudes", default="100,1500,3000,5000,8000,12000",
+                        help="with --envelope: altitudes in m, comma-separated")
+    args = parser.parse_args(argv)
+    if args.envelope:
+        try:
+            altitudes = [float(a) for a in args.altitudes.split(",")]
+        except ValueError:
+            parser.error(f"--altitudes: got {args.altitudes!r}; allowed: numbers, e.g. 1500,3000")
+        from cosim.truth.aircraft import AIRCRAFT_TYPES
+
+        models = args.models.split(",")
+        unknown = [m for m in models if m not in AIRCRAFT_TYPES]
+        if unknown:
+            parser.error(f"--models: got {', '.join(unknown)}; allowed: "
+                         + ", ".join(AIRCRAFT_TYPES))
+        print_envelopes(models, altitudes)
+        return
     header = (
         f"{'aircraft':9} {'side':5} {'cmd':>6} {'rate':>7} {'|beta|':>6} {'roll-in':>7} "
         f"{'alt':>5} {'speed':>5} {'bank':>5} {'roll-in':>7} {'S peak':>11} {'S end':>6} "

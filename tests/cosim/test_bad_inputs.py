@@ -303,3 +303,142 @@ def test_a_run_without_any_bearing(tmp_path):
     assert "0 bearings" in stdout
     summary = json.loads((tmp_path / "o" / "summary.json").read_text())
     assert summary["mean_nis"] is None and summary["mean_nees"] is None
+
+
+# ---------------------------------------------------------------- the fault battery's last ones
+
+
+def test_an_infinite_bearing_is_no_measurement(record, tmp_path, capsys):
+    """docs/record-format.md: a non-finite bearing is no measurement. An inf was refused as
+    "not an angle in radians (degrees?)"."""
+    def change(header, row):
+        if row[header.index("t_s")] in ("1.0", "1"):
+            row[header.index("az_rad")] = "inf"
+        if row[header.index("t_s")] in ("1.5",):
+            row[header.index("el_rad")] = "-inf"
+        return row
+
+    bad = _rewrite(record, tmp_path / "inf.csv", change)
+    assert main(["track", str(bad), "--out", str(tmp_path / "o")]) == 0
+    with_inf = json.loads((tmp_path / "o" / "summary.json").read_text())
+    assert main(["track", str(record), "--out", str(tmp_path / "p")]) == 0
+    plain = json.loads((tmp_path / "p" / "summary.json").read_text())
+    assert with_inf["bearings"] == plain["bearings"] - 2
+    capsys.readouterr()
+
+    def nav_inf(header, row):  # navigation must be finite: named as such, not as degrees
+        if row[header.index("t_s")] in ("1.0", "1"):
+            row[header.index("yaw_rad")] = "inf"
+        return row
+
+    refused(capsys, ["track", str(_rewrite(record, tmp_path / "nav.csv", nav_inf)), "--out",
+                     str(tmp_path / "q")], "yaw_rad: row ", "is not finite")
+
+
+def test_a_parquet_or_binary_file_named_csv_is_one_clean_line(record, tmp_path, capsys):
+    """A Parquet file named .csv gave an error line carrying a raw NUL byte."""
+    assert main(["run", "thesis-A", "--out", str(tmp_path / "r"), "--set", "duration_s=5"]) == 0
+    capsys.readouterr()
+    named_csv = tmp_path / "record.csv"
+    named_csv.write_bytes((tmp_path / "r" / "record.parquet").read_bytes())
+    err = refused(capsys, ["track", str(named_csv), "--out", str(tmp_path / "o")],
+                  f"{named_csv}: is a Parquet file (it starts with PAR1), not CSV; allowed: "
+                  "name it .parquet")
+    assert err.isprintable() or err[:-1].isprintable()
+    binary = tmp_path / "image.csv"
+    binary.write_bytes(b"t_s,az_rad\n\x00\x01\x02\xff")
+    err = refused(capsys, ["track", str(binary), "--out", str(tmp_path / "o")],
+                  "is binary (it holds NUL bytes), not CSV text")
+    assert "\0" not in err
+
+
+def test_an_error_line_never_carries_control_characters():
+    from cosim.cli import _printable
+
+    assert _printable("row 3: \x00\x1b[31mred") == "row 3: \\x00\\x1b[31mred"
+    assert _printable("plain, ünïcode ok") == "plain, ünïcode ok"
+
+
+def test_a_sampled_rate_table_entry_out_of_range_is_refused_up_front(tmp_path, capsys):
+    """Was caught per run (exit 1, a line per run, a batch of NaN)."""
+    out = tmp_path / "o"
+    refused(capsys, ["batch", "thesis-A", "--runs", "2", "--seed", "1", "--out", str(out),
+                     "--set", 'uav.maneuvers=[{kind="rate-table", times_s=[5, 6, 7], '
+                              'rates_dps=[3, -3]}]',
+                     "--set", 'sample={"uav.maneuvers[0].rates_dps[1]" = {dist="uniform", '
+                              'low=-400.0, high=0.0}}'],
+            "sample.uav.maneuvers[0].rates_dps[1].low: got -400.0; allowed: a number in "
+            "[-180, 180]", out=out)
+    refused(capsys, ["batch", "thesis-A", "--runs", "2", "--seed", "1", "--out", str(out),
+                     "--set", 'uav.maneuvers=[{kind="rate-table", times_s=[5, 6, 7], '
+                              'rates_dps=[3, -3]}]',
+                     "--set", 'sample={"uav.maneuvers[0].times_s[0]" = {dist="normal", '
+                              'mean=1.0, sigma=2.0}}'],
+            "sample.uav.maneuvers[0].times_s[0].sigma: got 2 with mean 1", out=out)
+
+
+@pytest.mark.parametrize("args, says", [
+    (["run", "jsbsim-A", "--set", "geometry.target_speed_mps=1000"],
+     "geometry.target_speed_mps: got 1000 m/s, but the target's t6texan2 trims in level flight "
+     "at 49.5-154.5 m/s at 1500 m (geometry.altitude_m); allowed: speeds in that range, or "
+     "another target.aircraft"),
+    (["run", "daa-head-on", "--set", "geometry.target_speed_mps=40"],
+     "geometry.target_speed_mps: got 40 m/s, but the target's t6texan2"),
+    (["batch", "daa-risk", "--runs", "4", "--set", 'sample={"geometry.target_speed_mps" = '
+      '{dist="uniform", low=35.0, high=75.0}}'],
+     "sample.geometry.target_speed_mps: draws 35-75 m/s, but the target's t6texan2 trims in "
+     "level flight at 49.5-154.5 m/s"),
+    (["risk", "daa-head-on", "--runs", "2", "--set", "geometry.target_speed_mps=1000"],
+     "geometry.target_speed_mps: got 1000 m/s"),
+    (["run", "jsbsim-A", "--set", "geometry.uav_speed_mps=80"],
+     "geometry.uav_speed_mps: got 80 m/s, but the uav's c172x trims in level flight at "
+     "22.5-64.5 m/s"),
+    (["run", "jsbsim-A", "--set", "geometry.altitude_m=13000"],
+     "but the uav's c172x does not trim in level flight at 13000 m (geometry.altitude_m); "
+     "allowed: a lower geometry.altitude_m, or another uav.aircraft"),
+    (["batch", "jsbsim-A", "--runs", "4", "--set", "geometry.uav_speed_mps=60", "--set",
+      'sample={"geometry.altitude_m" = {dist="uniform", low=1500.0, high=8000.0}}'],
+     "geometry.uav_speed_mps: got 60 m/s, but the uav's c172x trims in level flight at "
+     "42-51.5 m/s at 1500-8000 m"),
+])
+def test_a_scenario_its_airframes_cannot_fly_is_refused_up_front(tmp_path, capsys, args, says):
+    """Each run failed on its own (the T-6 does not trim at 1000 m/s; a risk study's arms were
+    left behind with a traceback): now one line naming the key, the airframe and where it
+    flies, before any work."""
+    out = tmp_path / "o"
+    command = [*args, "--out", str(out)] + (["--seed", "1"] if args[0] != "run" else [])
+    refused(capsys, command, says, out=out)
+
+
+def test_the_stored_envelopes_are_where_jsbsim_trims():
+    """Each stored edge at 1500 m trims and 1 m/s beyond it does not (the refusal above rests
+    on these numbers: scripts/autopilot_check.py --envelope measures them)."""
+    import importlib.util
+    from pathlib import Path
+
+    from cosim.run.chunks import trim_speeds
+
+    spec = importlib.util.spec_from_file_location(
+        "autopilot_check", Path(__file__).resolve().parents[2] / "scripts" / "autopilot_check.py")
+    script = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(script)
+    for model in ("c172x", "t6texan2"):
+        lo, hi = trim_speeds(model, 1500.0, 1500.0)
+        assert script.trims(model, lo, 1500.0) and script.trims(model, hi, 1500.0), model
+        assert not script.trims(model, lo - 1.0, 1500.0), model
+        assert not script.trims(model, hi + 1.0, 1500.0), model
+
+
+def test_a_mixture_that_cannot_fit_is_refused_not_hung(tmp_path, capsys, record):
+    """256 x 256 x 64 components (4.2 million, each key in range) was accepted and hung: now
+    refused as --runs is, by the memory it needs; a cosim process so that a hang fails."""
+    big = ["--set", "tracker.mixture_ranges=256", "--set", "tracker.mixture_headings=256",
+           "--set", "tracker.mixture_speeds=64"]
+    for argv in (["run", "thesis-A", "--out", tmp_path / "r", *big],
+                 ["batch", "thesis-A", "--runs", "2", "--out", tmp_path / "b", *big],
+                 ["track", record, "--out", tmp_path / "t", *big]):
+        code, stdout, stderr = cosim_run(*argv)
+        assert code == 2 and stdout == "" and stderr.count("\n") == 1, stderr
+        assert "with a mixture of 4194304 components (tracker.mixture_ranges 256 x " \
+               "mixture_headings 256 x mixture_speeds 64)" in stderr and " GB" in stderr
+    assert not any((tmp_path / n).exists() for n in "rbt")

@@ -97,7 +97,10 @@ def test_a_negative_number_in_exponent_form_is_a_value_not_an_option(tmp_path, c
     assert args.init_range_m == -2.5e-3
     err = one_line(capsys, ["track", "f.csv", "--out", str(tmp_path / "o"),
                             "--init-closing-speed-mps", "-inf"])
-    assert "--init-closing-speed-mps: got -inf; allowed: a number" in err
+    assert "--init-closing-speed-mps: got -inf; allowed: a number in [-1500, 1500]" in err
+    err = one_line(capsys, ["track", "f.csv", "--out", str(tmp_path / "o"),
+                            "--init-closing-speed-mps", "-1e9"])
+    assert "--init-closing-speed-mps: got -1e+09; allowed: a number in [-1500, 1500] (m/s" in err
     err = one_line(capsys, ["track", "f.csv", "--out", str(tmp_path / "o"),
                             "--init-range-m", "-1e9"])
     assert "--init-range-m: got -1e+09; allowed: a number > 0" in err

@@ -237,3 +237,49 @@ def test_resume_takes_a_batch_folder_without_a_marker(tmp_path, capsys):
     assert json.loads((out / folders.MARKER).read_text())["command"] == "batch"
     capsys.readouterr()
     refused(capsys, ["batch", "--resume", str(tmp_path)], f"--resume {tmp_path}: no batch.json")
+
+
+# ---------------------------------------------------------------- files a job reads or adds
+
+
+@pytest.fixture(scope="module")
+def run_folder(tmp_path_factory):
+    """A complete cosim run: D/run.parquet, D/record.parquet, D/summary.json."""
+    out = tmp_path_factory.mktemp("run") / "D"
+    assert main(["run", "thesis-A", "--seed", "1", "--out", str(out),
+                 "--set", "duration_s=8"]) == 0
+    return out
+
+
+def test_track_overwrite_never_removes_the_record_it_reads(run_folder, capsys):
+    """cosim track D/record.parquet --out D --overwrite deleted its own input with the run."""
+    capsys.readouterr()
+    before = snapshot(run_folder)
+    refused(capsys, ["track", str(run_folder / "record.parquet"), "--out", str(run_folder),
+                     "--overwrite"],
+            f"--out {run_folder}: --overwrite would remove {run_folder / 'record.parquet'}, "
+            "which this command reads; nothing was removed")
+    assert snapshot(run_folder) == before
+
+
+def test_a_recording_may_not_land_in_another_jobs_folder(run_folder, tmp_path, capsys):
+    """cosim track --rrd FILE wrote into another job's complete folder without a word; so may
+    cosim run --rrd and cosim batch --rrd-dir not. In the command's own folder it may."""
+    capsys.readouterr()
+    before = snapshot(run_folder)
+    rec = run_folder / "record.parquet"
+    says = f"lies in the folder of another job ({run_folder.resolve()} holds a cosim run"
+    refused(capsys, ["track", str(rec), "--out", str(tmp_path / "t"), "--rrd",
+                     str(run_folder / "t.rrd")], f"--rrd {(run_folder / 't.rrd').resolve()}: "
+                                                 + says)
+    refused(capsys, ["run", "thesis-A", "--out", str(tmp_path / "r"), "--rrd",
+                     str(run_folder / "r.rrd")], says)
+    refused(capsys, ["batch", *BATCH, "--out", str(tmp_path / "b"), "--rrd-dir",
+                     str(run_folder / "rrd"), "--rrd-runs", "0"], says)
+    refused(capsys, ["batch", *BATCH, "--out", str(tmp_path / "b"), "--rrd-dir",
+                     str(run_folder), "--rrd-runs", "0"], says)  # the folder itself
+    assert snapshot(run_folder) == before
+    assert not any((tmp_path / n).exists() for n in ("t", "r", "b"))
+    own = tmp_path / "own"
+    assert main(["track", str(rec), "--out", str(own), "--rrd", str(own / "t.rrd")]) == 0
+    assert (own / "t.rrd").stat().st_size > 0 and (own / "track.parquet").exists()
