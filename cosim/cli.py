@@ -169,23 +169,32 @@ def _raise_stopped(signum, frame):
 def _claimed(out, command, job, what, **kwargs):
     """``folders.claim_folder``, and on SIGINT or SIGTERM a ``Stopped`` that says what the
     folder holds once the claim has let it go (nothing, or the unfinished job to redo)."""
-    with folders.claim_folder(out, command, job, what, **kwargs) as claim:
-        try:
-            yield claim
-        except KeyboardInterrupt as exc:
-            signum = getattr(exc, "signum", signal.SIGINT)
-            note = (f"; {out} holds the unfinished {command}: the same command again redoes "
-                    "it" if claim.holds_output() else f"; nothing was kept in {out}")
-            raise Stopped(signum, note) from None
+    try:
+        with folders.claim_folder(out, command, job, what, **kwargs) as claim:
+            try:
+                yield claim
+            except KeyboardInterrupt as exc:
+                signum = getattr(exc, "signum", signal.SIGINT)
+                note = (f"; {out} holds the unfinished {command}: the same command again "
+                        "redoes it" if claim.holds_output() else f"; nothing was kept in {out}")
+                raise Stopped(signum, note) from None
+    except Stopped:
+        raise
+    except KeyboardInterrupt as exc:  # while the folder was claimed: the claim undid itself
+        raise Stopped(getattr(exc, "signum", signal.SIGINT),
+                      f"; nothing was kept in {out}") from None
 
 
-def _write_all(out, files, what, also=()):
-    """Write ``files`` ({name: (writer, content)}) into ``out``, all or none: a write that
-    fails (a full disk) removes every one of them (an earlier run's of the same job too) and
-    the files in ``also`` (its recording), and the error says so."""
+def _write_all(claim, files, what, also=()):
+    """Write ``files`` ({name: (writer, content)}) into the claim's folder and mark the job
+    complete, all or none: a write that fails (a full disk) removes every one of them (an
+    earlier run's of the same job too) and the files in ``also`` (its recording), and the
+    error says so."""
+    out = claim.path
     try:
         for name, (write, content) in files.items():
             write(out / name, content)
+        claim.finish()
     except outputs.OutputError as exc:
         for path in [*(out / name for name in files), *also]:
             outputs.remove_quietly(path)
@@ -228,11 +237,10 @@ def _run_into(claim, sc, seed, rrd):
             say(f"wrote {written} (open it with: rerun {written})")
     # What the tracker was given (bearings, navigation, mounting): cosim track reproduces the
     # run's estimates from it alone.
-    _write_all(out, {"run.parquet": (outputs.write_table, result.columns[0]),
-                     "record.parquet": (outputs.write_table,
-                                        record_columns(result.encounters[0].record())),
-                     "summary.json": (outputs.write_json, summary)}, "run", recorded)
-    claim.finish()
+    _write_all(claim, {"run.parquet": (outputs.write_table, result.columns[0]),
+                       "record.parquet": (outputs.write_table,
+                                          record_columns(result.encounters[0].record())),
+                       "summary.json": (outputs.write_json, summary)}, "run", recorded)
     rr = summary["rrel_at_s"]
     say(f"{sc['name']} seed {seed}: {summary['bearings']} bearings, closest approach "
         f"{summary['miss_distance_m']:.0f} m at {summary['closest_approach_s']:.1f} s; "
@@ -450,9 +458,9 @@ def _track_into(claim, args, record, sc):
     if args.scenario:
         init["scenario"] = args.scenario
     summary = tracking.track_summary(record, res, sc, init, args.file)
-    _write_all(out, {"track.parquet": (outputs.write_table, tracking.track_columns(record, res)),
-                     "summary.json": (outputs.write_json, summary)}, "track")
-    claim.finish()
+    _write_all(claim, {"track.parquet": (outputs.write_table,
+                                         tracking.track_columns(record, res)),
+                       "summary.json": (outputs.write_json, summary)}, "track")
     if args.rrd:
         from .io.recording import RecordingError, RecordScene, write_run_recording
 

@@ -525,3 +525,96 @@ def test_streamed_metrics_equal_tracker_metrics_on_the_same_runs(tmp_path, chunk
         [c["est_z1"] for c in res.columns]))
     assert [r for r in pq.read_table(tmp_path / "X" / "run_facts.parquet").column("run")
             .to_pylist()] == res.runs
+
+
+# ---------------------------------------------------------------- the fault battery's last ones
+
+
+@pytest.mark.parametrize("spare_pages", [0, 1])
+def test_a_full_disk_during_cosim_run_keeps_nothing(tmp_path, spare_pages):
+    """cosim run on a disk that fills up left run.parquet and record.parquet without
+    summary.json: now all its files or none. The disk holds the two tables and the claim, and
+    then not the summary (spare_pages 0) or not the final marker (1)."""
+    args = ["run", "thesis-A", "--seed", "1", "--set", "duration_s=5"]
+    assert main([*args, "--out", str(tmp_path / "ref")]) == 0
+    pages = sum(-(-(tmp_path / "ref" / n).stat().st_size // 4096)
+                for n in ("run.parquet", "record.parquet"))
+    small = tmp_path / "small"
+    with tmpfs(small, size=f"{4 * (pages + 2 + spare_pages)}k"):
+        rc, out, err = cosim_run(*args, "--out", small / "X")
+        assert rc == 1 and out == "" and err.count("\n") == 1, err
+        failed = "summary.json" if spare_pages == 0 else ".cosim-job.json"
+        assert err == (f"cosim run: error: cannot write {small / 'X' / failed}: No space left "
+                       f"on device; nothing of the run was kept in {small / 'X'}\n")
+        assert os.listdir(small) == []  # no table, no marker, no lock, no folder
+
+
+def test_a_batch_whose_recordings_all_fail_exits_1(tmp_path):
+    """Its --rrd-dir fills up: the batch's own files are complete, the recordings are not,
+    and the batch says so with exit status 1 (it exited 0)."""
+    rrd = tmp_path / "rrd"
+    with tmpfs(rrd, size="64k"):
+        rc, out, err = cosim_run("batch", "thesis-A", "--runs", "2", "--seed", "1", "--out",
+                                 tmp_path / "b", "--workers", "1", "--rrd-dir", rrd,
+                                 "--rrd-runs", "0-1", "--set", "duration_s=8")
+        assert rc == 1, err
+        lines = err.strip().splitlines()
+        assert [line for line in lines if "recording failed" in line] and "Traceback" not in err
+        assert lines[-1] == (f"cosim batch: error: 2 of 2 recordings could not be written "
+                             f"(above); the batch's results in {tmp_path / 'b'} are complete")
+        assert not list(rrd.glob("*.rrd"))
+    assert (tmp_path / "b" / "metrics.json").exists()
+    assert json.loads((tmp_path / "b" / ".cosim-job.json").read_text())["state"] == "complete"
+
+
+def test_sigterm_in_cosim_run_is_one_line_and_leaves_nothing(tmp_path):
+    """SIGTERM while cosim run works left the folder's lock and an unfinished marker and said
+    nothing: now one line, exit 143, and the folder as it was (here: none)."""
+    out = tmp_path / "X"
+    proc = cosim_popen("run", "jsbsim-A", "--seed", "1", "--out", out)
+    try:
+        wait_for(lambda: (out / ".cosim-job.json").exists(), "the claim", proc)
+        proc.send_signal(signal.SIGTERM)
+        stdout, stderr = proc.communicate(timeout=120)
+    finally:
+        kill_quietly(proc)
+    assert proc.returncode == 143, stderr
+    assert stderr == f"cosim run: interrupted by SIGTERM; nothing was kept in {out}\n"
+    assert not out.exists()
+
+
+def _numpy_loaded(pid):
+    try:
+        return "_multiarray_umath" in open(f"/proc/{pid}/maps").read()
+    except OSError:
+        return False
+
+
+@pytest.mark.parametrize("sig", [signal.SIGINT, signal.SIGTERM])
+def test_a_signal_while_the_command_starts_is_one_line(tmp_path, sig):
+    """Ctrl-C 1.5 s after `cosim run jsbsim-A` started (the modules still importing) printed
+    Python's 20-line KeyboardInterrupt traceback. The console script (pyproject's
+    cosim.command:main) ends it with one line and 128 + the signal."""
+    import subprocess
+    import sys
+    import tomllib
+
+    from tests.cosim.faults import ROOT
+
+    scripts = tomllib.loads((ROOT / "pyproject.toml").read_text())["project"]["scripts"]
+    assert scripts["cosim"] == "cosim.command:main"
+    out = tmp_path / "X"
+    proc = subprocess.Popen([sys.executable, "-c", "import sys; from cosim.command import main; "
+                             "sys.exit(main())", "run", "jsbsim-A", "--out", str(out)],
+                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+                            start_new_session=True)
+    try:
+        wait_for(lambda: _numpy_loaded(proc.pid), "numpy's import", proc)
+        proc.send_signal(sig)
+        stdout, stderr = proc.communicate(timeout=120)
+    finally:
+        kill_quietly(proc)
+    assert proc.returncode == 128 + sig, stderr
+    assert stderr == (f"cosim: interrupted by {signal.Signals(sig).name} while starting; "
+                      "nothing was done\n")
+    assert stdout == "" and not out.exists()
