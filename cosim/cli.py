@@ -20,8 +20,6 @@ import threading
 import time
 from pathlib import Path
 
-from tracker.records import record_columns
-
 from .io import outputs
 from .run import batch as batch_mod
 from .run import folders
@@ -217,12 +215,14 @@ def cmd_run(args):
 
 
 def _run_into(claim, sc, seed, rrd):
+    from . import api
+
     out = claim.path
-    result = batch_mod.run_chunk(sc, seed, [0], keep_arrays=True, keep_encounters=True)
-    if result.failed:
-        print(f"cosim run: the run failed: {result.failed[0]}", file=sys.stderr)
+    try:
+        result, table, record, summary = api.run_outputs(sc, seed)
+    except api.RunFailed as exc:
+        print(f"cosim run: {exc}", file=sys.stderr)
         return 1
-    summary = outputs.run_summary(result, sc, seed)
     status, recorded = 0, []
     if rrd is not None:  # a recording that fails loses nothing else
         spec = batch_mod.RecordSpec(str(rrd.parent), frozenset([0]), targets=((0, str(rrd)),))
@@ -237,9 +237,8 @@ def _run_into(claim, sc, seed, rrd):
             say(f"wrote {written} (open it with: rerun {written})")
     # What the tracker was given (bearings, navigation, mounting): cosim track reproduces the
     # run's estimates from it alone.
-    _write_all(claim, {"run.parquet": (outputs.write_table, result.columns[0]),
-                       "record.parquet": (outputs.write_table,
-                                          record_columns(result.encounters[0].record())),
+    _write_all(claim, {"run.parquet": (outputs.write_table, table),
+                       "record.parquet": (outputs.write_table, record),
                        "summary.json": (outputs.write_json, summary)}, "run", recorded)
     rr = summary["rrel_at_s"]
     say(f"{sc['name']} seed {seed}: {summary['bearings']} bearings, closest approach "
@@ -447,19 +446,13 @@ def cmd_track(args):
 
 
 def _track_into(claim, args, record, sc):
-    from .run import tracking
+    from . import api
 
     out = claim.path
-    res = tracking.track_file_record(record, sc, args.init_range_m, args.init_closing_speed_mps)
-    res.daa = tracking.track_daa(record, res, sc)  # columns, summary and recording show it
-    init = {"init_range_m": args.init_range_m,
-            "init_closing_speed_mps": args.init_closing_speed_mps,
-            "start": tracking.start_used(sc, args.init_range_m, args.init_closing_speed_mps)}
-    if args.scenario:
-        init["scenario"] = args.scenario
-    summary = tracking.track_summary(record, res, sc, init, args.file)
-    _write_all(claim, {"track.parquet": (outputs.write_table,
-                                         tracking.track_columns(record, res)),
+    res, columns, summary = api.track_outputs(record, sc, args.init_range_m,
+                                              args.init_closing_speed_mps, args.file,
+                                              args.scenario)
+    _write_all(claim, {"track.parquet": (outputs.write_table, columns),
                        "summary.json": (outputs.write_json, summary)}, "track")
     if args.rrd:
         from .io.recording import RecordingError, RecordScene, write_run_recording

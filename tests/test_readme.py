@@ -151,19 +151,70 @@ def test_readme_python_block(tmp_path, monkeypatch):
     assert os.listdir(tmp_path) == ["flight.csv"]
 
 
-def test_readme_particle_reference_block(tmp_path, monkeypatch):
-    """The particle reference's example, on 2 runs and 100 particles instead of 200 and 1000."""
-    blocks = re.findall(r"^```python\n(.*?)^```", README.read_text(), re.M | re.S)
-    (code,) = [b for b in blocks if "reference_runs" in b]
-    quick = code.replace("200, seed=1", "2, seed=1").replace("n_particles=1000",
-                                                           "n_particles=100")
-    assert quick != code
+def python_block(needle):
+    (code,) = [b for b in re.findall(r"^```python\n(.*?)^```", README.read_text(), re.M | re.S)
+               if needle in b]
+    return code
+
+
+def run_as_script(code, tmp_path, replacements):
+    """A README block, with quick replacements (each must apply), run as a script in its own
+    process, as a user saves and runs it: ``__main__`` guard and all."""
+    for old, new in replacements:
+        assert old in code, old
+        code = code.replace(old, new)
+    script = tmp_path / "example.py"
+    script.write_text(code)
+    res = subprocess.run([sys.executable, str(script)], cwd=tmp_path, capture_output=True,
+                         text=True, timeout=900)
+    assert res.returncode == 0 and "Traceback" not in res.stderr, res.stderr[-3000:]
+    return res.stdout
+
+
+def test_readme_particle_reference_block(tmp_path):
+    """The particle reference's example as a script, on 2 runs and 100 particles instead of
+    200 and 1000 (its workers are processes: without the guard, BrokenProcessPool)."""
+    code = python_block("reference_runs")
+    assert 'if __name__ == "__main__":' in code
+    run_as_script(code + "    print(ref.z_mean.shape)\n", tmp_path,
+                  [("200, seed=1", "2, seed=1"), ("n_particles=1000", "n_particles=100")])
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["example.py"]
+
+
+def test_readme_api_block(tmp_path):
+    """The API's example as a script: a run, its record tracked, a batch and a risk study (a
+    kinematic one with avoidance, 2 runs, instead of daa-risk's 20)."""
+    code = python_block("from cosim import api")
+    assert 'if __name__ == "__main__":' in code
+    out = run_as_script(code, tmp_path, [
+        ("runs=30, seed=1", "runs=3, seed=1"),
+        ('api.risk("daa-risk", runs=20, seed=1)',
+         "api.risk(\"thesis-C\", runs=2, seed=1, overrides=['daa.avoid=\"turn\"', "
+         "'duration_s=22'])")])
+    lines = out.splitlines()
+    assert len(lines) == 4, out
+    assert abs(float(lines[0])) < 0.1 and 0.5 < float(lines[1]) < 5.0  # rrel at 10 s, NIS
+    rmse, rows, facts = lines[2].split()
+    assert float(rmse) < 0.2 and int(rows) == 3 * 251 and int(facts) == 3
+    assert lines[3].startswith("{") and lines[3].endswith(" 2")
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["example.py"]  # nothing left
+
+
+def test_the_quick_start_lines_run_in_order(tmp_path, monkeypatch, capsys):
+    """The quick start's commands after the install, as a newcomer types them: the run writes
+    the record its cosim track line reads (there was no flight.csv to track)."""
+    text = README.read_text()
+    quick_start = text[text.index("## Quick start"):text.index("## The `cosim` command")]
+    commands = [c for c in re.findall(r"`((?:cosim|rerun) [^`]+)`", quick_start)
+                if not c.startswith("cosim batch")  # the main job: test_readme_block's
+                and "--web-viewer" not in c]  # a browser's viewer (the file: rerun's verify)
+    assert any(c.startswith("cosim track out/run1/record.parquet") for c in commands), commands
     monkeypatch.chdir(tmp_path)
-    scope = {}
-    exec(compile(quick, "README.md", "exec"), scope)  # noqa: S102 - the README's own example
-    ref = scope["ref"]
-    assert ref.z_mean.shape[0] == 2 and ref.z_mean.shape[-1] == 6
-    assert os.listdir(tmp_path) == []
+    for command in commands:
+        run_command(command, tmp_path, capsys)
+    assert (tmp_path / "out" / "track" / "track.parquet").exists()
+    summary = json.loads((tmp_path / "out" / "track" / "summary.json").read_text())
+    assert summary["record"] == "out/run1/record.parquet" and summary["bearings"] > 100
 
 
 def test_the_one_process_flag_the_readme_names_works():
