@@ -226,3 +226,19 @@ def test_the_one_process_flag_the_readme_names_works():
                          text=True, timeout=600)
     assert res.returncode == 0 and " passed" in res.stdout, res.stdout[-2000:] + res.stderr
     assert "created: " not in res.stdout  # no xdist workers
+
+
+def test_the_layout_tables_name_every_module():
+    """README's Layout and docs/design.md's package table name every module of tracker/ and
+    cosim/ (tracker/mixture.py and tracker/prior.py, the product's own, were missing)."""
+    layout = README.read_text()
+    layout = layout[layout.index("## Layout"):layout.index("## Conventions")]
+    design = (ROOT / "docs" / "design.md").read_text()
+    design = design[design.index("| package | what lives there"):design.index("Rules the code")]
+    for path in sorted([*(ROOT / "tracker").glob("*.py"), *(ROOT / "cosim").rglob("*.py")]):
+        if path.name == "__init__.py":
+            continue
+        stem = path.stem
+        for name, text in (("README.md", layout), ("docs/design.md", design)):
+            assert re.search(rf"`([\w/]*/)?{stem}(\.py)?`", text), f"{path.relative_to(ROOT)} " \
+                                                                    f"is not in {name}'s layout"
