@@ -140,12 +140,16 @@ def _split(x):
 
 def _t_star(s, v):
     """Unclamped horizontal time of closest approach -s.v/|v|^2 (0 without horizontal motion),
-    |v|^2 and the squared miss distance of the line."""
+    |v|^2 and the squared miss distance of the line, (s x v)^2 / |v|^2: |s|^2 - (s.v)^2 / |v|^2
+    cancels to a few digits far from a near-tangent line (a 35 s do365 interval flipped on its
+    last bits), the cross product does not."""
     vv = np.sum(v * v, axis=-1)
     sv = np.sum(s * v, axis=-1)
     moving = vv > 0.0
-    ts = np.where(moving, -sv / np.where(moving, vv, 1.0), 0.0)
-    m2 = np.maximum(np.sum(s * s, axis=-1) + sv * ts, 0.0)  # |s|^2 - (s.v)^2 / |v|^2
+    safe = np.where(moving, vv, 1.0)
+    ts = np.where(moving, -sv / safe, 0.0)
+    cross = s[..., 0] * v[..., 1] - s[..., 1] * v[..., 0]
+    m2 = np.where(moving, cross * cross / safe, np.sum(s * s, axis=-1))
     return ts, vv, m2
 
 
@@ -615,20 +619,89 @@ def first_time(flags, t):
 # ------------------------------------------------------------------ truth and scores
 
 
-def truth_losses(x_true, t, volume: Volume):
+# Steps per sample interval at which truth_losses looks for a loss on the flown path (each the
+# exact interval of its straight line: a loss shorter than a step is found too); a start is
+# then placed on the path itself (measured against a dense reference: within 3e-7 s with 5,
+# 10 or 20 steps on turning paths at 10 Hz; 4 steps cost 5x the one straight line per sample)
+TRUTH_SUBSTEPS = 4
+
+
+def _flown_between(x0, x1, h, u):
+    """The relative state at fraction u of a sample interval of h seconds, on the cubic
+    Hermite path through both samples' positions and velocities (x0, x1 (..., 6)): the flown
+    path to O(h^4) in position and O(h^3) in velocity, a turn's change of direction included."""
+    p0, v0, p1, v1 = x0[..., :3], x0[..., 3:] * h, x1[..., :3], x1[..., 3:] * h
+    u2, u3 = u * u, u * u * u
+    p = ((2 * u3 - 3 * u2 + 1) * p0 + (u3 - 2 * u2 + u) * v0 + (3 * u2 - 2 * u3) * p1
+         + (u3 - u2) * v1)
+    v = ((6 * u2 - 6 * u) * p0 + (3 * u2 - 4 * u + 1) * v0 + (6 * u - 6 * u2) * p1
+         + (3 * u2 - 2 * u) * v1) / h
+    return np.concatenate([p, v], axis=-1)
+
+
+def truth_losses(x_true, t, volume: Volume, substeps=TRUTH_SUBSTEPS):
     """Loss of ``volume`` along true trajectories sampled on a grid: x_true (N, K, 6) Cartesian
-    relative states at times t (K,). Between samples the true relative motion is taken as the
-    straight line from the earlier sample (exact to 0.5 a dt^2: millimetres at 10 Hz), so a
-    loss that begins and ends between two samples is still found.
+    relative states at times t (K,). Between samples the flown path is the cubic Hermite curve
+    through the samples' positions and velocities, searched in ``substeps`` steps, each the
+    exact straight-line interval of its state over its step (a loss that begins and ends
+    between samples is found), and a loss's start is then bisected on the path's own states:
+    a modified-tau loss starts where the turning velocity says (holding each sample's velocity
+    over its 10 Hz interval moved do365's starts by up to 0.1-0.2 s).
 
     Returns ``in_loss`` (N, K) (a violation within [t_k, t_k+1]; the last sample: at t_K) and
     ``start`` (N, K) its absolute start time, NaN where none.
     """
     t = np.asarray(t, float)
-    dt = np.append(np.diff(t), 0.0)
-    t_in, _ = loss_interval(x_true, volume, dt)
-    in_loss = np.isfinite(t_in)
-    return in_loss, np.where(in_loss, t + np.nan_to_num(t_in), np.nan)
+    x = np.asarray(x_true, float)
+    start = np.full(x.shape[:-1], np.nan)
+    if len(t) > 1:
+        dt = np.diff(t)
+        h = np.broadcast_to(dt[:, None], x[:, :-1, :1].shape)
+        step = dt / substeps
+        frac = np.full(start[:, :-1].shape, np.nan)  # where in the interval it starts (0-1)
+        for j in range(substeps):  # earliest step first: the first found is the start
+            xj = x[:, :-1] if j == 0 else _flown_between(x[:, :-1], x[:, 1:], h, j / substeps)
+            t_in, _ = loss_interval(xj, volume, step)
+            found = np.isnan(frac) & np.isfinite(t_in)
+            frac = np.where(found, (j + t_in / step) / substeps, frac)
+        # In loss at a sample, not in the interval before: the path entered in its last step,
+        # which that step's line missed
+        late = np.zeros_like(frac, bool)
+        late[:, 1:] = (frac[:, 1:] == 0.0) & np.isnan(frac[:, :-1])
+        frac[:, :-1] = np.where(late[:, 1:], 1.0, frac[:, :-1])
+        _refine_starts(x, h, frac, volume, substeps)
+        start[:, :-1] = t[:-1] + frac * dt
+    t_in, _ = loss_interval(x[:, -1], volume, 0.0)
+    start[:, -1] = np.where(np.isfinite(t_in), t[-1], np.nan)
+    return np.isfinite(start), start
+
+
+def _refine_starts(x, h, frac, volume, substeps, iterations=30):
+    """Move each loss that starts within a sample interval (``frac``, in place) to where the
+    flown path itself enters the volume: bisection on the instant's predicate over the step in
+    which it begins, from outside at its start to inside at its end (the straight line over a
+    step is the flown path to a few mm, but modified tau follows the velocity's turn)."""
+    at = frac * substeps
+    j = np.floor(at)
+    # inside step j, or at its start after a step whose line missed what the path met
+    inside = np.isfinite(frac) & ((at > j) | (j > 0))
+    n, k = np.nonzero(inside)
+    if not n.size:
+        return
+    x0, x1, hh = x[n, k], x[n, k + 1], h[n, k]
+
+    def violated(u):
+        return np.isfinite(loss_interval(_flown_between(x0, x1, hh, u[:, None]), volume,
+                                         0.0)[0])
+
+    first = j[n, k] - (at[n, k] == j[n, k])  # the step in which it begins
+    lo, hi = first / substeps, (first + 1) / substeps
+    ok = violated(hi) & ~violated(lo)  # a bracket: else the line's own start is kept
+    for _ in range(iterations):
+        mid = 0.5 * (lo + hi)
+        hit = violated(mid)
+        lo, hi = np.where(hit, lo, mid), np.where(hit, mid, hi)
+    frac[n[ok], k[ok]] = hi[ok]
 
 
 def loss_ahead(start, t, lookahead_s):

@@ -1,9 +1,9 @@
 """Detect-and-avoid outputs of a chunk of runs: the track's predicted CPA and probabilities
 (``tracker.daa``), its alerts, and the truth they are scored against.
 
-The truth side uses the true relative trajectory at the sample times, each interval between
-two samples taken as the straight line from the earlier one (``tracker.daa.truth_losses``): a
-loss of well clear that begins between samples is found with its time.
+The truth side uses the true relative trajectory at the sample times and the flown path
+between them (``tracker.daa.truth_losses``): a loss of well clear that begins between samples
+is found with its time.
 """
 
 from __future__ import annotations
