@@ -222,3 +222,14 @@ def test_the_truth_and_the_camera_call_none_of_numpys_dispatched_functions(monke
         monkeypatch.setattr(np, name, refuse(name))
     enc = engine.simulate(sc, np.random.SeedSequence(3))
     assert np.isfinite(enc.az[enc.valid]).all() and enc.valid.any()
+
+
+def test_the_cameras_portable_rotations_are_scipys():
+    """camera.body_to_ned (through tracker.portable) is scipy's ZYX rotation to rounding."""
+    from scipy.spatial.transform import Rotation
+
+    from cosim.sensing.camera import body_to_ned
+
+    att = np.random.default_rng(4).uniform([-np.pi, -1.5, -np.pi], [np.pi, 1.5, np.pi], (500, 3))
+    np.testing.assert_allclose(body_to_ned(att),
+                               Rotation.from_euler("ZYX", att[:, ::-1]).as_matrix(), atol=1e-15)
