@@ -33,8 +33,10 @@ def los_basis(az, el, fn=np):
     """Unit line of sight u and the orthonormal tangent vectors e_az, e_el, each (..., 3).
     ``fn``: where sin, cos (and arctan2, hypot below) come from: numpy, or
     ``tracker.portable`` for the same bits on every machine (the simulated truth)."""
-    ca, sa = fn.cos(az), fn.sin(az)
-    ce, se = fn.cos(el), fn.sin(el)
+    if fn is np:  # on every filter step's hot path
+        ca, sa, ce, se = np.cos(az), np.sin(az), np.cos(el), np.sin(el)
+    else:
+        (sa, se), (ca, ce) = fn.sincos(np.stack(np.broadcast_arrays(az, el)))
     # Filled in place rather than np.stack-ed: this is on every filter step's hot path.
     u = np.empty(np.shape(ca) + (3,))
     e_az = np.empty_like(u)

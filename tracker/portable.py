@@ -57,8 +57,8 @@ _SPLIT = 134217729.0  # 2**27 + 1: Veltkamp's split of a double into two 26-bit 
 
 
 def _horner(coefficients, x):
-    acc = np.full_like(x, coefficients[-1])
-    for c in coefficients[-2::-1]:
+    acc = coefficients[-1] * x + coefficients[-2]
+    for c in coefficients[-3::-1]:
         acc = acc * x + c
     return acc
 
@@ -81,7 +81,7 @@ def _two_square(a):
 def _reduce(x):
     """x = n pi/2 + (hi + lo), |hi + lo| <= about pi/4; n (float) and the quadrant n mod 4."""
     x = np.asarray(x, float)
-    if not np.all(np.isfinite(x)) or np.any(np.abs(x) >= MAX_ANGLE):
+    if not (np.abs(x) < MAX_ANGLE).all():  # NaN fails the comparison too
         raise ValueError(f"portable sin/cos: arguments must be finite and below {MAX_ANGLE:g} "
                          "in magnitude")
     n = np.rint(x * _TWO_OVER_PI)
@@ -105,18 +105,23 @@ def _cos_kernel(hi, lo):
     return w + ((werr - 0.5 * e) + (r2 * r2 * _horner(_COS, r2) - lo * hi))
 
 
-def sin(x):
+def sincos(x):
+    """(sin x, cos x), from one argument reduction."""
     hi, lo, q = _reduce(x)
     s, c = _sin_kernel(hi, lo), _cos_kernel(hi, lo)
-    out = np.where(q == 0.0, s, np.where(q == 1.0, c, np.where(q == 2.0, -s, -c)))
-    return out[()] if out.ndim == 0 else out
+    odd = (q == 1.0) | (q == 3.0)
+    sn, cs = np.where(odd, c, s), np.where(odd, s, c)
+    sn = np.where(q >= 2.0, -sn, sn)
+    cs = np.where((q == 1.0) | (q == 2.0), -cs, cs)
+    return (sn[()], cs[()]) if sn.ndim == 0 else (sn, cs)
+
+
+def sin(x):
+    return sincos(x)[0]
 
 
 def cos(x):
-    hi, lo, q = _reduce(x)
-    s, c = _sin_kernel(hi, lo), _cos_kernel(hi, lo)
-    out = np.where(q == 0.0, c, np.where(q == 1.0, -s, np.where(q == 2.0, -c, s)))
-    return out[()] if out.ndim == 0 else out
+    return sincos(x)[1]
 
 
 def _atan_unit(t):
@@ -140,7 +145,7 @@ def arctan2(y, x):
     ax, ay = np.abs(x), np.abs(y)
     swap = ay > ax
     num, den = np.where(swap, ax, ay), np.where(swap, ay, ax)
-    t = np.divide(num, den, out=np.zeros_like(num), where=den > 0.0)
+    t = np.divide(num, np.where(den > 0.0, den, 1.0))  # (0, 0): t = 0
     (hi, lo), tail = _atan_unit(t)
     lo = lo + tail
     # swap: pi/2 - a;  x < 0: pi - a (on the swapped or unswapped angle)

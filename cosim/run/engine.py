@@ -204,7 +204,8 @@ def kinematic_truth(scenario, t, rngs):
     heading = np.deg2rad(g["uav_heading_deg"])
     wind = environment.wind_ned(scenario["environment"])
     p_uav0 = np.array([0.0, 0.0, -g["altitude_m"]])
-    v_uav0 = g["uav_speed_mps"] * np.array([portable.cos(heading), portable.sin(heading), 0.0])
+    sh, ch = portable.sincos(heading)
+    v_uav0 = g["uav_speed_mps"] * np.array([ch, sh, 0.0])
     rel_p0, v_tgt0 = target_start(g["range_m"], np.deg2rad(g["az0_deg"]),
                                   np.deg2rad(g["el0_deg"]), np.deg2rad(g["alpha_deg"]),
                                   np.deg2rad(g["beta_deg"]), g["target_speed_mps"], heading)

@@ -29,9 +29,9 @@ def body_to_ned(attitude):
     then roll: scipy's ``from_euler("ZYX", [yaw, pitch, roll])``), through
     ``tracker.portable``: the same bits on every machine."""
     att = np.asarray(attitude, float)
-    cr, sr = portable.cos(att[..., 0]), portable.sin(att[..., 0])
-    cp, sp = portable.cos(att[..., 1]), portable.sin(att[..., 1])
-    cy, sy = portable.cos(att[..., 2]), portable.sin(att[..., 2])
+    sines, cosines = portable.sincos(att)
+    sr, sp, sy = (sines[..., i] for i in range(3))
+    cr, cp, cy = (cosines[..., i] for i in range(3))
     m = np.empty(att.shape[:-1] + (3, 3))
     m[..., 0, 0], m[..., 1, 0], m[..., 2, 0] = cp * cy, cp * sy, -sp
     m[..., 0, 1] = sr * sp * cy - cr * sy

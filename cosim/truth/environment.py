@@ -68,7 +68,8 @@ def wind_ned(environment) -> np.ndarray:
     ``wind_from_deg`` (it blows towards from + 180 deg)."""
     to = math.radians(environment["wind_from_deg"] + 180.0)
     v = environment["wind_speed_mps"]
-    return np.array([v * float(portable.cos(to)), v * float(portable.sin(to)), 0.0])
+    s, c = portable.sincos(to)
+    return np.array([v * c, v * s, 0.0])
 
 
 def turbulent(environment) -> bool:

@@ -40,7 +40,7 @@ def fly(t, position0, velocity0, schedule: TurnSchedule | None = None, noise_sig
     h = np.diff(edges)
     w = np.zeros_like(h) if schedule is None else schedule.rate(0.5 * (edges[:-1] + edges[1:]))
     psi = np.concatenate([[0.0], np.cumsum(w * h)])  # heading change at every edge
-    c, s = portable.cos(psi), portable.sin(psi)  # the truth's angles: the same bits anywhere
+    s, c = portable.sincos(psi)  # the truth's angles: the same bits anywhere
     v = np.empty((len(edges), 3))
     v[:, 0] = c * v0[0] - s * v0[1]
     v[:, 1] = s * v0[0] + c * v0[1]
@@ -175,11 +175,10 @@ def target_start(range_m, az0, el0, alpha, beta, target_speed, uav_heading=0.0):
     """Target position and velocity (NED) relative to a UAV at the origin flying at
     ``uav_heading``, from docs/design.md's geometry: the target at (range, az0, el0) in the UAV's
     heading frame, its velocity V_t * (-cos b cos a, cos b sin a, -sin b) there."""
-    cos, sin = portable.cos, portable.sin
-    ca, sa, cb, sb = cos(alpha), sin(alpha), cos(beta), sin(beta)
-    los = np.array([cos(el0) * cos(az0), cos(el0) * sin(az0), -sin(el0)])
+    (sa, sb, se, sz, sh), (ca, cb, ce, cz, ch) = portable.sincos(
+        np.array([alpha, beta, el0, az0, uav_heading], float))
+    los = np.array([ce * cz, ce * sz, -se])
     vel = target_speed * np.array([-cb * ca, cb * sa, -sb])
-    ch, sh = cos(uav_heading), sin(uav_heading)
 
     def turned(v):  # the heading's rotation, term by term (no BLAS: the same bits anywhere)
         return np.array([ch * v[0] - sh * v[1], sh * v[0] + ch * v[1], v[2]])
