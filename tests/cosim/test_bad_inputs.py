@@ -427,6 +427,9 @@ def test_the_stored_envelopes_are_where_jsbsim_trims():
         assert script.trims(model, lo, 1500.0) and script.trims(model, hi, 1500.0), model
         assert not script.trims(model, lo - 1.0, 1500.0), model
         assert not script.trims(model, hi + 1.0, 1500.0), model
+    # the script's own search, on a coarse grid, finds the same edges to its step
+    found = script.trim_envelope("t6texan2", 1500.0, grid=range(40, 171, 65), step=4.0)
+    assert abs(found[0] - 49.5) <= 4.0 and abs(found[1] - 154.5) <= 4.0, found
 
 
 def test_a_mixture_that_cannot_fit_is_refused_not_hung(tmp_path, capsys, record):

@@ -71,7 +71,8 @@ def test_a_maneuver_rate_sampled_outside_its_range(tmp_path, capsys):
     (["--runs", "100000000000"], "--runs: got 100000000000; allowed: an integer in [1, "),
     (["--runs", "10", "--set", "duration_s=3600", "--set", "sensor.rate_hz=1000", "--set",
       "geometry.beta_deg=0"],  # level: thesis-A's descent would reach the ground in an hour
-     "is 3600001 samples per run: a chunk of 10 runs needs about"),
+     "is 3600001 samples per run, with a mixture of 128 components (tracker.mixture_ranges 16 "
+     "x mixture_headings 8 x mixture_speeds 1): a chunk of 10 runs needs about"),
 ])
 def test_a_batch_that_cannot_fit_in_memory_is_refused_up_front(tmp_path, capsys, argv, says):
     out = tmp_path / "o"

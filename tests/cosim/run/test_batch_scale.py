@@ -78,17 +78,19 @@ def test_ray_backend_gives_the_same_bytes(tmp_path, monkeypatch):
 
 
 def test_an_aircraft_that_cannot_trim_fails_its_run_only(tmp_path):
-    """UAV speeds drawn per run from 40-150 m/s: the c172x does not trim at the fast ones;
+    """Intruder speeds drawn per run from 55-150 m/s, descending at 5 deg: within the T-6's
+    level envelope (so not refused up front), but it does not trim that descent at 65-95 m/s;
     those runs fail with JSBSim's reason and the others complete."""
-    speed = 'sample={"geometry.uav_speed_mps" = {dist = "uniform", low = 40, high = 150}}'
+    speed = 'sample={"geometry.target_speed_mps" = {dist = "uniform", low = 55, high = 150}}'
     assert main(["batch", "jsbsim-A", "--runs", "6", "--seed", "4", "--out", str(tmp_path),
-                 "--workers", "2", "--set", speed, "--set", "duration_s=6"]) == 0
+                 "--workers", "2", "--set", speed, "--set", "geometry.beta_deg=-5",
+                 "--set", "duration_s=6"]) == 0
     m = json.loads((tmp_path / "metrics.json").read_text())
     assert 0 < len(m["failed"]) < 6
-    assert all("TrimError" in f["reason"] and "c172x" in f["reason"] for f in m["failed"])
+    assert all("TrimError" in f["reason"] and "t6texan2" in f["reason"] for f in m["failed"])
     facts = pq.read_table(tmp_path / "run_facts.parquet").to_pydict()
     assert len(facts["run"]) == 6 - len(m["failed"])
-    assert max(facts["drawn:geometry.uav_speed_mps"]) < 100
+    assert all(not 65 <= v <= 95 for v in facts["drawn:geometry.target_speed_mps"])
 
 
 def test_progress_bar_on_a_terminal_and_silent_otherwise(tmp_path, capsys):

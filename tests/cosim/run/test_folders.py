@@ -151,9 +151,10 @@ def test_refused_commands_leave_no_folder_and_no_lock_file(tmp_path, capsys):
     refused(capsys, ["batch", *BATCH, "--out", str(legacy)],
             "holds files of an earlier cosim run already (run.parquet, summary.json)")
     assert sorted(os.listdir(legacy)) == ["run.parquet", "summary.json"]
-    # A run that fails writes nothing: its new folder goes again.
-    assert main(["run", "jsbsim-A", "--out", str(tmp_path / "f"), "--set",
-                 "geometry.uav_speed_mps=150", "--set", "duration_s=2"]) == 1  # no trim
+    # A run that fails writes nothing: its new folder goes again. (The T-6 trims level at
+    # 80 m/s, so the scenario is not refused up front, but not descending at 5 deg.)
+    assert main(["run", "jsbsim-A", "--out", str(tmp_path / "f"), "--set", "geometry.beta_deg=-5",
+                 "--set", "geometry.target_speed_mps=80", "--set", "duration_s=2"]) == 1
     assert not (tmp_path / "f").exists()
 
 
