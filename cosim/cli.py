@@ -11,17 +11,26 @@ work and returns its own status.
 from __future__ import annotations
 
 import argparse
+import contextlib
 import os
+import re
+import signal
 import sys
+import threading
 import time
 from pathlib import Path
-
-from tracker.records import record_columns
 
 from .io import outputs
 from .run import batch as batch_mod
 from .run import folders
-from .scenario import ScenarioError, builtin_descriptions, builtin_names, resolve, to_toml
+from .scenario import (
+    ScenarioError,
+    builtin_descriptions,
+    builtin_names,
+    did_you_mean,
+    resolve,
+    to_toml,
+)
 
 EPILOG_MAIN = """examples:
   cosim list
@@ -29,7 +38,7 @@ EPILOG_MAIN = """examples:
   cosim run thesis-A --seed 1 --out out/run1
   cosim run jsbsim-A --seed 1 --rrd encounter.rrd      # then: rerun encounter.rrd
   cosim batch thesis-A --runs 30 --seed 1 --out out/A --set tracker.filter="imm"
-  cosim track flight.csv --out out/track --init-range-m 3000 --init-closing-speed-mps 150
+  cosim track out/run1/record.parquet --out out/track   # the record cosim run wrote
   cosim encounters daa-uncor --runs 5 --seed 1 --out out/enc   # sampled, not flown
 
 built-in scenarios: {names} (cosim list describes them)
@@ -39,6 +48,32 @@ built-in scenarios: {names} (cosim list describes them)
 class UsageError(Exception):
     pass
 
+
+class Parser(argparse.ArgumentParser):
+    """argparse, with a "did you mean" for a mistyped command or choice, and numbers such as
+    -1e9 or -inf taken as an option's value (argparse takes only -1 and -1.5 for numbers)."""
+
+    def __init__(self, *args, **kwargs):
+        super().__init__(*args, **kwargs)
+        self._negative_number_matcher = re.compile(
+            r"^-(\d+\.?\d*|\.\d+)([eE][-+]?\d+)?$|^-(inf|infinity|nan)$", re.I)
+
+    def error(self, message):
+        choice = re.match(r"argument (\S+): invalid choice: '([^']*)' \(choose from (.*)\)$",
+                          message)
+        if choice:
+            message += did_you_mean(choice.group(2), re.findall(r"'([^']*)'", choice.group(3)))
+        super().error(message)
+
+    def unrecognized(self, extra):
+        """Exit 2 with this (sub)command's usage, naming the arguments it does not take and
+        the closest flag."""
+        flags = [f for a in self._actions for f in a.option_strings]
+        hint = "".join(did_you_mean(x.split("=")[0], flags) for x in extra if x.startswith("-"))
+        self.error("unrecognized arguments: " + " ".join(extra) + hint.replace("?; did", "? did"))
+
+
+DEFAULT_SEED = 0  # every command that draws: cosim run, batch, risk
 
 # A batch streams its runs to disk chunk by chunk, but the merge holds one row of facts per run
 # (about 1 kB) in memory: a million runs is about a gigabyte.
@@ -100,18 +135,71 @@ def cmd_list(args):
     return 0
 
 
-def _rrd_target(text):
+def _rrd_target(text, out):
     """--rrd FILE, checked before the run: a .rrd name, not a folder, in a folder that exists
-    and takes new files."""
+    and takes new files, and not in another job's folder (in ``out``, this job's, it may)."""
     rrd = Path(text)
     if rrd.suffix != ".rrd":
         raise UsageError(f"--rrd {text}: allowed: a file name ending in .rrd")
     if rrd.is_dir():
         raise UsageError(f"--rrd {text}: is a directory; allowed: a file name ending in .rrd")
+    if rrd.parent.resolve() == Path(out).resolve():
+        return rrd  # in the command's own folder, which its claim makes and checks
     if not rrd.parent.is_dir():
         raise UsageError(f"--rrd {text}: the folder {rrd.parent} does not exist")
+    folders.check_outside_other_jobs(rrd, "--rrd", out)
     outputs.ensure_folder(rrd.parent, "--rrd", label=f"--rrd {text}")
     return rrd
+
+
+class Stopped(KeyboardInterrupt):
+    """SIGINT or SIGTERM ended the command; ``note`` says what it left."""
+
+    def __init__(self, signum, note=""):
+        super().__init__(signal.Signals(signum).name)
+        self.signum, self.note = signum, note
+
+
+def _raise_stopped(signum, frame):
+    raise Stopped(signum)
+
+
+@contextlib.contextmanager
+def _claimed(out, command, job, what, **kwargs):
+    """``folders.claim_folder``, and on SIGINT or SIGTERM a ``Stopped`` that says what the
+    folder holds once the claim has let it go (nothing, or the unfinished job to redo)."""
+    try:
+        with folders.claim_folder(out, command, job, what, **kwargs) as claim:
+            try:
+                yield claim
+            except KeyboardInterrupt as exc:
+                signum = getattr(exc, "signum", signal.SIGINT)
+                note = (f"; {out} holds the unfinished {command}: the same command again "
+                        "redoes it" if claim.holds_output() else f"; nothing was kept in {out}")
+                raise Stopped(signum, note) from None
+    except Stopped:
+        raise
+    except KeyboardInterrupt as exc:  # while the folder was claimed: the claim undid itself
+        raise Stopped(getattr(exc, "signum", signal.SIGINT),
+                      f"; nothing was kept in {out}") from None
+
+
+def _write_all(claim, files, what, also=()):
+    """Write ``files`` ({name: (writer, content)}) into the claim's folder and mark the job
+    complete, all or none: a write that fails (a full disk) removes every one of them (an
+    earlier run's of the same job too) and the files in ``also`` (its recording), and the
+    error says so."""
+    out = claim.path
+    try:
+        for name, (write, content) in files.items():
+            write(out / name, content)
+        claim.finish()
+    except outputs.OutputError as exc:
+        for path in [*(out / name for name in files), *also]:
+            outputs.remove_quietly(path)
+        kept = f"nothing of the {what} was kept in {out}" + (
+            f" (nor {', '.join(map(str, also))})" if also else "")
+        raise outputs.OutputError(exc.path, f"{exc.cause}; {kept}") from None
 
 
 def cmd_run(args):
@@ -120,26 +208,24 @@ def cmd_run(args):
         raise UsageError("--seed: allowed: an integer >= 0")
     out = _out_dir(args.out)
     batch_mod.check_fits(sc, 1, 1, 1)
-    rrd = _rrd_target(args.rrd) if args.rrd else None
+    rrd = _rrd_target(args.rrd, out) if args.rrd else None
     job = folders.job_digest("run", sc, args.seed, None if rrd is None else str(rrd))
-    with folders.claim_folder(out, "run", job, f"{sc['name']}, seed {args.seed}",
-                              overwrite=args.overwrite, rerun=True) as claim:
+    with _claimed(out, "run", job, f"{sc['name']}, seed {args.seed}",
+                  overwrite=args.overwrite, rerun=True) as claim:
         return _run_into(claim, sc, args.seed, rrd)
 
 
 def _run_into(claim, sc, seed, rrd):
+    from . import api
+
     out = claim.path
-    result = batch_mod.run_chunk(sc, seed, [0], keep_arrays=True, keep_encounters=True)
-    if result.failed:
-        print(f"cosim run: the run failed: {result.failed[0]}", file=sys.stderr)
+    try:
+        result, table, record, summary = api.run_outputs(sc, seed)
+    except api.RunFailed as exc:
+        print(f"cosim run: {exc}", file=sys.stderr)
         return 1
-    outputs.write_table(out / "run.parquet", result.columns[0])
-    # What the tracker was given (bearings, navigation, mounting): cosim track reproduces the
-    # run's estimates from it alone.
-    outputs.write_table(out / "record.parquet", record_columns(result.encounters[0].record()))
-    summary = outputs.run_summary(result, sc, seed)
-    status = 0
-    if rrd is not None:  # after the run's table: a recording that fails loses nothing else
+    status, recorded = 0, []
+    if rrd is not None:  # a recording that fails loses nothing else
         spec = batch_mod.RecordSpec(str(rrd.parent), frozenset([0]), targets=((0, str(rrd)),))
         written = batch_mod.record_run(spec, sc, seed, 0, result.encounters[0],
                                        result.view, 0)
@@ -148,9 +234,13 @@ def _run_into(claim, sc, seed, rrd):
             print(f"cosim run: {written[len('error: '):]}", file=sys.stderr)
             status = 1
         else:
+            recorded.append(rrd)
             say(f"wrote {written} (open it with: rerun {written})")
-    outputs.write_json(out / "summary.json", summary)
-    claim.finish()
+    # What the tracker was given (bearings, navigation, mounting): cosim track reproduces the
+    # run's estimates from it alone.
+    _write_all(claim, {"run.parquet": (outputs.write_table, table),
+                       "record.parquet": (outputs.write_table, record),
+                       "summary.json": (outputs.write_json, summary)}, "run", recorded)
     rr = summary["rrel_at_s"]
     say(f"{sc['name']} seed {seed}: {summary['bearings']} bearings, closest approach "
         f"{summary['miss_distance_m']:.0f} m at {summary['closest_approach_s']:.1f} s; "
@@ -182,12 +272,12 @@ def _job_inputs(args, command, read_meta, noun):
     if not args.scenario:
         raise UsageError("NAME|FILE: missing; allowed: a built-in scenario or a TOML file "
                          "(or --resume DIR)")
-    for flag, value in (("--runs", args.runs), ("--seed", args.seed), ("--out", args.out)):
+    for flag, value in (("--runs", args.runs), ("--out", args.out)):
         if value is None:
             raise UsageError(f"{flag}: required (except with --resume DIR); allowed: see "
                              f"cosim {command} --help")
     sc = _scenario(args)
-    runs, seed = args.runs, args.seed
+    runs, seed = args.runs, DEFAULT_SEED if args.seed is None else args.seed
     if runs < 1 or runs > MAX_RUNS:
         raise UsageError(f"--runs: got {runs}; allowed: an integer in [1, {MAX_RUNS}]")
     if seed < 0:
@@ -202,7 +292,7 @@ def cmd_batch(args):
     if args.workers is not None and args.workers < 1:
         raise UsageError("--workers: allowed: an integer >= 1")
     workers = args.workers or batch_mod.default_workers()
-    record = _record_spec(args, runs)
+    record = _record_spec(args, runs, out)
     t0 = time.perf_counter()
     doc = batch_mod.run_batch_to_dir(sc, runs, seed, out, workers, args.backend,
                                      args.scheduler, resume=bool(args.resume),
@@ -214,10 +304,13 @@ def cmd_batch(args):
         say(line)
     for f in doc["failed"]:
         print(f"  run {f['run']} failed: {f['reason']}", file=sys.stderr)
-    if record is not None:
-        _report_recordings(out)
+    lost = _report_recordings(out) if record is not None else (0, 0)
     say(f"{wall:.1f} s on {workers} workers ({args.backend}); wrote {out}/metrics.json, "
         "runs.parquet, run_facts.parquet, scenario.toml, versions.json, chunks.json")
+    if lost[0]:  # a write during the work failed: the batch's own files are complete
+        print(f"cosim batch: error: {lost[0]} of {lost[1]} recordings could not be written "
+              f"(above); the batch's results in {out} are complete", file=sys.stderr)
+        return 1
     return 0 if doc["runs_ok"] else 1
 
 
@@ -273,7 +366,7 @@ def cmd_encounters(args):
     return 0 if not doc["failed"] else 1
 
 
-def _record_spec(args, runs):
+def _record_spec(args, runs, out):
     if not args.rrd_dir:
         if args.rrd_runs or args.rrd_failed:
             raise UsageError("--rrd-runs/--rrd-failed: allowed only with --rrd-dir DIR")
@@ -284,6 +377,7 @@ def _record_spec(args, runs):
     folder = Path(args.rrd_dir)
     if folder.exists() and not folder.is_dir():
         raise UsageError(f"--rrd-dir {args.rrd_dir}: exists and is not a directory")
+    folders.check_outside_other_jobs(folder, "--rrd-dir", out, folder=True)
     return batch_mod.RecordSpec(str(folder), frozenset(chosen), bool(args.rrd_failed))
 
 
@@ -313,21 +407,26 @@ def parse_run_list(text, runs):
 
 
 def _report_recordings(out):
+    """Print each recording of the batch; returns (failed, recorded)."""
     import pyarrow.parquet as pq
 
     path = Path(out) / "run_facts.parquet"
     if not path.exists():
-        return
+        return 0, 0
     facts = pq.read_table(path).to_pydict()
     n = len(facts["run"])
+    failed = total = 0
     for run, rec, why in zip(facts["run"], facts.get("recording", [None] * n),
                              facts.get("recorded_because", [None] * n), strict=True):
         if rec is None:
             continue
+        total += 1
         if rec.startswith("error: "):
+            failed += 1
             print(f"  run {run}: recording failed: {rec[len('error: '):]}", file=sys.stderr)
         else:
             say(f"  run {run}: {rec} ({why})")
+    return failed, total
 
 
 def cmd_track(args):
@@ -336,17 +435,21 @@ def cmd_track(args):
     from tracker.records import RecordError, load_record
 
     from .run import tracking
+    from .run.engine import tracker_config
 
+    sc = tracking.tracking_scenario(args.set or [], args.scenario)
+    fastest = tracker_config(sc).max_relative_speed_mps  # a track faster than this has diverged
     for flag, value, ok, allowed in (
             ("--init-range-m", args.init_range_m, lambda v: v > 0, "a number > 0"),
-            ("--init-closing-speed-mps", args.init_closing_speed_mps, lambda v: True, "a number")):
+            ("--init-closing-speed-mps", args.init_closing_speed_mps,
+             lambda v: abs(v) <= fastest, f"a number in [-{fastest:g}, {fastest:g}] (m/s, "
+             f"positive closing; the tracker ends a track faster than {fastest:g} m/s)")):
         if value is not None and not (math.isfinite(value) and ok(value)):
             raise UsageError(f"{flag}: got {value:g}; allowed: {allowed}")
-    sc = tracking.tracking_scenario(args.set or [], args.scenario)
     tracking.check_start(sc, args.init_range_m, args.init_closing_speed_mps)
     out = _out_dir(args.out)
     if args.rrd:
-        _rrd_target(args.rrd)
+        _rrd_target(args.rrd, out)
     try:
         record = load_record(args.file)
     except FileNotFoundError:
@@ -354,33 +457,29 @@ def cmd_track(args):
     except (RecordError, OSError, ValueError) as exc:  # pyarrow's parse errors are ValueErrors
         first = str(exc).strip().splitlines()[0] if str(exc).strip() else type(exc).__name__
         first = first.removeprefix(f"{args.file}: ")  # named once
-        raise UsageError(f"{args.file}: {first}") from None
+        raise UsageError(f"{args.file}: {_printable(first)}") from None
+    batch_mod.check_memory(sc, len(record), 1, 1, f"{args.file} has {len(record)} rows",
+                           "fewer mixture components (tracker.mixture_*)")
     job = folders.job_digest("track", folders.file_sha256(args.file), sc, args.init_range_m,
                              args.init_closing_speed_mps, args.rrd)
     what = ", ".join([Path(args.file).name] + [
         f"{name} {value:g} {unit}" for name, value, unit in (
             ("initial range", args.init_range_m, "m"),
             ("closing speed", args.init_closing_speed_mps, "m/s")) if value is not None])
-    with folders.claim_folder(out, "track", job, what, overwrite=args.overwrite,
-                              rerun=True) as claim:
+    with _claimed(out, "track", job, what, overwrite=args.overwrite, rerun=True,
+                  inputs=[args.file]) as claim:
         return _track_into(claim, args, record, sc)
 
 
 def _track_into(claim, args, record, sc):
-    from .run import tracking
+    from . import api
 
     out = claim.path
-    res = tracking.track_file_record(record, sc, args.init_range_m, args.init_closing_speed_mps)
-    res.daa = tracking.track_daa(record, res, sc)  # columns, summary and recording show it
-    init = {"init_range_m": args.init_range_m,
-            "init_closing_speed_mps": args.init_closing_speed_mps,
-            "start": tracking.start_used(sc, args.init_range_m, args.init_closing_speed_mps)}
-    if args.scenario:
-        init["scenario"] = args.scenario
-    summary = tracking.track_summary(record, res, sc, init, args.file)
-    outputs.write_table(out / "track.parquet", tracking.track_columns(record, res))
-    outputs.write_json(out / "summary.json", summary)
-    claim.finish()
+    res, columns, summary = api.track_outputs(record, sc, args.init_range_m,
+                                              args.init_closing_speed_mps, args.file,
+                                              args.scenario)
+    _write_all(claim, {"track.parquet": (outputs.write_table, columns),
+                       "summary.json": (outputs.write_json, summary)}, "track")
     if args.rrd:
         from .io.recording import RecordingError, RecordScene, write_run_recording
 
@@ -426,13 +525,19 @@ def cmd_regress(args):
     return 1 if failures else 0
 
 
+def _printable(text):
+    """``text`` with control characters (a NUL from a binary file, say) escaped: one clean
+    line for the terminal."""
+    return "".join(c if c.isprintable() else repr(c)[1:-1] for c in text)
+
+
 def _fmt(v):
     return "n/a" if v is None or v != v else f"{v:.4f}"
 
 
 def build_parser():
     names = ", ".join(builtin_names())
-    p = argparse.ArgumentParser(
+    p = Parser(
         prog="cosim",
         description="UAV sense-and-avoid encounters with angle-only tracking: simulate, "
                     "track, summarise.",
@@ -462,8 +567,9 @@ def build_parser():
         common(sp, optional=True)
         need = sp.add_argument_group("required (except with --resume DIR)")
         need.add_argument("--runs", type=int, metavar="N", help=f"number of {what}")
-        need.add_argument("--seed", type=int, metavar="S", help="root seed")
         need.add_argument("--out", metavar="DIR", help="output folder")
+        sp.add_argument("--seed", type=int, metavar="S", help=f"root seed (default "
+                        f"{DEFAULT_SEED}; with --resume: the folder's)")
         sp.add_argument("--workers", type=int, default=None,
                         help="worker processes (default: all cores)")
         sp.add_argument("--backend", choices=batch_mod.BACKENDS, default="processes",
@@ -483,18 +589,25 @@ def build_parser():
     common(sp)
     sp.set_defaults(func=cmd_show)
 
-    sp = sub.add_parser("run", help="one encounter: run.parquet and summary.json",
+    sp = sub.add_parser("run", help="one encounter: run.parquet, record.parquet, summary.json",
                         description="Simulate and track one encounter; write DIR/run.parquet "
                                     "(one row per sample: truth, bearing, estimate, sigma, "
-                                    "model probabilities) and DIR/summary.json.",
+                                    "model probabilities), DIR/record.parquet (what the "
+                                    "tracker was given: bearings and own-ship navigation, the "
+                                    "input of cosim track, docs/record-format.md) and "
+                                    "DIR/summary.json (DIR: --out, default out/run).",
                         epilog="examples:\n  cosim run thesis-A --seed 1 --out out/run1\n"
+                               "  cosim track out/run1/record.parquet --out out/track   "
+                               "# track its bearings again, without truth\n"
                                "  cosim run jsbsim-A --seed 1 --rrd encounter.rrd   "
                                "# then: rerun encounter.rrd",
                         formatter_class=argparse.RawDescriptionHelpFormatter)
     common(sp)
-    sp.add_argument("--seed", type=int, default=0, help="root seed (default 0); the run is "
-                    "run 0 of a batch with this seed")
-    sp.add_argument("--out", default="out/run", metavar="DIR", help="output folder")
+    sp.add_argument("--seed", type=int, default=DEFAULT_SEED, metavar="S",
+                    help=f"root seed (default {DEFAULT_SEED}); the run is run 0 of a batch with "
+                         "this seed")
+    sp.add_argument("--out", default="out/run", metavar="DIR",
+                    help="output folder (default: out/run)")
     sp.add_argument("--overwrite", action="store_true",
                     help="replace another job's files in --out DIR (otherwise a folder that "
                          "holds another run, batch or track is refused)")
@@ -513,7 +626,7 @@ def build_parser():
                                "--workers 2\n  cosim batch --resume out/A\n"
                                "  cosim batch thesis-A --runs 5000 --seed 1 --out out/big "
                                "--backend dask --scheduler tcp://host:8786",
-                        usage="cosim batch NAME|FILE --runs N --seed S --out DIR [options]\n"
+                        usage="cosim batch NAME|FILE --runs N --out DIR [--seed S] [options]\n"
                               "       cosim batch --resume DIR [--workers N] [--backend ...]",
                         formatter_class=argparse.RawDescriptionHelpFormatter)
     job_options(sp, "runs", "the batch", "replace another job's files in --out DIR "
@@ -539,7 +652,7 @@ def build_parser():
                                     "print the table (docs/avoidance.md).",
                         epilog="examples:\n  cosim risk daa-risk --runs 500 --seed 1 --out out/risk"
                                "\n  cosim risk --resume out/risk",
-                        usage="cosim risk NAME|FILE --runs N --seed S --out DIR [options]\n"
+                        usage="cosim risk NAME|FILE --runs N --out DIR [--seed S] [options]\n"
                               "       cosim risk --resume DIR [--workers N] [--backend ...]",
                         formatter_class=argparse.RawDescriptionHelpFormatter)
     job_options(sp, "encounters", "the study", "replace another job's files in --out DIR "
@@ -575,7 +688,8 @@ def build_parser():
                                     "sigmas, range, range rate, time to go, the estimated "
                                     "target position, NIS, model probabilities) and "
                                     "DIR/summary.json. No truth is needed.",
-                        epilog="examples:\n  cosim track flight.csv --out out/track\n"
+                        epilog="examples:\n  cosim run thesis-A --seed 1 --out out/run1 && "
+                               "cosim track out/run1/record.parquet --out out/track\n"
                                "  cosim track flight.csv --out out/track --init-range-m 3000 "
                                "   # a range guess narrows the prior\n"
                                "  cosim run daa-crossing --seed 5 --out D && cosim track "
@@ -631,23 +745,36 @@ def main(argv=None):
     write during the work, a regression); 2 bad input (a scenario key, a flag, a file or
     folder that cannot be used, checked before the work starts); 128 + N stopped by signal N
     (130 SIGINT, 143 SIGTERM), the batch folder resumable."""
-    parser = build_parser()
-    args = parser.parse_args(argv)
+    main_thread = threading.current_thread() is threading.main_thread()
+    old = signal.signal(signal.SIGTERM, _raise_stopped) if main_thread else None
+    command = "cosim"
     try:
+        parser = build_parser()
+        args, extra = parser.parse_known_args(argv)
+        command = f"cosim {args.command}"
+        if extra:
+            subcommands = next(a for a in parser._actions
+                               if isinstance(a, argparse._SubParsersAction))
+            subcommands.choices[args.command].unrecognized(extra)
         return args.func(args)
     except (ScenarioError, UsageError, batch_mod.BatchError, folders.FolderRefused,
             outputs.UnusableFolder) as exc:
-        print(f"cosim {args.command}: error: {exc}", file=sys.stderr)
+        print(f"{command}: error: {exc}", file=sys.stderr)
         return 2
     except (batch_mod.BatchIncomplete, outputs.OutputError) as exc:
-        print(f"cosim {args.command}: error: {exc}", file=sys.stderr)
+        print(f"{command}: error: {exc}", file=sys.stderr)
         return 1
     except batch_mod.BatchInterrupted as exc:
-        print(f"cosim {args.command}: {exc}", file=sys.stderr)
+        print(f"{command}: {exc}", file=sys.stderr)
         return 128 + exc.signum
-    except KeyboardInterrupt:
-        print(f"cosim {args.command}: interrupted", file=sys.stderr)
-        return 130
+    except KeyboardInterrupt as exc:  # SIGINT, or SIGTERM (Stopped) outside a batch's pool
+        signum = getattr(exc, "signum", signal.SIGINT)
+        print(f"{command}: interrupted by {signal.Signals(signum).name}"
+              f"{getattr(exc, 'note', '')}", file=sys.stderr)
+        return 128 + signum
+    finally:
+        if old is not None:
+            signal.signal(signal.SIGTERM, old)
 
 
 if __name__ == "__main__":

@@ -2,7 +2,7 @@
 inside functions too, where a circle hides) is resolved and held against the stage order.
 
 ``cosim``'s stages, lowest first: scenario, traffic, truth, sensing, io, run, and on top the
-commands (cli and the apps beside it, regress and thesis). A stage imports only its own and
+commands (cli, its console script and API, regress and thesis). A stage imports only its own and
 lower stages. ``io`` (files, tables and recordings) sits below ``run``: a batch writes its
 parts, tables and recordings through it, and a recording reads the results it is given by
 their attributes, never by importing the code that made them. ``tracker`` imports none of
@@ -18,7 +18,7 @@ import pytest
 
 ROOT = Path(__file__).resolve().parents[1]
 STAGES = ("scenario", "traffic", "truth", "sensing", "io", "run", "commands")
-COMMANDS = {"cli", "regress", "thesis", "__init__", "__main__"}  # the top: may import any stage
+COMMANDS = {"cli", "command", "api", "regress", "thesis", "__init__", "__main__"}  # the top: may import any stage
 TRACKER_NEVER = ("cosim", "jsbsim", "rerun")
 
 

@@ -20,6 +20,7 @@ chunk that cannot fit in memory.
 
 from __future__ import annotations
 
+import math
 import os
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -112,7 +113,7 @@ def loop_arm(scenario, arm=None):
 
 
 def run_chunk(scenario, seed, runs, index=0, keep_arrays=False, record=None,
-              keep_encounters=False, heartbeat=None, arm=None) -> ChunkResult:
+              keep_encounters=False, heartbeat=None, arm=None, progress=None) -> ChunkResult:
     """Simulate and track the given runs (a worker's unit of work); with ``record`` (a
     RecordSpec) also write the chosen runs' Rerun recordings (in this process: the run's arrays
     are here). ``keep_encounters``: also keep the runs' Encounters and the result view (to
@@ -120,14 +121,18 @@ def run_chunk(scenario, seed, runs, index=0, keep_arrays=False, record=None,
     after each run's flight, after the chunk's tracking, after each run's tables (the pool
     takes a worker whose heartbeat stops for a hung one; the closed loop beats every frame). A
     scenario that avoids, or an ``arm`` of ``closed_loop.ARMS``, flies the closed loop
-    (``cosim.run.closed_loop``)."""
+    (``cosim.run.closed_loop``). ``progress(phase, done)`` says how far the chunk is, run by
+    run (``PHASES``; the progress bar's, nothing else depends on it)."""
     beat = heartbeat or _no_beat
+    report = progress or _no_progress
     arm = loop_arm(scenario, arm)
     if arm is not None:
         return _run_loop_chunk(scenario, seed, runs, index, keep_arrays, record,
-                               keep_encounters, arm, beat)
+                               keep_encounters, arm, beat, report)
     failed, encs, ok = {}, [], []
-    for r in runs:
+    for flown, r in enumerate(runs):
+        if flown:
+            report("flights", flown)
         beat()
         try:
             enc = engine.simulate(scenario, run_seed(seed, r))
@@ -137,6 +142,7 @@ def run_chunk(scenario, seed, runs, index=0, keep_arrays=False, record=None,
             ok.append(r)
         except Exception as exc:  # noqa: BLE001 - a run's failure is data, not a crash
             failed[r] = exception_text(exc)
+    report("flights", len(runs))
     beat()
     try:
         pairs = [(ok, encs, engine.track(scenario, encs))] if encs else []
@@ -148,11 +154,12 @@ def run_chunk(scenario, seed, runs, index=0, keep_arrays=False, record=None,
                 pairs.append(([r], [enc], engine.track(scenario, [enc])))
             except Exception as exc:  # noqa: BLE001
                 failed[r] = exception_text(exc)
+    report("tracking", len(runs))
     beat()
     t = engine.sample_times(scenario)
     try:
         return _assemble(scenario, seed, index, t, pairs, failed, keep_arrays, record,
-                         keep_encounters, beat)
+                         keep_encounters, beat, report=report)
     except Exception:  # noqa: BLE001 - a run whose estimate breaks the summaries (a singular
         # covariance in its NEES, say) fails alone: find it one run at a time
         good = []
@@ -173,21 +180,41 @@ def _no_beat():
     pass
 
 
+# A chunk's phases, in order: each run's flight, the chunk's tracking, its DAA and summaries,
+# each run's tables (a closed loop flies, tracks and avoids its runs together, frame by frame:
+# its "flights" count frames in runs' worth)
+PHASES = ("flights", "tracking", "summaries", "tables")
+
+
+def _no_progress(phase, done):
+    pass
+
+
 def _run_loop_chunk(scenario, seed, runs, index, keep_arrays, record, keep_encounters, arm,
-                    beat):
+                    beat, report=_no_progress):
     """A chunk flown in the closed loop: its runs fly, track and avoid together."""
     from . import closed_loop
 
     t = engine.sample_times(scenario)
+    beats = [0]
+
+    def frame_beat():  # after each run's start, then once a frame
+        beats[0] += 1
+        frames = beats[0] - len(runs)
+        if frames > 0:
+            report("flights", len(runs) * min(1.0, frames / len(t)))
+        beat()
+
     try:
         loop = closed_loop.fly_chunk(scenario, [run_seed(seed, r) for r in runs], runs, arm,
-                                     heartbeat=beat)
+                                     heartbeat=frame_beat)
     except Exception as exc:  # noqa: BLE001 - the loop's failure fails its runs
         return ChunkResult(index, [], t, [], [], {r: exception_text(exc) for r in runs})
     pairs = [(loop.runs, loop.encounters, loop.track)] if loop.runs else []
+    report("tracking", len(runs))
     try:
         return _assemble(scenario, seed, index, t, pairs, loop.failed, keep_arrays, record,
-                         keep_encounters, beat, loop=loop)
+                         keep_encounters, beat, loop=loop, report=report)
     except Exception as exc:  # noqa: BLE001 - runs flown together fail together
         why = exception_text(exc)
         return ChunkResult(index, [], t, [], [], {**loop.failed, **dict.fromkeys(loop.runs,
@@ -195,7 +222,7 @@ def _run_loop_chunk(scenario, seed, runs, index, keep_arrays, record, keep_encou
 
 
 def _assemble(scenario, seed, index, t, pairs, failed, keep_arrays, record, keep_encounters,
-              beat=_no_beat, loop=None):
+              beat=_no_beat, loop=None, report=_no_progress):
     """The ChunkResult of tracked runs: run tables, facts, metric sums (and recordings); a
     closed loop's (``loop``) also its DAA as acted on and its avoidance facts and columns."""
     if not pairs:
@@ -225,8 +252,11 @@ def _assemble(scenario, seed, index, t, pairs, failed, keep_arrays, record, keep
         loop.check_daa(chunk_daa.est)
     view.daa = chunk_daa  # recordings draw it
     view.loop = loop
+    report("summaries", len(keep_encs) + len(failed))
     columns, facts = [], []
     for i, enc in enumerate(keep_encs):
+        if i:
+            report("tables", i)
         beat()
         columns.append(engine.run_table_columns(enc, view, i, nees[i]))
         f = engine.geometry_facts(enc)
@@ -339,8 +369,11 @@ def _env_chunk_runs():
 
 # Memory a chunk holds per run and sample time while it is tracked (estimate, covariance,
 # truth, bearings, run table): 1.2-1.5 kB measured with tracemalloc for kinematic, IMM and
-# JSBSim runs; rounded up.
+# JSBSim runs; rounded up. A bearings start holds a mixture: per component and sample, 412-495
+# bytes more (peak RSS of a 50-run thesis-A chunk: 0.90 GB with the default 128 components,
+# 2.76 GB with 512; tracemalloc 0.49 kB at 512-2048 components); rounded up.
 BYTES_PER_RUN_SAMPLE = 2048
+BYTES_PER_COMPONENT_SAMPLE = 512
 
 
 def _physical_memory():
@@ -359,19 +392,90 @@ def check_fits(scenario, runs, workers, chunk_runs):
 
     check_flyable(scenario)
     check_trackable(scenario)
+    check_flyable(scenario)
+    k = len(engine.sample_times(scenario))
+    check_memory(scenario, k, min(chunk_runs, runs), max(1, min(workers, -(-runs // chunk_runs))),
+                 f"duration_s {scenario['duration_s']:g} at sensor.rate_hz "
+                 f"{scenario['sensor']['rate_hz']:g} is {k} samples per run")
+
+
+def mixture_components(tracker):
+    """The components a track's start holds: the bearings start's mixture, else one."""
+    if tracker["initial_guess"] != "bearings":
+        return 1
+    return tracker["mixture_ranges"] * tracker["mixture_headings"] * tracker["mixture_speeds"]
+
+
+def check_memory(scenario, k, chunk_runs, parallel, samples_text,
+                 allowed="fewer mixture components, a shorter duration_s, a lower "
+                         "sensor.rate_hz, fewer --workers or a smaller COSIM_CHUNK_RUNS"):
+    """Refuse tracking that this machine cannot hold at once: ``parallel`` chunks of
+    ``chunk_runs`` runs of ``k`` samples, each run with its mixture's components (each chunk
+    would fail with MemoryError, or page for hours)."""
     memory = _physical_memory()
     if not memory:
         return
-    k = len(engine.sample_times(scenario))
-    per_chunk = min(chunk_runs, runs) * k * BYTES_PER_RUN_SAMPLE
-    parallel = max(1, min(workers, -(-runs // chunk_runs)))
+    m = mixture_components(scenario["tracker"])
+    per_chunk = chunk_runs * k * (BYTES_PER_RUN_SAMPLE + m * BYTES_PER_COMPONENT_SAMPLE)
     if per_chunk * parallel > memory:
         gb = 1e9
+        trk = scenario["tracker"]
+        mixture = (f", with a mixture of {m} components (tracker.mixture_ranges "
+                   f"{trk['mixture_ranges']} x mixture_headings {trk['mixture_headings']} x "
+                   f"mixture_speeds {trk['mixture_speeds']})" if m > 1 else "")
+        runs = f"a chunk of {chunk_runs} runs" if chunk_runs > 1 else "a run"
+        on = f", on each of {parallel} workers," if parallel > 1 else ""
         raise BatchError(
-            f"duration_s {scenario['duration_s']:g} at sensor.rate_hz "
-            f"{scenario['sensor']['rate_hz']:g} is {k} samples per run: a chunk of "
-            f"{min(chunk_runs, runs)} runs needs about {per_chunk / gb:.1f} GB, on each of "
-            f"{parallel} workers, and this machine has {memory / gb:.1f} GB; allowed: a "
-            "shorter duration_s, a lower sensor.rate_hz, fewer --workers or a smaller "
-            "COSIM_CHUNK_RUNS")
+            f"{samples_text}{mixture}: {runs} needs about {per_chunk / gb:.3g} GB{on} and this "
+            f"machine has {memory / gb:.1f} GB; allowed: {allowed}")
 
+
+def trim_speeds(model, altitude_lo, altitude_hi):
+    """(lowest, highest) true airspeed at which ``model`` trims straight and level at every
+    altitude in [altitude_lo, altitude_hi] (``aircraft.TRIM_ENVELOPES``, edges interpolated;
+    (inf, -inf) above its last row), or None for a model without a measured envelope."""
+    from ..truth.aircraft import TRIM_ENVELOPES
+
+    rows = TRIM_ENVELOPES.get(model)
+    if rows is None:
+        return None
+    if altitude_hi > rows[-1][0]:
+        return math.inf, -math.inf
+    alts = np.array([r[0] for r in rows])
+    at = np.unique(np.clip(np.concatenate([[altitude_lo, altitude_hi],
+                                           alts[(alts > altitude_lo) & (alts < altitude_hi)]]),
+                           alts[0], alts[-1]))
+    lo = np.interp(at, alts, [r[1] for r in rows])
+    hi = np.interp(at, alts, [r[2] for r in rows])
+    return float(lo.max()), float(hi.min())
+
+
+def check_flyable(scenario):
+    """Refuse up front JSBSim runs whose airframe cannot fly the scenario's speed (fixed or
+    sampled) at its altitude: each such run would fail its trim on its own. Names the key,
+    the airframe and where it trims."""
+    from ..scenario.schema import key_range
+
+    if scenario["truth"] != "jsbsim":
+        return
+    alt_lo, alt_hi, _ = key_range(scenario, "geometry.altitude_m")
+    for side in ("uav", "target"):
+        key = f"geometry.{side}_speed_mps"
+        model = scenario[side]["aircraft"]
+        edges = trim_speeds(model, alt_lo, alt_hi)
+        if edges is None:
+            continue
+        v_lo, v_hi, sampled = key_range(scenario, key)
+        lo, hi = edges
+        if lo <= v_lo and v_hi <= hi:
+            continue
+        alt = f"{alt_lo:g} m" if alt_lo == alt_hi else f"{alt_lo:g}-{alt_hi:g} m"
+        got = (f"sample.{key}: draws {v_lo:g}-{v_hi:g} m/s" if sampled
+               else f"{key}: got {v_lo:g} m/s")
+        if lo <= hi:
+            where, allowed = f"trims in level flight at {lo:g}-{hi:g} m/s", "speeds in that range"
+        else:
+            where, allowed = "does not trim in level flight", "a lower geometry.altitude_m"
+        raise BatchError(f"{got}, but the {side}'s {model} {where} at {alt} "
+                         f"(geometry.altitude_m); allowed: {allowed}, or another "
+                         f"{side}.aircraft")

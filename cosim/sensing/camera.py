@@ -29,7 +29,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from tracker.records import euler_matrices
+from tracker import portable
+from tracker.msc import bearing_of
 
 
 @dataclass(frozen=True)
@@ -72,7 +73,7 @@ class Camera:
 
     def nominal_to_body(self):
         """The nominal camera frame in the body (3, 3): what the tracker is told."""
-        return euler_matrices(np.asarray(self.mounting, float)[None])[0]
+        return body_to_ned(np.asarray(self.mounting, float))
 
     def draw(self, n, rngs):
         """What this camera draws for a run of n frames, each from its stream of ``rngs``
@@ -90,7 +91,7 @@ class Camera:
         nominal = self.nominal_to_body()
         if draws.misalignment is None:
             return nominal
-        return nominal @ euler_matrices(draws.misalignment[None])[0]
+        return _times(nominal, body_to_ned(draws.misalignment))
 
     def image(self, relative_position, attitude, draws):
         """A whole run's bearings: az, el (K,) (NaN where none), in_view and valid (K,) of its
@@ -152,11 +153,11 @@ def image(relative_position, attitude, to_body, fov_az, fov_el, noise_az, noise_
     below the detection probability and the range within the detection range (0: unlimited).
     The parameters are per row (R,) or one for all. Returns az, el (R,) (NaN where not valid),
     in_view and valid (R,) (valid: in view and, where detection is modelled, detected)."""
-    from tracker.frames_compiled import camera_rows
-
-    rel = np.ascontiguousarray(relative_position, float)
-    az, el, range_m = camera_rows(rel, np.ascontiguousarray(attitude, float),
-                                  np.ascontiguousarray(to_body, float))
+    rel = np.asarray(relative_position, float)
+    los_body = _transposed_times(body_to_ned(attitude), rel)
+    az, el = bearing_of(_transposed_times(np.asarray(to_body, float), los_body), portable)
+    range_m = np.sqrt(rel[..., 0] * rel[..., 0] + rel[..., 1] * rel[..., 1]
+                      + rel[..., 2] * rel[..., 2])
     in_view = (np.abs(az) < fov_az) & (np.abs(el) < fov_el)
     az = az + noise_az
     el = el + noise_el
@@ -164,6 +165,38 @@ def image(relative_position, attitude, to_body, fov_az, fov_el, noise_az, noise_
     seen &= np.where(np.asarray(detection_range_m) > 0, range_m <= detection_range_m, True)
     valid = in_view & np.where(detection_modelled, seen, True)
     return np.where(valid, az, np.nan), np.where(valid, el, np.nan), in_view, valid
+
+
+def body_to_ned(attitude):
+    """The rotation matrices (..., 3, 3) of roll, pitch, yaw angles (..., 3) (yaw, then pitch,
+    then roll: scipy's ``from_euler("ZYX", [yaw, pitch, roll])``), through
+    ``tracker.portable``: the same bits on every machine."""
+    att = np.asarray(attitude, float)
+    sines, cosines = portable.sincos(att)
+    sr, sp, sy = (sines[..., i] for i in range(3))
+    cr, cp, cy = (cosines[..., i] for i in range(3))
+    m = np.empty(att.shape[:-1] + (3, 3))
+    m[..., 0, 0], m[..., 1, 0], m[..., 2, 0] = cp * cy, cp * sy, -sp
+    m[..., 0, 1] = sr * sp * cy - cr * sy
+    m[..., 1, 1] = sr * sp * sy + cr * cy
+    m[..., 2, 1] = sr * cp
+    m[..., 0, 2] = cr * sp * cy + sr * sy
+    m[..., 1, 2] = cr * sp * sy - sr * cy
+    m[..., 2, 2] = cr * cp
+    return m
+
+
+def _times(a, b):
+    """a @ b for (..., 3, 3) stacks, term by term (no BLAS: the same bits anywhere)."""
+    return np.stack([np.stack([a[..., i, 0] * b[..., 0, j] + a[..., i, 1] * b[..., 1, j]
+                               + a[..., i, 2] * b[..., 2, j] for j in range(3)], axis=-1)
+                     for i in range(3)], axis=-2)
+
+
+def _transposed_times(m, v):
+    """m^T v for (..., 3, 3) and (..., 3), term by term."""
+    return np.stack([m[..., 0, j] * v[..., 0] + m[..., 1, j] * v[..., 1] + m[..., 2, j] * v[..., 2]
+                     for j in range(3)], axis=-1)
 
 
 def camera_bearings(relative_position, attitude, mounting, sigma_az, sigma_el, fov_az, fov_el,
@@ -175,9 +208,9 @@ def camera_bearings(relative_position, attitude, mounting, sigma_az, sigma_el, f
     Returns az, el (K,) and valid (K,)."""
     rel = np.asarray(relative_position, float)
     k = len(rel)
-    to_body = euler_matrices(np.asarray(mounting, float)[None])[0]
+    to_body = body_to_ned(np.asarray(mounting, float))
     if misalignment is not None:
-        to_body = to_body @ euler_matrices(np.asarray(misalignment, float)[None])[0]
+        to_body = _times(to_body, body_to_ned(np.asarray(misalignment, float)))
     noise_az = rng.normal(0.0, sigma_az, k) if rng is not None else 0.0
     noise_el = rng.normal(0.0, sigma_el, k) if rng is not None else 0.0
     az, el, _, valid = image(rel, np.asarray(attitude, float).reshape(k, 3),

@@ -81,9 +81,9 @@ def test_the_bands_chart_is_over_the_heading_change_in_degrees(recorded):
 def test_a_maneuver_the_avoidance_suspended_is_listed_as_suspended(recorded):
     """The S-turn planned for 5-9 s fell inside the avoidance (from its start, in the facts, to
     the plan's return): the events say it was not flown, at its planned start, and list no
-    start or end of it. The flown track shows no S-turn then: the same heading change over
-    5-7 s as over 7-9 s (the avoidance's steady turn or its hold), where the S-turn would have
-    turned 8 deg right and then 8 deg back."""
+    start or end of it. The flown track shows no S-turn then: over 5-9 s the heading goes one
+    way (the avoidance's turn, its review or its hold), where the S-turn would have turned
+    8 deg right and then 8 deg back, beyond the net change."""
     rec, facts, table = recorded
     assert facts["avoid_start_s"] < 5.0
     texts = [r[1] for r in event_rows(rec, "/events")]
@@ -93,8 +93,8 @@ def test_a_maneuver_the_avoidance_suspended_is_listed_as_suspended(recorded):
     assert not any(x.startswith(("UAV maneuver: ", "UAV maneuver ends")) for x in texts)
     t = np.asarray(table["t_s"])
     heading = np.degrees(np.unwrap(np.asarray(table["uav_yaw_rad"])))
-    at = {s: heading[int(np.argmin(np.abs(t - s)))] for s in (5.0, 7.0, 9.0)}
-    assert abs((at[7.0] - at[5.0]) - (at[9.0] - at[7.0])) < 1.0
+    window = heading[(t >= 5.0) & (t <= 9.0)]
+    assert np.ptp(window) - abs(window[-1] - window[0]) < 1.0
 
 
 def test_every_plot_opens_on_the_runs_window(recorded):
