@@ -179,8 +179,9 @@ class MixtureBank:
         if clipped.ndim > 1:  # the IMM's, per model
             clipped = clipped.any(axis=-1)
         clipped = clipped.reshape(n, w) & self.alive
-        # Pruned: what the bearings have ruled out (weight below the threshold).
-        keep = self.alive & ~(lw < np.log(self.prune_weight))
+        # Pruned: what the bearings have ruled out (weight below the threshold), in the runs
+        # updated here only (a run that took no bearing keeps its components as they are).
+        keep = self.alive & ~(mask[:, None] & (lw < np.log(self.prune_weight)))
         # A run keeps its heaviest component whatever happens (a track is never empty).
         best = np.argmax(np.where(self.alive, lw, -np.inf), axis=1)
         keep[np.arange(n), best] |= self.alive[np.arange(n), best]

@@ -148,6 +148,26 @@ def test_a_run_does_not_depend_on_its_batch_mates():
     assert np.array_equal(a.index, b.index) and np.array_equal(a.z, b.z)
 
 
+def test_a_run_starting_while_a_batch_mate_updates_keeps_its_whole_prior():
+    """A run whose track starts at a frame where a batch-mate takes a bearing: its start's
+    components under the prune weight (the prior's near range cells) are kept until its own
+    first update, as when it is tracked alone (pruning only where a bearing was used)."""
+    t, y, R, pos, vel, zt = _inputs(2)
+    y[1, :15] = np.nan  # run 1 starts at 1.5 s, while run 0 is being updated
+    cfg = TrackerConfig()
+    start = BearingsStart(BearingsPrior((50.0, 5000.0), (20.0, 120.0)), MixtureCells(16, 4, 1))
+    assert np.exp(start(np.arange(1), 0, y[1, 15:16], R[1, 15:16], vel[1, 15:16],
+                        None).logw).min() < cfg.mixture_prune_weight
+    batch = track_batch(t, y, R, pos, vel, cfg, start=start, single_run=False)
+    alone = track_batch(t, y[1:], R[1:], pos[1:], vel[1:], cfg, start=start, single_run=False)
+    k = len(t)
+    a, b = batch.components.for_run(1, k), alone.components.for_run(0, k)
+    assert np.count_nonzero(a.index == 15) == 64  # every cell at the start
+    assert np.array_equal(a.index, b.index) and np.array_equal(a.z, b.z)
+    for name in ("z", "P", "nis"):
+        assert np.array_equal(getattr(batch, name)[1:], getattr(alone, name), equal_nan=True)
+
+
 def test_mixture_p_lowc_is_the_weighted_sum_against_brute_force():
     """p_lowc of a mixture step against brute-force sampling of the mixture (component by
     weight, then its Gaussian, DAIDALUS's predicate on a time grid), where the components
