@@ -49,14 +49,17 @@ class MixtureBank:
 
     ``initialise(z0, P0, where, logw=...)`` starts runs from single Gaussians (z0 (n, 6)) or
     from mixtures (z0 (n, C, 6), P0 (n, C, 6, 6), logw (n, C)). ``prune_weight``: components
-    below it are dropped after each update."""
+    below it are dropped after each update. ``shared_noise``: every component of a run
+    predicts with the same angular process noise, the inner filter's at the mixture's range
+    (``predict``); False: each component the inner filter's own."""
 
-    def __init__(self, inner, prune_weight=DEFAULT_PRUNE_WEIGHT):
+    def __init__(self, inner, prune_weight=DEFAULT_PRUNE_WEIGHT, shared_noise=True):
         if not isinstance(inner, (MscEkf, Imm)):
             raise TypeError(f"a mixture bank holds MscEkf or Imm filters, not {type(inner)}")
         self.inner = inner
         self.n_models = inner.n_models
         self.prune_weight = float(prune_weight)
+        self.shared_noise = bool(shared_noise)
         self.n = self.width = 0
         self.logw = self.alive = None
         self.z = self.P = None
@@ -148,9 +151,20 @@ class MixtureBank:
         act = (self.alive if active is None else self.alive & active[:, None]).reshape(-1)
         rows = np.flatnonzero(act)
         run_of = rows // w
+        scale = None if step.noise_scale is None else step.noise_scale[run_of]
+        if self.shared_noise and w > 1:
+            # Each component's white acceleration scaled by its range over the mixture's
+            # (r_c / r = z1 / z1_c): its effect on the scale-free states (z4..z6, the angles)
+            # is then the same for every component, so how smoothly the bearings move says
+            # nothing about range. With one fixed acceleration sigma for all, the components
+            # at long range predict smoother bearings than those close in, and an aircraft
+            # whose true acceleration is not that white noise (coloured gusts, autopilot
+            # wander: smoother at 10 Hz, or rougher) is pulled to the wrong range with a
+            # collapsing covariance.
+            s = self.z[run_of, 0] / self.inner.z[rows, 0]
+            scale = s if scale is None else scale * s
         sub = StepInput(step.dt, step.own_velocity[run_of], step.own_displacement[run_of],
-                        step.own_velocity_change[run_of],
-                        None if step.noise_scale is None else step.noise_scale[run_of])
+                        step.own_velocity_change[run_of], scale)
         # Only the slots that hold a live component are predicted (each row alone: the same
         # numbers as in the whole array).
         state = self._inner_state()

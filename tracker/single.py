@@ -183,8 +183,8 @@ def _work():
 
 
 @_jit
-def _predict(z, P, A, u, Q, w):
-    """ekf.predict in place on z (6,), P (6, 6)."""
+def _predict(z, P, A, u, Q, w, qs=1.0):
+    """ekf.predict in place on z (6,), P (6, 6); the process noise qs^2 Q."""
     x, xp, Jx, Jz, T1, T2, Phi = w.x, w.xp, w.Jx, w.Jz, w.T1, w.T2, w.Phi
     _msc_to_cartesian(z, x)
     for i in range(6):
@@ -198,9 +198,10 @@ def _predict(z, P, A, u, Q, w):
     _matmul(T1, Jx, Phi)
     _abat(Phi, P, T1, T2)
     _abat(Jz, Q, T1, Phi)
+    q2 = qs * qs
     for i in range(6):
         for j in range(6):
-            T1[i, j] = T2[i, j] + Phi[i, j]
+            T1[i, j] = T2[i, j] + q2 * Phi[i, j]
     for i in range(6):
         for j in range(6):
             P[i, j] = 0.5 * (T1[i, j] + T1[j, i])
@@ -331,9 +332,10 @@ def _imm_combine(mu, zm, Pm, z, P):
 
 
 @_jit
-def _imm_predict(mu, zm, Pm, Pi, A, Q, v_o, dp, dv, z, P):
+def _imm_predict(mu, zm, Pm, Pi, A, Q, v_o, dp, dv, z, P, qs=1.0):
     """filters.Imm.predict: mixing with mu_{k-1} (c_j = sum_i p(j|i) mu_i, weights
-    p(j|i) mu_i / c_j), each model's prediction from its mixed start, mu = c, the combination."""
+    p(j|i) mu_i / c_j), each model's prediction from its mixed start (process noise qs^2 Q),
+    mu = c, the combination."""
     m = mu.shape[0]
     c = np.empty(m)
     weights = np.empty((m, m))
@@ -351,7 +353,7 @@ def _imm_predict(mu, zm, Pm, Pi, A, Q, v_o, dp, dv, z, P):
     _mix(weights, zm, Pm, z0, P0, np.empty((m, 6)), np.empty((m, 6)))
     for j in range(m):
         _input(A[j], v_o, dp, dv, w.u)
-        _predict(z0[j], P0[j], A[j], w.u, Q[j], w)
+        _predict(z0[j], P0[j], A[j], w.u, Q[j], w, qs)
     zm[:, :] = z0
     Pm[:, :, :] = P0
     mu[:] = c
@@ -600,11 +602,12 @@ def _bank_weigh(logw, loglik, n, prune):
 
 
 @_jit
-def _bank_ekf_predict(zc, Pc, n, A, Q, v_o, dp, dv):
+def _bank_ekf_predict(zc, Pc, n, A, Q, v_o, dp, dv, qs):
+    """Every live component predicted, component i with the process noise qs[i]^2 Q."""
     w = _work()
     _input(A, v_o, dp, dv, w.u)
     for i in range(n):
-        _predict(zc[i], Pc[i], A, w.u, Q, w)
+        _predict(zc[i], Pc[i], A, w.u, Q, w, qs[i])
 
 
 @_jit
@@ -629,9 +632,9 @@ def _bank_ekf_update(logw, zc, Pc, n, y, R, joseph, reflect, prune):
 
 
 @_jit
-def _bank_imm_predict(muc, zmc, Pmc, zc, Pc, n, Pi, A, Q, v_o, dp, dv):
+def _bank_imm_predict(muc, zmc, Pmc, zc, Pc, n, Pi, A, Q, v_o, dp, dv, qs):
     for i in range(n):
-        _imm_predict(muc[i], zmc[i], Pmc[i], Pi, A, Q, v_o, dp, dv, zc[i], Pc[i])
+        _imm_predict(muc[i], zmc[i], Pmc[i], Pi, A, Q, v_o, dp, dv, zc[i], Pc[i], qs[i])
 
 
 @_jit
@@ -710,6 +713,7 @@ class SingleRunBank:
         self.imm = isinstance(bank.inner, Imm)
         self.n_models = bank.n_models
         self.prune_weight = bank.prune_weight
+        self.shared_noise = bank.shared_noise
         self.range_rule = bank.range_rule
         self.n = 1
         self.capacity = 0
@@ -767,19 +771,22 @@ class SingleRunBank:
         if active is not None and not active[0]:
             return
         f = self.inner
+        n = self.count
+        # The components' process noise: the same angular noise for all (MixtureBank.predict)
+        qs = self.z[0, 0] / self.zc[:n, 0] if self.shared_noise and n > 1 else np.ones(n)
         if self.imm:
             Pi = np.ascontiguousarray(f.transition(step.dt), float)
             model = self._model = _step_model(getattr(self, "_model", None), f.omegas, step.dt,
                                               f.sigma_q)
-            _bank_imm_predict(self.muc, self.zmc, self.Pmc, self.zc, self.Pc, self.count, Pi,
+            _bank_imm_predict(self.muc, self.zmc, self.Pmc, self.zc, self.Pc, n, Pi,
                               model.A, _one_run_q(model.Q, step), step.own_velocity[0],
-                              step.own_displacement[0], step.own_velocity_change[0])
+                              step.own_displacement[0], step.own_velocity_change[0], qs)
         else:
             model = self._model = _step_model(getattr(self, "_model", None), f.omega, step.dt,
                                               f.sigma_q)
-            _bank_ekf_predict(self.zc, self.Pc, self.count, model.A, _one_run_q(model.Q, step),
+            _bank_ekf_predict(self.zc, self.Pc, n, model.A, _one_run_q(model.Q, step),
                               step.own_velocity[0], step.own_displacement[0],
-                              step.own_velocity_change[0])
+                              step.own_velocity_change[0], qs)
         self._moments()
 
     def prediction_nis(self, y, R):

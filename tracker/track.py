@@ -111,6 +111,7 @@ class TrackerConfig:
     mixture_headings: int = 8
     mixture_speeds: int = 1
     mixture_prune_weight: float = 1e-3
+    mixture_shared_noise: bool = True  # see MixtureBank
 
     def __post_init__(self):
         if self.filter not in ("msc-ekf", "imm"):
@@ -154,7 +155,8 @@ class TrackerConfig:
     def make_bank(self, filt=None) -> MixtureBank:
         """A mixture bank of this config's filter (or of ``filt``)."""
         return MixtureBank(self.make_filter() if filt is None else filt,
-                           prune_weight=self.mixture_prune_weight)
+                           prune_weight=self.mixture_prune_weight,
+                           shared_noise=self.mixture_shared_noise)
 
     def make_filter(self):
         if self.filter == "msc-ekf":

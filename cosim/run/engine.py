@@ -312,6 +312,7 @@ def tracker_config(scenario) -> TrackerConfig:
         prior_climb_sigma_mps=trk["prior_climb_mps"], mixture_ranges=trk["mixture_ranges"],
         mixture_headings=trk["mixture_headings"], mixture_speeds=trk["mixture_speeds"],
         mixture_prune_weight=trk["mixture_prune_weight"],
+        mixture_shared_noise=trk["mixture_shared_noise"],
     )
 
 

@@ -54,6 +54,9 @@ def _tracker_defaults():
         "mixture_headings": cfg.mixture_headings,
         "mixture_speeds": cfg.mixture_speeds,
         "mixture_prune_weight": cfg.mixture_prune_weight,
+        # every component of a mixture track with the same angular process noise (the
+        # mixture's range); false: each with the white acceleration sigma_q_mps2 itself
+        "mixture_shared_noise": cfg.mixture_shared_noise,
         "p_init": cfg.p_init,
         "likelihood": cfg.likelihood,
         "imm_models": [round(math.degrees(w), 12) for w in cfg.imm_models],
@@ -384,6 +387,7 @@ SCHEMA = {
         "mixture_headings": Num(1, 256, integer=True),
         "mixture_speeds": Num(1, 64, integer=True),
         "mixture_prune_weight": Num(0.0, 0.5),
+        "mixture_shared_noise": Bool(),
         "p_init": Choice(("P1", "P2")),
         "likelihood": Choice(("gaussian", "innovation")),
         "imm_models": ImmModels(),

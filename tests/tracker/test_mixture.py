@@ -44,7 +44,9 @@ def test_one_component_is_its_inner_filter_bit_for_bit():
 
 def _components_by_hand(t, y, R, pos, vel, cfg, prior, cells):
     """The bank's weights computed independently: each component as an MscEkf of its own,
-    its log-likelihoods summed by hand, normalised at the end (no pruning)."""
+    its log-likelihoods summed by hand, normalised at the end (no pruning); each component's
+    white acceleration scaled by its range over the mixture's, 1/r of the weighted mean of
+    1/r (the shared angular process noise)."""
     first = 0
     logw0, z0, P0 = prior.mixture(y[:, first], R[:, first], vel[:, first], cells)
     c = z0.shape[1]
@@ -52,9 +54,11 @@ def _components_by_hand(t, y, R, pos, vel, cfg, prior, cells):
     f.initialise(z0[0], P0[0])
     logw = logw0[0].copy()
     for k in range(1, len(t)):
+        w = np.exp(logw - logw.max())
+        z1_mix = np.sum(w * f.z[:, 0]) / np.sum(w)
         step = StepInput(t[k] - t[k - 1], np.repeat(vel[:, k - 1], c, 0),
                          np.repeat(pos[:, k] - pos[:, k - 1], c, 0),
-                         np.repeat(vel[:, k] - vel[:, k - 1], c, 0))
+                         np.repeat(vel[:, k] - vel[:, k - 1], c, 0), z1_mix / f.z[:, 0])
         f.predict(step)
         res = f.update(np.repeat(y[:, k], c, 0), np.repeat(R[:, k], c, 0), np.ones(c, bool))
         logw = logw - 0.5 * (res.nis + res.log_det_2pi_S)
@@ -65,8 +69,10 @@ def _components_by_hand(t, y, R, pos, vel, cfg, prior, cells):
 def test_weights_are_the_components_own_likelihoods():
     """Weights w_c proportional to the prior weight times the product of the component's own
     predictive bearing likelihoods, normalised (a bank that ignores a component's likelihood
-    or does not normalise fails); the mixture's mean and covariance are the weighted moments
-    with the spread of the means (a bank without the spread term fails)."""
+    or does not normalise fails), each component predicting with the mixture's angular
+    process noise (a bank whose components keep their own fails); the mixture's mean and
+    covariance are the weighted moments with the spread of the means (a bank without the
+    spread term fails)."""
     t, y, R, pos, vel, zt = _inputs(1, duration=4.0)  # before the S-turn: components disagree
     cfg = TrackerConfig()
     prior, cells = BearingsPrior(speed_mps=(20.0, 120.0)), MixtureCells(3, 4, 1)
