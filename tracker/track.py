@@ -27,6 +27,8 @@ encounter is a batch of one (``track_record``), whose filter steps are compiled
 
 from __future__ import annotations
 
+import collections
+import dataclasses
 import functools
 from dataclasses import dataclass, field
 
@@ -112,6 +114,10 @@ class TrackerConfig:
     mixture_speeds: int = 1
     mixture_prune_weight: float = 1e-3
     mixture_shared_noise: bool = True  # see MixtureBank
+    # A track that diverged restarts from the bearings of the last this many seconds (the
+    # bearings prior at the first of them, the mixture re-run over the rest); 0: from the
+    # prior at the next bearing alone.
+    restart_buffer_s: float = 10.0
 
     def __post_init__(self):
         if self.filter not in ("msc-ekf", "imm"):
@@ -139,6 +145,8 @@ class TrackerConfig:
         self.mixture_cells()
         if not 0.0 <= self.mixture_prune_weight < 1.0:
             raise ValueError("mixture_prune_weight must lie in [0, 1)")
+        if not 0.0 <= self.restart_buffer_s < np.inf:
+            raise ValueError("restart_buffer_s must be a number of seconds >= 0")
 
     def bearings_prior(self, init_range_m=None, init_closing_speed_mps=None) -> BearingsPrior:
         """The bearings-only prior of a start; a guess of range or closing speed (sigmas
@@ -489,12 +497,75 @@ class TrackLoop:
         return self._steps.send(None)
 
 
-def _track_steps(t, config: TrackerConfig, n, filt, start):
+class _Restart:
+    """How a track that diverged starts again: the run's bearings of the last
+    ``config.restart_buffer_s`` seconds re-run through a mixture from the bearings prior (the
+    start's own prior where the start is ``BearingsStart``, else the config's) at the first of
+    them, with the run's process noise; that mixture (its components, or its mean and
+    covariance for a filter that is not a bank) becomes the new track. Nothing but bearings
+    and the own-ship's navigation goes in."""
+
+    def __init__(self, config: TrackerConfig, start):
+        self.buffer_s = float(config.restart_buffer_s)
+        # The re-run's own divergences restart from the bare prior (no re-run in a re-run).
+        self.config = dataclasses.replace(config, restart_buffer_s=0.0)
+        if isinstance(start, BearingsStart):
+            self.start = start
+        else:
+            self.start = BearingsStart(config.bearings_prior(), config.mixture_cells())
+
+    def rerun(self, t, frames, i, q_before, failed_from, q_after):
+        """Run i's buffered frames [(k, frame), ...] (the last one this frame) tracked from
+        the bearings prior: the filter after them (a bank, one run), or, if its track did not
+        live to this frame, the prior at this frame's bearing alone. The process noise is
+        scaled by ``q_before`` up to ``failed_from`` (s: where the updates that ended the
+        track as diverged began) and by ``q_after`` from there on."""
+        for part in (frames, [frames[-1]]):
+            filt = _single_run(self.config.make_bank(), required=False)
+            k0 = part[0][0]
+            tp = t[k0:part[-1][0] + 1]
+            switch = int(np.searchsorted(tp, failed_from - 1e-9))
+            steps = _track_steps(tp, self.config, 1, filt, self.start,
+                                 q_scale0=np.array([q_before]),
+                                 q_switch=(switch, np.array([q_after])))
+            next(steps)
+            for j, (_, frame) in enumerate(part):
+                y_k, usable_k, startable_k, R_k, vel_k, step_in = frame
+                one = [np.array(a[i:i + 1]) for a in (y_k, usable_k, startable_k, R_k, vel_k)]
+                step = None if j == 0 else tuple(np.array(a[i:i + 1]) for a in step_in)
+                live = steps.send((*one, step))[0]
+            if live[0]:
+                return filt
+        raise AssertionError("a track starts at its first bearing")  # pragma: no cover
+
+    @staticmethod
+    def insert(filt, n, i, sub):
+        """Run i of the track loop's filter starts from the re-run's filter ``sub``."""
+        where = np.zeros(n, bool)
+        where[i] = True
+        if hasattr(filt, "components"):
+            mix = sub.components()
+            c = mix.z.shape[1]
+            z_all = np.zeros((n, c, 6))
+            P_all = np.broadcast_to(np.eye(6), (n, c, 6, 6)).copy()
+            lw_all = np.zeros((n, c))
+            z_all[i], P_all[i], lw_all[i] = mix.z[0], mix.P[0], mix.logw[0]
+            filt.initialise(z_all, P_all, where=where, logw=lw_all)
+        else:
+            z_all = np.zeros((n, 6))
+            P_all = np.broadcast_to(np.eye(6), (n, 6, 6)).copy()
+            z_all[i], P_all[i] = sub.z[0], sub.P[0]
+            filt.initialise(z_all, P_all, where=where)
+
+
+def _track_steps(t, config: TrackerConfig, n, filt, start, q_scale0=None, q_switch=None):
     """The track loop as a generator (its state stays in local variables, which is what makes
     one run's step cheap): sent (y_safe_k, usable_k, startable_k, R_k, own_velocity_k, step)
     for each frame, where step is None at the first frame and otherwise (own velocity at the
     previous frame, displacement, velocity change); yields (live_k,) after each; sent None, it
-    returns the TrackResult (as the value of that send)."""
+    returns the TrackResult (as the value of that send). ``q_scale0`` (n,): the runs' process
+    noise scales to begin with, and ``q_switch`` (k, scales): their scales from frame k on (a
+    restart's re-run)."""
     k_steps = len(t)
     m = filt.n_models
     prediction_nis = getattr(filt, "prediction_nis", None) or (
@@ -529,6 +600,8 @@ def _track_steps(t, config: TrackerConfig, n, filt, start):
     nis_ring = nis_buf.reshape(-1)  # the same memory, flat: cheaper to index
     ring_start = np.arange(n) * window
     nis_count = np.zeros(n, int)
+    nis_time = np.zeros((n, window))  # when each of them was taken
+    time_ring = nis_time.reshape(-1)
     nis_limit = nis_window_threshold(window, config.health_nis_probability)
     tracks = [[] for _ in range(n)]
     t_s = t.tolist()
@@ -549,11 +622,22 @@ def _track_steps(t, config: TrackerConfig, n, filt, start):
     # After a diverged track the next one of its run assumes more process noise (at least the
     # maneuvering level, and twice as much again for each further divergence), so a restart
     # never repeats the track that failed: the model it had could not follow this target.
-    q_scale = np.ones(n)
+    q_scale = np.ones(n) if q_scale0 is None else np.array(q_scale0, float)
     q_restart = DIVERGED_SIGMA_Q_MPS2 / max(float(np.max(np.atleast_1d(
         getattr(filt, "sigma_q", None) if not bank else filt.inner.sigma_q))), 1e-300)
-    inflated = False
+    inflated = bool(np.any(q_scale != 1.0))
     widen_restarts = bank and getattr(start, "mixture", False)
+    # A track that diverged restarts from the bearings so far, never from its start again (an
+    # oracle's truth, a guess): the bearings prior at the first bearing of the last
+    # ``restart_buffer_s`` seconds, the mixture re-run over the rest (``rerun``). Its process
+    # noise grows only when the track that diverged was itself such a mixture: the model
+    # failed, not the start.
+    rerun_after = np.zeros(n, bool)  # the run's next track re-runs its buffered bearings
+    failed_from = np.zeros(n)  # when the window of updates that ended it as diverged began
+    q_before = np.ones(n)  # its process noise scale before that
+    from_prior = np.zeros(n, bool)  # the run's current track started from the bearings prior
+    restart = _Restart(config, start)
+    frames = collections.deque()  # (k, frame) of the last restart_buffer_s seconds
 
     def end(hit, why, when):
         nonlocal alive, predicting, any_alive, all_alive, any_predicting, inflated
@@ -566,8 +650,17 @@ def _track_steps(t, config: TrackerConfig, n, filt, start):
         if why == END_DIVERGED:
             predicting = predicting & ~hit
             any_predicting = bool(np.count_nonzero(predicting))
-            q_scale[hit] = np.maximum(2.0 * q_scale[hit], q_restart)
-            inflated = True
+            for i in np.flatnonzero(hit):
+                held = min(int(nis_count[i]), window)
+                failed_from[i] = (np.min(nis_time[i, np.arange(nis_count[i] - held,
+                                                               nis_count[i]) % window])
+                                  if held else when)
+            q_before[hit] = q_scale[hit]
+            grow = hit & from_prior
+            if np.count_nonzero(grow):
+                q_scale[grow] = np.maximum(2.0 * q_scale[grow], q_restart)
+                inflated = True
+            rerun_after[hit] = True
 
     k = 0
     with np.errstate(all="ignore"):
@@ -577,6 +670,12 @@ def _track_steps(t, config: TrackerConfig, n, filt, start):
                 break
             y_safe_k, usable_k, startable_k, R_k, vel_k, step_in = frame
             tk = t_s[k]
+            frames.append((k, frame))
+            while t_s[frames[0][0]] < tk - restart.buffer_s - 1e-9:
+                frames.popleft()
+            if q_switch is not None and k == q_switch[0]:
+                q_scale[:] = q_switch[1]
+                inflated = True
             if k > 0 and any_predicting:
                 step = StepInput(dt=dt_s[k - 1], own_velocity=step_in[0],
                                  own_displacement=step_in[1], own_velocity_change=step_in[2],
@@ -600,8 +699,18 @@ def _track_steps(t, config: TrackerConfig, n, filt, start):
                 if np.count_nonzero(again):
                     filt.widen(again, RESTART_WIDENING)
                     fresh = start_now & ~predicting
+            rerun = None
+            if fresh is not None and np.count_nonzero(fresh & rerun_after):
+                rerun = fresh & rerun_after
+                fresh = fresh & ~rerun
+                for i in np.flatnonzero(rerun):
+                    restart.insert(filt, n, i, restart.rerun(
+                        t, frames, i, q_before[i], failed_from[i], q_scale[i]))
+                rerun_after[rerun] = False
+                from_prior[rerun] = True
             if fresh is not None and np.count_nonzero(fresh):
                 sel = np.flatnonzero(fresh)
+                from_prior[sel] = getattr(start, "mixture", False)
                 previous = np.where(predicting[sel, None], filt.z[sel], np.nan)
                 init = start(sel, k, y_safe_k[sel], np.ascontiguousarray(R_k[sel]),
                              vel_k[sel], previous)
@@ -632,8 +741,10 @@ def _track_steps(t, config: TrackerConfig, n, filt, start):
                 clip_streak[start_now] = 0
                 nis_count[start_now] = 0
                 nis_buf[start_now] = 0.0
-                if not update_first:
+                if not update_first and fresh is not None:
                     updated[fresh, k] = True
+                if rerun is not None:  # the re-run took this bearing
+                    updated[rerun, k] = True
             if not any_alive:
                 upd = None
             elif all_alive and start_now is None:
@@ -642,6 +753,8 @@ def _track_steps(t, config: TrackerConfig, n, filt, start):
                 upd = alive & usable_k
                 if fresh is not None and not update_first:
                     upd &= ~fresh
+                if rerun is not None:
+                    upd &= ~rerun
             if upd is not None and np.count_nonzero(upd):
                 y_k = y_safe_k
                 R_k = np.ascontiguousarray(R_k)
@@ -660,6 +773,7 @@ def _track_steps(t, config: TrackerConfig, n, filt, start):
                 clip_streak = np.where(upd, (clip_streak + 1) * clipped, clip_streak)
                 slot = ring_start + nis_count % full_window
                 nis_ring[slot] = np.where(upd, nis_k, nis_ring[slot])
+                time_ring[slot] = np.where(upd, tk, time_ring[slot])
                 nis_count += upd
                 np.copyto(last_meas, tk, where=upd)
             if any_alive:
