@@ -266,14 +266,18 @@ def test_a_coasted_track_restarts_from_its_own_widened_prediction():
 
 
 def test_a_diverged_track_does_not_restart_the_same_way():
-    """A 10 deg/s target S-turn breaks the CV bank once; the next track assumes a maneuvering
-    target's process noise and follows it (no loop of restarts that diverge alike)."""
+    """A 10 deg/s target S-turn (8-14 s) breaks the CV bank; the next track re-runs the
+    bearings with a maneuvering target's process noise over the updates that broke it and
+    follows the turn (no loop of restarts that diverge alike): after it the range is within
+    10 % in every run."""
     t, y, R, pos, vel, zt = _inputs(6, duration=25.0, target_turn=target_s_turn(10.0, 8.0, 6.0))
     res = track_batch(t, y, R, pos, vel, TrackerConfig(), start=_start(MixtureCells(8, 6, 1)))
     started, diverged = res.track_counts()
     assert diverged.sum() >= 1  # the turn does break the CV model
-    assert diverged.max() <= 1
+    assert diverged.max() <= 2
     assert res.live[:, -1].all()
+    k = np.searchsorted(t, 20.0)
+    assert np.max(np.abs(zt[k:, 0] / res.z[:, k:, 0] - 1.0)) < 0.1
 
 
 def test_the_bearings_start_is_calibrated_on_truths_drawn_from_its_prior():

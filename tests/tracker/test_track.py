@@ -154,6 +154,39 @@ def test_a_cv_filter_on_a_turning_target_is_ended_as_diverged_and_restarts(rng):
     assert (started >= 2).all() and (diverged >= 1).all()
 
 
+def test_a_diverged_track_restarts_from_the_bearings_it_had():
+    """A start 1000 m short with a confident P1 survives until the S-turn shows it wrong and
+    the track ends as diverged at about 6 s. The next track starts from the bearings so far
+    (the bearings prior at the first of the last 10 s, re-run over them, S-turn included):
+    1 s later its range is within 2 %, where a restart from the prior at the next bearing
+    alone is 15 % off. The start that failed (an oracle's, a guess) is never called again."""
+    from tracker.initialisation import p1_covariance
+    from tracker.track import ThesisStart
+
+    t, pu, vu, att, zt = encounter(duration=12.0)
+    y, R = level_bearings(zt, np.random.default_rng(1))
+    calls = []
+
+    class Counted(ThesisStart):
+        def __call__(self, sel, *rest):
+            calls.append(sel.tolist())
+            return super().__call__(sel, *rest)
+
+    errors = {}
+    for buffer_s in (10.0, 0.0):
+        calls.clear()
+        start = Counted([2000.0], [150.0], p1_covariance(2000.0, 150.0, 100.0, 50.0, 2.0,
+                                                         0.01, 1e-4, 1e-4))
+        res = track_batch(t, y, R[None], pu[None], vu[None],
+                          TrackerConfig(restart_buffer_s=buffer_s), start=start)
+        first, second = res.tracks[0]
+        assert first["end_reason"] == END_DIVERGED and 5.0 < first["end_s"] < 8.0
+        assert calls == [[0]]  # the restart took nothing from the start
+        k = int(np.searchsorted(t, second["start_s"] + 1.0 - 1e-9))
+        errors[buffer_s] = abs(rrel_of(res, zt)[k])
+    assert errors[10.0] < 0.02 and errors[0.0] > 0.1
+
+
 def test_a_consistent_track_is_not_flagged(rng):
     """50 runs of a consistent tracker (exact prior, CV target): no track ends diverged."""
     t, pu, vu, att, zt = encounter()
