@@ -517,7 +517,8 @@ class _Restart:
     def rerun(self, t, frames, i, q_before, failed_from, q_after):
         """Run i's buffered frames [(k, frame), ...] (the last one this frame) tracked from
         the bearings prior: the filter after them (a bank, one run), or, if its track did not
-        live to this frame, the prior at this frame's bearing alone. The process noise is
+        live to this frame, the prior at this frame's bearing alone (which the track rules
+        then judge as any start). The process noise is
         scaled by ``q_before`` up to ``failed_from`` (s: where the updates that ended the
         track as diverged began) and by ``q_after`` from there on."""
         for part in (frames, [frames[-1]]):
@@ -535,8 +536,8 @@ class _Restart:
                 step = None if j == 0 else tuple(np.array(a[i:i + 1]) for a in step_in)
                 live = steps.send((*one, step))[0]
             if live[0]:
-                return filt
-        raise AssertionError("a track starts at its first bearing")  # pragma: no cover
+                break
+        return filt
 
     @staticmethod
     def insert(filt, n, i, sub):
