@@ -27,7 +27,29 @@ import numpy as np
 
 from .msc import los_basis
 
-DEFAULT_RANGE_M = (500.0, 5000.0)
+# An intruder can enter the camera's field of regard at any range (one overtaking from
+# behind, one climbing into the view): on daa-risk a third of the first bearings within 500 m
+# came at 94-150 m. The prior reaches down to this (a third of DO-365's NMAC radius, 500 ft)
+# whatever the camera; without a stated detection range it reaches out to the second.
+NEAREST_FIRST_DETECTION_M = 50.0
+FARTHEST_FIRST_DETECTION_M = 5000.0
+
+
+def detection_range_prior(max_detection_range_m=None):
+    """The range interval [lo, hi] (m) of the bearings prior for a camera whose detections
+    reach out to ``max_detection_range_m`` (None or 0: not stated): every range at which a
+    first bearing can come, from ``NEAREST_FIRST_DETECTION_M`` to the detection model's largest
+    range. A detection model (a hard cut, a declaration curve) calls it with the farthest range
+    at which it can declare a detection."""
+    hi = FARTHEST_FIRST_DETECTION_M if not max_detection_range_m else \
+        float(max_detection_range_m)
+    if not hi > NEAREST_FIRST_DETECTION_M:
+        raise ValueError(f"a largest detection range of {hi:g} m leaves no prior range: it must "
+                         f"exceed {NEAREST_FIRST_DETECTION_M:g} m")
+    return (NEAREST_FIRST_DETECTION_M, hi)
+
+
+DEFAULT_RANGE_M = detection_range_prior()
 DEFAULT_SPEED_MPS = (20.0, 90.0)  # DO-365's non-cooperative intruders fly up to 170 kt
 DEFAULT_CLIMB_SIGMA_MPS = 3.0
 

@@ -62,10 +62,12 @@ END_NONE, END_COAST, END_ELEVATION, END_DIVERGED = "", "no-measurement", "elevat
 RESTART_WIDENING = 4.0
 DIVERGED_SIGMA_Q_MPS2 = 3.0
 
-# Filter process noise for real aircraft (m/s^2), measured on JSBSim-flown aircraft: altitude
-# hold over a round earth (v^2/R in the tangent-plane frame), a heading hold that follows the
-# meridians, and autopilot wander; see docs/design.md.
-DEFAULT_SIGMA_Q_MPS2 = 3e-3
+# Filter process noise (m/s^2): aircraft in moderate turbulence, as the DAA built-ins measure
+# it (docs/realism.md). One default for every world: in calm air it is underconfident and
+# costs range accuracy, where a smaller one in turbulence is overconfident by orders of
+# magnitude (docs/design.md); a calm world states its own (the thesis's 1e-4; 3e-3 for
+# JSBSim's aircraft in calm air).
+DEFAULT_SIGMA_Q_MPS2 = 0.75
 # The IMM's default model set (turn rates, deg/s; 0 = CV) and mean sojourn times (s), chosen
 # by measurement on the thesis's chapter-7 encounters (see docs/design.md).
 DEFAULT_IMM_RATES_DPS = (0.0, 5.0, -5.0, 10.0, -10.0, 15.0, -15.0)

@@ -21,7 +21,6 @@ from tracker.initialisation import head_on_guess, velocity_frame
 from tracker.msc import cartesian_to_msc
 from tracker.records import BearingRecord
 from tracker.track import (
-    DEFAULT_SIGMA_Q_MPS2,
     BearingsStart,
     ThesisStart,
     TrackerConfig,
@@ -266,22 +265,11 @@ def _jsbsim_truth_at(flight):
 
 
 def process_noise(scenario):
-    """The filter's white-acceleration sigma (m/s^2): ``tracker.sigma_q_mps2``, or with
-    "auto" the world's own: kinematic truth, the target's process noise (the own-ship's motion
-    is the filter's known input, its noise included); JSBSim truth, the value measured for
-    aircraft flown over a round earth (``tracker.track.DEFAULT_SIGMA_Q_MPS2``) in calm air, in
-    turbulence the value measured for its level (``environment.TURBULENT_SIGMA_Q_MPS2``)."""
-    q = scenario["tracker"]["sigma_q_mps2"]
-    if q != "auto":
-        return q
-    if scenario["truth"] == "jsbsim":
-        level = scenario["environment"]["turbulence"]
-        return environment.TURBULENT_SIGMA_Q_MPS2.get(level, DEFAULT_SIGMA_Q_MPS2)
-    return max(scenario["target"]["process_noise_mps2"], MIN_SIGMA_Q_MPS2)
-
-
-# Q must stay positive definite: a noise-free kinematic target still gets this much.
-MIN_SIGMA_Q_MPS2 = 1e-6
+    """The filter's white-acceleration sigma (m/s^2): ``tracker.sigma_q_mps2``, a tracker key
+    (default ``tracker.track.DEFAULT_SIGMA_Q_MPS2``). It never follows the simulated world's
+    keys (truth, target noise, turbulence): a real tracker is not told them, and a record
+    tracked with its scenario must not depend on them."""
+    return scenario["tracker"]["sigma_q_mps2"]
 
 
 def tracker_config(scenario) -> TrackerConfig:

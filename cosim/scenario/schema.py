@@ -23,6 +23,7 @@ from pathlib import Path
 
 from tracker.avoid import AvoidConfig
 from tracker.daa import VOLUMES, DaaConfig
+from tracker.prior import NEAREST_FIRST_DETECTION_M, detection_range_prior
 from tracker.track import TrackerConfig
 
 BUILTIN_DIR = Path(__file__).parent / "builtin"
@@ -39,14 +40,14 @@ class ScenarioError(ValueError):
 
 def _tracker_defaults():
     """The ``tracker.*`` defaults, in scenario units, from ``tracker.TrackerConfig``'s: one
-    source for the API and the scenarios. ``initial_guess = "truth"`` and ``sigma_q_mps2 =
-    "auto"`` are the simulator's (see ``cosim.run.engine``)."""
+    source for the API and the scenarios. No default reads a key of the simulated world
+    (truth, target, environment): a real tracker does not know them."""
     cfg = TrackerConfig()
     return {
         "filter": cfg.filter,
         "initial_guess": "bearings",
-        # The bearings-only prior: "auto" is [500 m, sensor.detection_range_m] (or
-        # [500, 5000] m without a detection range)
+        # The bearings-only prior: "auto" is [50 m, sensor.detection_range_m] (or
+        # [50, 5000] m without a detection range): every range a first bearing can come at
         "prior_range_m": "auto",
         "prior_speed_mps": list(cfg.prior_speed_mps),
         "prior_climb_mps": cfg.prior_climb_sigma_mps,
@@ -70,7 +71,7 @@ def _tracker_defaults():
         "range_error_m": cfg.sigma_range_m,
         "speed_error_mps": cfg.sigma_speed_mps,
         "random_initial_errors": True,
-        "sigma_q_mps2": "auto",
+        "sigma_q_mps2": cfg.sigma_q,
         # the bearing noise the filter assumes, per angle; 0 = the camera's sigma_az/el_mrad
         "sigma_bearing_mrad": 0.0,
         "joseph": cfg.joseph,
@@ -398,7 +399,7 @@ SCHEMA = {
         "range_error_m": Num(-1e6, 1e6),
         "speed_error_mps": Num(-1000.0, 1000.0),
         "random_initial_errors": Bool(),
-        "sigma_q_mps2": NumOr(Num(0.0, 100.0, lo_open=True), "auto"),
+        "sigma_q_mps2": Num(0.0, 100.0, lo_open=True),
         "sigma_bearing_mrad": Num(0.0, 1000.0),
         "joseph": Bool(),
         "range_rule": Choice(("clip", "reflect")),
@@ -745,25 +746,22 @@ def _check_avoidance(sc):
 
 def prior_range_m(scenario):
     """The bearings-only prior's range interval: ``tracker.prior_range_m``, or with "auto"
-    [500 m, the camera's ``detection_range_m``] ([500, 5000] m without a detection range)."""
+    every range a first bearing can come at (``tracker.prior.detection_range_prior``: 50 m to
+    the camera's ``detection_range_m``, a sensor key a real system knows; 50-5000 m without
+    one)."""
     v = scenario["tracker"]["prior_range_m"]
     if v != "auto":
         return tuple(v)
-    det = scenario["sensor"]["detection_range_m"]
-    return (PRIOR_RANGE_MIN_M, det if det > 0 else PRIOR_RANGE_MAX_M)
-
-
-# The "auto" prior range: the nearest an intruder is first seen, and the farthest without a
-# stated detection range.
-PRIOR_RANGE_MIN_M, PRIOR_RANGE_MAX_M = 500.0, 5000.0
+    return detection_range_prior(scenario["sensor"]["detection_range_m"])
 
 
 def _check_prior(sc):
     det = sc["sensor"]["detection_range_m"]
-    if sc["tracker"]["prior_range_m"] == "auto" and 0 < det <= PRIOR_RANGE_MIN_M:
-        raise ScenarioError(f"tracker.prior_range_m: \"auto\" is [{PRIOR_RANGE_MIN_M:g}, "
-                            f"sensor.detection_range_m] but detection_range_m is {det:g}; "
-                            "allowed: a detection range above 500 m, or an explicit [lo, hi]")
+    if sc["tracker"]["prior_range_m"] == "auto" and 0 < det <= NEAREST_FIRST_DETECTION_M:
+        raise ScenarioError(f"tracker.prior_range_m: \"auto\" is "
+                            f"[{NEAREST_FIRST_DETECTION_M:g}, sensor.detection_range_m] but "
+                            f"detection_range_m is {det:g}; allowed: a detection range above "
+                            f"{NEAREST_FIRST_DETECTION_M:g} m, or an explicit [lo, hi]")
 
 
 def _check_above_ground(sc):

@@ -245,10 +245,49 @@ def test_one_run_compiled_bank_equals_the_batched_bank(flt):
     b = track_batch(t, y, R, pos, vel, cfg, start=start, single_run=True)
     sd = np.sqrt(np.diagonal(a.P, axis1=-2, axis2=-1))
     assert np.nanmax(np.abs(a.z - b.z) / sd) < 1e-8
+    # the covariance too (the spread of the means in it), in units of its own sigmas
+    assert np.nanmax(np.abs(a.P - b.P) / (sd[..., :, None] * sd[..., None, :])) < 1e-8
     assert np.array_equal(a.components.index, b.components.index)
     np.testing.assert_allclose(b.components.logw, a.components.logw, atol=1e-8)
     np.testing.assert_allclose(b.model_probabilities, a.model_probabilities, atol=1e-9)
     assert a.tracks == b.tracks
+
+
+@pytest.mark.parametrize("compiled", [False, True])
+def test_a_mixture_on_the_azimuth_seam(compiled):
+    """Components either side of +-180 deg: the mixture's azimuth is their weighted mean
+    unwrapped about the first (180 deg, not 0) and its covariance the weighted covariances
+    plus the spread of the unwrapped means, in the batched and the compiled bank alike."""
+    if compiled:
+        pytest.importorskip("numba")
+    rng = np.random.default_rng(4)
+    c = 3
+    z = np.zeros((1, c, 6))
+    z[0, :, 0] = 1.0 / np.array([2000.0, 2600.0, 3300.0])
+    z[0, :, 1] = [np.pi - 2e-3, -np.pi + 1e-3, np.pi - 1e-3]
+    z[0, :, 2] = [0.01, 0.012, 0.008]
+    z[0, :, 3:] = rng.normal(0.0, 0.02, (c, 3))
+    A = rng.normal(0.0, 1.0, (c, 6, 6))
+    P = (A @ np.swapaxes(A, -1, -2) + 6 * np.eye(6)) * np.array(
+        [1e-5, 1e-3, 1e-3, 1e-2, 1e-2, 1e-2])[:, None] * 1e-5
+    P = 0.5 * (P + np.swapaxes(P, -1, -2))
+    w = np.array([0.5, 0.3, 0.2])
+    zu = z[0].copy()
+    zu[:, 1] = [np.pi - 2e-3, np.pi + 1e-3, np.pi - 1e-3]  # unwrapped by hand
+    mean = w @ zu
+    d = zu - mean
+    cov = np.einsum("c,cij->ij", w, P) + np.einsum("c,ci,cj->ij", w, d, d)
+    mean[1] = mean[1] - 2 * np.pi if mean[1] > np.pi else mean[1]
+    bank = MixtureBank(MscEkf(1e-4))
+    if compiled:
+        from tracker.single import SingleRunBank
+
+        bank = SingleRunBank(bank)
+    bank.initialise(z, P[None], logw=np.log(w)[None])
+    np.testing.assert_allclose(bank.z[0], mean, rtol=1e-12, atol=1e-15)
+    assert abs(bank.z[0, 1]) > 3.1
+    np.testing.assert_allclose(bank.P[0], cov, rtol=1e-10, atol=1e-22)
+    assert cov[1, 1] > 1.5 * np.einsum("c,c->", w, P[:, 1, 1])  # the spread matters here
 
 
 def test_a_coasted_track_restarts_from_its_own_widened_prediction():
