@@ -50,6 +50,30 @@ def detection_range_prior(max_detection_range_m=None):
 
 
 DEFAULT_RANGE_M = detection_range_prior()
+
+# The widest range cell (hi / lo of one geometric cell) whose Gaussian in 1/r an MSC-EKF holds:
+# the default 16 cells over 50 m - 2.5 NM are 1.33 wide; on thesis-A, 200 runs (seed 2), cells
+# of 1.47 keep every track, 1.78 and wider lose tracks to divergence (docs/design.md).
+MAX_RANGE_CELL_RATIO = 1.5
+# The range rule keeps 1/r within [1/100 km, 1/1 m] (tracker.ekf): the prior lies inside.
+PRIOR_RANGE_LIMITS_M = (1.0, 100_000.0)
+
+
+def check_range_cells(range_m, cells):
+    """Why a prior range over ``cells`` geometric range cells cannot be held (a message), or
+    None: it lies within ``PRIOR_RANGE_LIMITS_M`` and each cell is at most
+    ``MAX_RANGE_CELL_RATIO`` wide."""
+    lo, hi = (float(v) for v in range_m)
+    if lo < PRIOR_RANGE_LIMITS_M[0] or hi > PRIOR_RANGE_LIMITS_M[1]:
+        return (f"[{lo:g}, {hi:g}] m leaves [{PRIOR_RANGE_LIMITS_M[0]:g}, "
+                f"{PRIOR_RANGE_LIMITS_M[1]:g}] m, where the filter keeps the range")
+    ratio = (hi / lo) ** (1.0 / int(cells))
+    if ratio > MAX_RANGE_CELL_RATIO:
+        need = int(np.ceil(np.log(hi / lo) / np.log(MAX_RANGE_CELL_RATIO)))
+        return (f"[{lo:g}, {hi:g}] m over {int(cells)} range cells is {ratio:.2f} per cell, "
+                f"wider than a cell's filter holds ({MAX_RANGE_CELL_RATIO:g}); allowed: at "
+                f"least {need} range cells (mixture_ranges) for it, or a narrower range")
+    return None
 DEFAULT_SPEED_MPS = (20.0, 90.0)  # DO-365's non-cooperative intruders fly up to 170 kt
 DEFAULT_CLIMB_SIGMA_MPS = 3.0
 

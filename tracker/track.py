@@ -51,6 +51,7 @@ from .prior import (
     DEFAULT_SPEED_MPS,
     BearingsPrior,
     MixtureCells,
+    check_range_cells,
 )
 from .records import BearingRecord
 
@@ -120,6 +121,10 @@ class TrackerConfig:
     # bearings prior at the first of them, the mixture re-run over the rest); 0: from the
     # prior at the next bearing alone.
     restart_buffer_s: float = 10.0
+    # The bearings' calibration error (rad, 1 sigma per angle: a camera's boresight
+    # misalignment): constant over a run, so no number of bearings averages it away; the track's
+    # covariance adds it to the angles' variances (``reported_covariance``).
+    bearing_bias_sigma_rad: float = 0.0
 
     def __post_init__(self):
         if self.filter not in ("msc-ekf", "imm"):
@@ -145,10 +150,15 @@ class TrackerConfig:
         self.prior_speed_mps = tuple(float(v) for v in self.prior_speed_mps)
         self.bearings_prior()  # checks the prior's values
         self.mixture_cells()
+        why = check_range_cells(self.prior_range_m, self.mixture_ranges)
+        if why is not None:
+            raise ValueError(f"prior_range_m: {why}")
         if not 0.0 <= self.mixture_prune_weight < 1.0:
             raise ValueError("mixture_prune_weight must lie in [0, 1)")
         if not 0.0 <= self.restart_buffer_s < np.inf:
             raise ValueError("restart_buffer_s must be a number of seconds >= 0")
+        if not 0.0 <= self.bearing_bias_sigma_rad < np.inf:
+            raise ValueError("bearing_bias_sigma_rad must be >= 0")
 
     def bearings_prior(self, init_range_m=None, init_closing_speed_mps=None) -> BearingsPrior:
         """The bearings-only prior of a start; a guess of range or closing speed (sigmas
@@ -357,6 +367,23 @@ class MixtureSteps:
         return np.bincount(self.index, minlength=n * k_steps).reshape(n, k_steps)
 
 
+def reported_covariance(z, P, bias_sigma_rad):
+    """The track's covariance (N, 6, 6): the filter's P plus what the bearings' calibration
+    error (``bias_sigma_rad`` per angle, constant over the run) leaves in the estimated angles:
+    the estimate follows the biased bearings, so its azimuth and elevation errors carry the
+    bias (sigma / cos(el) in azimuth), while the rates and the range, which come from how the
+    bearings change, do not (the first-order consider covariance of an unestimated constant
+    bearing bias)."""
+    if not bias_sigma_rad:
+        return P
+    out = np.array(P, float)
+    var = bias_sigma_rad * bias_sigma_rad
+    with np.errstate(all="ignore"):
+        out[:, 1, 1] += var / np.cos(np.asarray(z)[:, 2]) ** 2
+    out[:, 2, 2] += var
+    return out
+
+
 def nis_window_threshold(window, probability):
     """Chi-square(2 window) quantile exceeded with ``probability`` by a consistent track's sum
     of ``window`` NIS values."""
@@ -492,7 +519,7 @@ class TrackLoop:
 
     @property
     def P(self):
-        return self.filt.P
+        return reported_covariance(self.filt.z, self.filt.P, self.config.bearing_bias_sigma_rad)
 
     def result(self) -> TrackResult:
         """The TrackResult of the frames stepped so far."""
@@ -618,6 +645,7 @@ def _track_steps(t, config: TrackerConfig, n, filt, start, q_scale0=None, q_swit
     full_window = np.array(window)
     nis_limit = np.array(nis_limit, float)
     update_first = start.update_first_bearing
+    bias_sigma = config.bearing_bias_sigma_rad
     finite_rows = np.logical_and.reduce
     bank = hasattr(filt, "components")  # a mixture bank (batched or compiled)
     stored = []  # a bank's components at live steps: (index, logw, z, P) per step
@@ -799,7 +827,7 @@ def _track_steps(t, config: TrackerConfig, n, filt, start, q_scale0=None, q_swit
             live[:, k] = alive
             numbers[:, k] = number
             out_z[:, k] = filt.z
-            out_P[:, k] = filt.P
+            out_P[:, k] = reported_covariance(filt.z, filt.P, bias_sigma)
             out_mu[:, k] = filt.model_probabilities
             out_zm[:, k] = filt.model_states
             if bank and any_alive:

@@ -301,6 +301,8 @@ def tracker_config(scenario) -> TrackerConfig:
         mixture_headings=trk["mixture_headings"], mixture_speeds=trk["mixture_speeds"],
         mixture_prune_weight=trk["mixture_prune_weight"],
         mixture_shared_noise=trk["mixture_shared_noise"],
+        restart_buffer_s=trk["restart_buffer_s"],
+        bearing_bias_sigma_rad=trk["bearing_bias_mrad"] * 1e-3,
     )
 
 

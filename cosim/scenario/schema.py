@@ -23,7 +23,7 @@ from pathlib import Path
 
 from tracker.avoid import AvoidConfig
 from tracker.daa import VOLUMES, DaaConfig
-from tracker.prior import NEAREST_FIRST_DETECTION_M, detection_range_prior
+from tracker.prior import NEAREST_FIRST_DETECTION_M, check_range_cells, detection_range_prior
 from tracker.track import TrackerConfig
 
 BUILTIN_DIR = Path(__file__).parent / "builtin"
@@ -58,6 +58,8 @@ def _tracker_defaults():
         # every component of a mixture track with the same angular process noise (the
         # mixture's range); false: each with the white acceleration sigma_q_mps2 itself
         "mixture_shared_noise": cfg.mixture_shared_noise,
+        # a track that diverged restarts from the bearings of the last this many seconds
+        "restart_buffer_s": cfg.restart_buffer_s,
         "p_init": cfg.p_init,
         "likelihood": cfg.likelihood,
         "imm_models": [round(math.degrees(w), 12) for w in cfg.imm_models],
@@ -74,6 +76,9 @@ def _tracker_defaults():
         "sigma_q_mps2": cfg.sigma_q,
         # the bearing noise the filter assumes, per angle; 0 = the camera's sigma_az/el_mrad
         "sigma_bearing_mrad": 0.0,
+        # the bearings' calibration error the track's covariance carries (a boresight
+        # misalignment: constant, per angle, 1 sigma)
+        "bearing_bias_mrad": 0.0,
         "joseph": cfg.joseph,
         "range_rule": cfg.range_rule,
         "p1_geometry": "guess",
@@ -389,6 +394,7 @@ SCHEMA = {
         "mixture_speeds": Num(1, 64, integer=True),
         "mixture_prune_weight": Num(0.0, 0.5),
         "mixture_shared_noise": Bool(),
+        "restart_buffer_s": Num(0.0, 600.0),
         "p_init": Choice(("P1", "P2")),
         "likelihood": Choice(("gaussian", "innovation")),
         "imm_models": ImmModels(),
@@ -401,6 +407,7 @@ SCHEMA = {
         "random_initial_errors": Bool(),
         "sigma_q_mps2": Num(0.0, 100.0, lo_open=True),
         "sigma_bearing_mrad": Num(0.0, 1000.0),
+        "bearing_bias_mrad": Num(0.0, 1000.0),
         "joseph": Bool(),
         "range_rule": Choice(("clip", "reflect")),
         "p1_geometry": Choice(("truth", "guess")),
@@ -762,6 +769,10 @@ def _check_prior(sc):
                             f"[{NEAREST_FIRST_DETECTION_M:g}, sensor.detection_range_m] but "
                             f"detection_range_m is {det:g}; allowed: a detection range above "
                             f"{NEAREST_FIRST_DETECTION_M:g} m, or an explicit [lo, hi]")
+    lo, hi = prior_range_m(sc)
+    why = check_range_cells((lo, hi), sc["tracker"]["mixture_ranges"]) if lo < hi else None
+    if why is not None:
+        raise ScenarioError(f"tracker.prior_range_m: {why}")
 
 
 def _check_above_ground(sc):
