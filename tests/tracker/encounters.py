@@ -10,6 +10,12 @@ UAV_S_TURN = [{"kind": "s-turn", "start_s": 5.0, "duration_s": 4.0, "direction":
                "rate_dps": 4.0}]
 
 
+# The tracker settings the thesis's world states (cosim/scenario/builtin/thesis-*.toml: its
+# target in view from 3 km, calm kinematic aircraft), for tests on these encounters; the
+# product's defaults are for aircraft in turbulence, first seen at any range.
+CALM = dict(sigma_q=3e-3, prior_range_m=(500.0, 5000.0))
+
+
 def target_s_turn(rate_dps, start_s=8.0, duration_s=6.0, direction="right"):
     return [{"kind": "s-turn", "start_s": start_s, "duration_s": duration_s,
              "direction": direction, "rate_dps": rate_dps}]
@@ -42,4 +48,4 @@ def level_bearings(z_true, rng=None, sigma=1e-4, n_runs=1):
     return y, R
 
 
-__all__ = ["bearing_of", "encounter", "level_bearings"]
+__all__ = ["CALM", "bearing_of", "encounter", "level_bearings"]

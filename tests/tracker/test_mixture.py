@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 
 from tests.tracker.daa_reference import brute_force_mixture
-from tests.tracker.encounters import encounter, level_bearings, target_s_turn
+from tests.tracker.encounters import CALM, encounter, level_bearings, target_s_turn
 from tracker import daa
 from tracker.filters import MscEkf, StepInput
 from tracker.mixture import MixtureBank
@@ -22,18 +22,19 @@ def _inputs(n_runs=1, seed=3, duration=14.0, **kw):
 
 
 def _start(cells=None):
-    return BearingsStart(BearingsPrior(speed_mps=(20.0, 120.0)), cells or MixtureCells(4, 4, 1))
+    return BearingsStart(BearingsPrior(CALM["prior_range_m"], (20.0, 120.0)),
+                         cells or MixtureCells(4, 4, 1))
 
 
 def test_one_component_is_its_inner_filter_bit_for_bit():
     """A bank of one component (a truth-like start) steps exactly as the filter alone."""
     t, y, R, pos, vel, zt = _inputs(2)
-    cfg = TrackerConfig()
+    cfg = TrackerConfig(**CALM)
     from tracker.track import HeadOnStart
 
     start = HeadOnStart(np.full(2, 3300.0), np.full(2, 160.0), cfg)
     for flt in ("msc-ekf", "imm"):
-        c = TrackerConfig(filter=flt)
+        c = TrackerConfig(filter=flt, **CALM)
         plain = track_batch(t, y, R, pos, vel, c, start=start, single_run=False)
         banked = track_batch(t, y, R, pos, vel, c, start=start, filt=c.make_bank(),
                              single_run=False)
@@ -74,8 +75,8 @@ def test_weights_are_the_components_own_likelihoods():
     covariance are the weighted moments with the spread of the means (a bank without the
     spread term fails)."""
     t, y, R, pos, vel, zt = _inputs(1, duration=4.0)  # before the S-turn: components disagree
-    cfg = TrackerConfig()
-    prior, cells = BearingsPrior(speed_mps=(20.0, 120.0)), MixtureCells(3, 4, 1)
+    cfg = TrackerConfig(**CALM)
+    prior, cells = BearingsPrior(CALM["prior_range_m"], (20.0, 120.0)), MixtureCells(3, 4, 1)
     w_ref, zc, Pc = _components_by_hand(t, y, R, pos, vel, cfg, prior, cells)
     bank = MixtureBank(MscEkf(cfg.sigma_q), prune_weight=0.0)
     loop = TrackLoop(t, cfg, 1, BearingsStart(prior, cells), filt=bank, single_run=False)
@@ -100,7 +101,7 @@ def test_mixture_covariance_against_sampling():
     """Samples of the mixture (component by weight, then its Gaussian) have the bank's mean
     and covariance."""
     t, y, R, pos, vel, zt = _inputs(1, duration=3.0)
-    cfg = TrackerConfig()
+    cfg = TrackerConfig(**CALM)
     bank = cfg.make_bank()
     loop = TrackLoop(t, cfg, 1, _start(MixtureCells(5, 6, 1)), filt=bank, single_run=False)
     loop.run(y, R, pos, vel)
@@ -120,7 +121,7 @@ def test_mixture_covariance_against_sampling():
 
 def test_pruned_components_go_and_the_heaviest_stays():
     t, y, R, pos, vel, zt = _inputs(1, duration=14.0)
-    cfg = TrackerConfig()
+    cfg = TrackerConfig(**CALM)
     counts = []
     for prune in (0.0, 1e-3, 0.4):
         bank = MixtureBank(MscEkf(cfg.sigma_q), prune_weight=prune)
@@ -143,7 +144,7 @@ def test_a_run_does_not_depend_on_its_batch_mates():
     t, y, R, pos, vel, zt = _inputs(3)
     y[1, 20:40] = np.nan  # a batch-mate with a gap and another start
     y[2] += 2e-4  # and one with other bearings
-    cfg = TrackerConfig()
+    cfg = TrackerConfig(**CALM)
     batch = track_batch(t, y, R, pos, vel, cfg, start=_start(), single_run=False)
     alone = track_batch(t, y[:1], R[:1], pos[:1], vel[:1], cfg, start=_start(),
                         single_run=False)
@@ -160,7 +161,7 @@ def test_a_run_starting_while_a_batch_mate_updates_keeps_its_whole_prior():
     first update, as when it is tracked alone (pruning only where a bearing was used)."""
     t, y, R, pos, vel, zt = _inputs(2)
     y[1, :15] = np.nan  # run 1 starts at 1.5 s, while run 0 is being updated
-    cfg = TrackerConfig()
+    cfg = TrackerConfig(**CALM)
     start = BearingsStart(BearingsPrior((50.0, 5000.0), (20.0, 120.0)), MixtureCells(16, 4, 1))
     assert np.exp(start(np.arange(1), 0, y[1, 15:16], R[1, 15:16], vel[1, 15:16],
                         None).logw).min() < cfg.mixture_prune_weight
@@ -179,7 +180,7 @@ def test_mixture_p_lowc_is_the_weighted_sum_against_brute_force():
     weight, then its Gaussian, DAIDALUS's predicate on a time grid), where the components
     disagree: the heaviest component's alone is far from it."""
     t, y, R, pos, vel, zt = _inputs(1, duration=3.0, alpha_deg=0.0, beta_deg=0.0)
-    cfg = TrackerConfig()
+    cfg = TrackerConfig(**CALM)
     res = track_batch(t, y, R, pos, vel, cfg, start=_start(MixtureCells(6, 8, 1)),
                       single_run=False)
     k = 20
@@ -205,7 +206,7 @@ def test_mixture_cpa_spread_is_the_weighted_percentile_of_all_samples():
     percentile of the same pooled samples."""
     rng = np.random.default_rng(2)
     t, y, R, pos, vel, zt = _inputs(1, duration=3.0)
-    res = track_batch(t, y, R, pos, vel, TrackerConfig(), start=_start(MixtureCells(3, 2, 1)),
+    res = track_batch(t, y, R, pos, vel, TrackerConfig(**CALM), start=_start(MixtureCells(3, 2, 1)),
                       single_run=False)
     comp = res.components.for_run(0, len(t))
     rows = np.flatnonzero(comp.index == 25)[:2]
@@ -239,7 +240,7 @@ def test_one_run_compiled_bank_equals_the_batched_bank(flt):
     same components kept, estimates equal to rounding."""
     pytest.importorskip("numba")
     t, y, R, pos, vel, zt = _inputs(1, duration=12.0)
-    cfg = TrackerConfig(filter=flt)
+    cfg = TrackerConfig(filter=flt, **CALM)
     start = _start(MixtureCells(8, 6, 1))
     a = track_batch(t, y, R, pos, vel, cfg, start=start, single_run=False)
     b = track_batch(t, y, R, pos, vel, cfg, start=start, single_run=True)
@@ -296,7 +297,7 @@ def test_a_coasted_track_restarts_from_its_own_widened_prediction():
     prior: its range error is small at once, and its first bearing is an update."""
     t, y, R, pos, vel, zt = _inputs(1, duration=20.0)
     y[0, (t > 11.0) & (t < 14.0)] = np.nan
-    res = track_batch(t, y, R, pos, vel, TrackerConfig(), start=_start(MixtureCells(8, 6, 1)))
+    res = track_batch(t, y, R, pos, vel, TrackerConfig(**CALM), start=_start(MixtureCells(8, 6, 1)))
     assert [tr["end_reason"] for tr in res.tracks[0]] == ["no-measurement", ""]
     k = int(np.flatnonzero(res.track_id[0] == 1)[0])
     rrel = np.abs(1.0 / res.z[0, k, 0] * zt[k, 0] - 1.0)
@@ -310,7 +311,7 @@ def test_a_diverged_track_does_not_restart_the_same_way():
     follows the turn (no loop of restarts that diverge alike): after it the range is within
     10 % in every run."""
     t, y, R, pos, vel, zt = _inputs(6, duration=25.0, target_turn=target_s_turn(10.0, 8.0, 6.0))
-    res = track_batch(t, y, R, pos, vel, TrackerConfig(), start=_start(MixtureCells(8, 6, 1)))
+    res = track_batch(t, y, R, pos, vel, TrackerConfig(**CALM), start=_start(MixtureCells(8, 6, 1)))
     started, diverged = res.track_counts()
     assert diverged.sum() >= 1  # the turn does break the CV model
     assert diverged.max() <= 2

@@ -21,10 +21,13 @@ def test_samples_have_the_stated_distribution(samples):
     r = np.linalg.norm(samples[:, :3], axis=1)
     v_t = samples[:, 3:] + V_OWN
     s = np.hypot(v_t[:, 0], v_t[:, 1])
-    assert r.min() >= 500 * (1 - 1e-6) and r.max() <= 5000 * (1 + 1e-6)
+    lo, hi = p.range_m
+    assert (lo, hi) == (50.0, 5000.0)  # every range a first bearing can come at
+    assert r.min() >= lo * (1 - 1e-6) and r.max() <= hi * (1 + 1e-6)
     assert s.min() >= 20 and s.max() <= 90
     # uniform range and speed: quartiles where a uniform has them
-    assert np.allclose(np.quantile(r, [0.25, 0.5, 0.75]), [1625, 2750, 3875], rtol=0.01)
+    assert np.allclose(np.quantile(r, [0.25, 0.5, 0.75]), lo + (hi - lo) * np.array(
+        [0.25, 0.5, 0.75]), rtol=0.01)
     assert np.allclose(np.quantile(s, [0.25, 0.5, 0.75]), [37.5, 55, 72.5], rtol=0.01)
     heading = np.arctan2(v_t[:, 1], v_t[:, 0])
     counts = np.histogram(heading, bins=12, range=(-np.pi, np.pi))[0]

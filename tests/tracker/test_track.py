@@ -1,7 +1,7 @@
 import numpy as np
 import pytest
 
-from tests.tracker.encounters import encounter, level_bearings
+from tests.tracker.encounters import CALM, encounter, level_bearings
 from tracker import metrics
 from tracker.initialisation import prior_at_guess
 from tracker.msc import cartesian_to_msc, msc_to_cartesian
@@ -32,7 +32,7 @@ def test_closed_loop_noise_free_s_turn_range_error_shrinks_to_a_few_per_cent():
     """Straight-line target, platform right S-turn 5-9 s, exact bearings, dr = +300 m."""
     t, pu, vu, att, zt = encounter()
     y, R = level_bearings(zt)
-    res = run(TrackerConfig(), t, pu, vu, y, R)
+    res = run(TrackerConfig(**CALM), t, pu, vu, y, R)
     rrel = rrel_of(res, zt)
     k = np.searchsorted(t, [4.9, 10.0, 12.0, 18.0])
     assert abs(rrel[k[0]]) > 0.05  # before the maneuver the 10 % initial error stands
@@ -43,7 +43,7 @@ def test_closed_loop_noise_free_s_turn_range_error_shrinks_to_a_few_per_cent():
 def test_without_a_platform_maneuver_range_does_not_converge():
     t, pu, vu, att, zt = encounter(uav_turn=False)
     y, R = level_bearings(zt)
-    rrel = rrel_of(run(TrackerConfig(), t, pu, vu, y, R), zt)
+    rrel = rrel_of(run(TrackerConfig(**CALM), t, pu, vu, y, R), zt)
     assert np.all(np.abs(rrel[np.searchsorted(t, 5.0):np.searchsorted(t, 15.0)]) > 0.05)
 
 
@@ -53,7 +53,7 @@ def test_out_of_view_steps_only_predict_and_a_2s_gap_ends_the_track():
     gap = (t > 5.95) & (t < 7.05)  # 1 s out of view: coasts
     lost = t > 10.0  # gone from 10 s: ends after 2 s
     y[0, gap | lost] = np.nan
-    res = run(TrackerConfig(), t, pu, vu, y, R)
+    res = run(TrackerConfig(**CALM), t, pu, vu, y, R)
     assert res.live[0, gap].all() and not res.updated[0, gap].any()
     assert np.isnan(res.nis[0, gap]).all()
     assert res.end_reason == [END_COAST]
@@ -69,7 +69,8 @@ def test_track_ends_when_estimated_elevation_passes_80_deg():
     pu = np.column_stack([50 * t, np.zeros_like(t), np.zeros_like(t)])
     vu = np.tile([50.0, 0, 0], (len(t), 1))
     y, R = level_bearings(zt)
-    cfg = TrackerConfig(health=False)  # the zero-LOS-rate start is far off: NIS would flag it
+    # the zero-LOS-rate start is far off: NIS would flag it
+    cfg = TrackerConfig(health=False, **CALM)
     res = track_batch(t, y, R, pu[None], vu[None], cfg, 320.0, 100.0,
                       cfg.initial_covariance(320.0, 100.0, 100.0))
     assert res.end_reason == [END_ELEVATION]
@@ -81,7 +82,7 @@ def test_track_starts_at_the_first_bearing():
     t, pu, vu, att, zt = encounter(duration=5.0)
     y, R = level_bearings(zt, n_runs=2)
     y[1, :12] = np.nan
-    res = run(TrackerConfig(), t, pu, vu, y, R)
+    res = run(TrackerConfig(**CALM), t, pu, vu, y, R)
     assert res.live[0].all()
     assert not res.live[1, :12].any() and res.live[1, 12:].all()
     np.testing.assert_allclose(res.z[1, 12, 1:3], y[1, 12], atol=1e-6)
@@ -139,10 +140,10 @@ def test_a_cv_filter_on_a_turning_target_is_ended_as_diverged_and_restarts(rng):
     def track(cfg):
         return track_batch(t, y, R, np.repeat(pu[None], 4, 0), np.repeat(vu[None], 4, 0), cfg,
                            start=from_truth)
-    off = track(TrackerConfig(health=False))
+    off = track(TrackerConfig(health=False, **CALM))
     assert np.nanmax(np.abs(rrel_of(off, zt)[np.searchsorted(t, 14.0):])) > 0.5
     assert all(len(tr) == 1 for tr in off.tracks)
-    on = track(TrackerConfig())
+    on = track(TrackerConfig(**CALM))
     for i in range(4):
         first = on.tracks[i][0]
         assert first["end_reason"] == END_DIVERGED and 8.0 < first["end_s"] < 16.0
@@ -178,7 +179,7 @@ def test_a_diverged_track_restarts_from_the_bearings_it_had():
         start = Counted([2000.0], [150.0], p1_covariance(2000.0, 150.0, 100.0, 50.0, 2.0,
                                                          0.01, 1e-4, 1e-4))
         res = track_batch(t, y, R[None], pu[None], vu[None],
-                          TrackerConfig(restart_buffer_s=buffer_s), start=start)
+                          TrackerConfig(restart_buffer_s=buffer_s, **CALM), start=start)
         first, second = res.tracks[0]
         assert first["end_reason"] == END_DIVERGED and 5.0 < first["end_s"] < 8.0
         assert calls == [[0]]  # the restart took nothing from the start
@@ -191,7 +192,7 @@ def test_a_consistent_track_is_not_flagged(rng):
     """50 runs of a consistent tracker (exact prior, CV target): no track ends diverged."""
     t, pu, vu, att, zt = encounter()
     y, R = level_bearings(zt, rng, n_runs=50)
-    res = run(TrackerConfig(), t, pu, vu, y, R)
+    res = run(TrackerConfig(**CALM), t, pu, vu, y, R)
     assert all(len(tr) == 1 and tr[0]["end_reason"] != END_DIVERGED for tr in res.tracks)
 
 
@@ -202,10 +203,10 @@ def test_a_hole_in_the_record_ends_the_track_like_rows_without_bearings(rng):
     y, R = level_bearings(zt, rng)
     hole = (t > 6.0) & (t < 9.0)
     keep = ~hole
-    rows = run(TrackerConfig(), t[keep], pu[keep], vu[keep], y[:, keep], R[keep])
+    rows = run(TrackerConfig(**CALM), t[keep], pu[keep], vu[keep], y[:, keep], R[keep])
     y_nan = y.copy()
     y_nan[:, hole] = np.nan
-    nans = run(TrackerConfig(), t, pu, vu, y_nan, R)
+    nans = run(TrackerConfig(**CALM), t, pu, vu, y_nan, R)
     for res in (rows, nans):
         tr = res.tracks[0]
         assert [x["end_reason"] for x in tr] == [END_COAST, ""] and tr[1]["track_id"] == 1
@@ -224,8 +225,8 @@ def test_a_track_ends_where_its_nis_window_first_exceeds_the_chi_square_quantile
     y, R = level_bearings(zt, np.random.default_rng(3), sigma=1.8e-4, n_runs=3)
     R = R / 1.8**2  # what the filter is told: 1e-4
     limit = chi2.isf(1e-9, 60)
-    off = run(TrackerConfig(health=False), t, pu, vu, y, R)
-    on = run(TrackerConfig(), t, pu, vu, y, R)
+    off = run(TrackerConfig(health=False, **CALM), t, pu, vu, y, R)
+    on = run(TrackerConfig(**CALM), t, pu, vu, y, R)
     for i in range(3):
         nis = off.nis[i]
         steps = np.flatnonzero(np.isfinite(nis))
@@ -245,12 +246,12 @@ def test_a_relative_speed_over_1500_mps_ends_the_track():
     level = np.zeros((len(t), 3))  # the camera along north, level: its bearings are the level's
     rec = BearingRecord(t, y[0, :, 0], y[0, :, 1], True, pu, vu, level, [0.0, 0.0, 0.0])
     for closing, ends in ((1400.0, False), (1600.0, True)):
-        off = track_record(rec, TrackerConfig(health=False), init_range_m=3000.0,
+        off = track_record(rec, TrackerConfig(health=False, **CALM), init_range_m=3000.0,
                            init_closing_speed_mps=closing)
         z0 = off.z[0, 0]
         speed = np.linalg.norm(z0[3:]) / z0[0]
         assert (speed > 1500.0) == ends, speed
-        on = track_record(rec, TrackerConfig(), init_range_m=3000.0,
+        on = track_record(rec, TrackerConfig(**CALM), init_range_m=3000.0,
                           init_closing_speed_mps=closing)
         first = on.tracks[0][0]
         assert (first["end_reason"] == END_DIVERGED and first["end_s"] == t[0]) == ends

@@ -78,17 +78,23 @@ def test_a_target_lost_in_a_bank_comes_back_as_a_new_track():
     assert np.all((ids >= 0) == np.asarray(cols["live"], bool))
 
 
-def test_auto_process_noise_follows_the_world():
+def test_the_process_noise_is_a_tracker_key_whatever_the_world():
+    """The filter's process noise is tracker.sigma_q_mps2 alone: the default, or what a world
+    states for its reason (the thesis's 1e-4, calm JSBSim air's 3e-3, the DAA world's 0.75);
+    the world's own keys (its truth, the target's noise, the turbulence) never change it."""
+    from cosim.scenario import resolve_table
+    from tracker.track import DEFAULT_SIGMA_Q_MPS2
+
+    # a world that states nothing gets the default, however rough or calm it is
+    for world in ({}, {"truth": "jsbsim", "environment": {"turbulence": "severe"}},
+                  {"target": {"process_noise_mps2": 0.01}}):
+        sc = resolve_table({"name": "w", **world})
+        assert engine.tracker_config(sc).sigma_q == DEFAULT_SIGMA_Q_MPS2
     assert engine.tracker_config(resolve("thesis-A")).sigma_q == 1e-4
-    assert engine.tracker_config(resolve(
-        "thesis-A", ["target.process_noise_mps2=0.02"])).sigma_q == 0.02
-    assert engine.tracker_config(resolve("jsbsim-A")).sigma_q == engine.DEFAULT_SIGMA_Q_MPS2
+    assert engine.tracker_config(resolve("jsbsim-A")).sigma_q == 3e-3
+    assert engine.tracker_config(resolve("daa-head-on")).sigma_q == 0.75
     assert engine.tracker_config(resolve("jsbsim-A", ["tracker.sigma_q_mps2=0.5"])).sigma_q \
         == 0.5
-    from cosim.truth.environment import TURBULENT_SIGMA_Q_MPS2
-
-    for level, q in TURBULENT_SIGMA_Q_MPS2.items():
-        sc = resolve("jsbsim-A", [f"environment.turbulence={level}"])
-        assert engine.tracker_config(sc).sigma_q == q
-    assert TURBULENT_SIGMA_Q_MPS2["light"] < TURBULENT_SIGMA_Q_MPS2["moderate"] \
-        < TURBULENT_SIGMA_Q_MPS2["severe"]
+    for world in (["target.process_noise_mps2=0.02"], ['truth="jsbsim"'],
+                  ['truth="jsbsim"', 'environment.turbulence="severe"']):
+        assert engine.tracker_config(resolve("thesis-A", world)).sigma_q == 1e-4

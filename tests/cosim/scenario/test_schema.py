@@ -19,8 +19,11 @@ def test_builtins_resolve_with_the_thesis_geometry_and_the_product_tracker():
         assert sc["target"]["maneuvers"] == []
         assert sc["daa"]["avoid"] == "off"  # thesis-* and jsbsim-* only report
         t = sc["tracker"]
+        # the worlds' stated settings: the target in view from 3 km; the thesis's filter
+        # process noise on its kinematic truth, calm air's 3e-3 on JSBSim's
         assert (t["filter"], t["initial_guess"], t["prior_range_m"], t["sigma_q_mps2"]) == (
-            "msc-ekf", "bearings", "auto", "auto")
+            "msc-ekf", "bearings", [500.0, 5000.0],
+            3e-3 if name.startswith("jsbsim") else 1e-4)
         # the thesis's intruder flies 100 m/s: the prior its world states covers it
         assert t["prior_speed_mps"] == [20.0, 120.0]
     for name in ("thesis-B", "jsbsim-B"):
@@ -146,19 +149,21 @@ def test_parse_override_forms():
 
 
 def test_the_scenario_tracker_defaults_are_the_apis():
-    """One source: a scenario that sets no tracker key runs TrackerConfig's defaults (JSBSim
-    truth: the process noise measured for real aircraft; kinematic truth: the target's own)."""
+    """One source: a scenario that sets no tracker key runs TrackerConfig's defaults, whatever
+    its world (kinematic or JSBSim truth, calm or turbulent)."""
     import dataclasses
 
     from cosim.run import engine
     from tracker.track import TrackerConfig
 
     api = TrackerConfig()
-    # (the built-ins' own prior speeds set back to the default: the rest is the API's)
-    for name, q in (("jsbsim-A", api.sigma_q), ("thesis-A", 1e-4)):
-        cfg = engine.tracker_config(resolve(name, ["tracker.prior_speed_mps=[20.0, 90.0]"]))
+    # (the built-ins' own stated settings set back to the defaults: the rest is the API's)
+    back = ["tracker.prior_speed_mps=[20.0, 90.0]", 'tracker.prior_range_m="auto"',
+            f"tracker.sigma_q_mps2={api.sigma_q!r}"]
+    for name, world in (("jsbsim-A", ['environment.turbulence="severe"']), ("thesis-A", [])):
+        cfg = engine.tracker_config(resolve(name, back + world))
         for f in dataclasses.fields(TrackerConfig):
-            want = q if f.name == "sigma_q" else getattr(api, f.name)
+            want = getattr(api, f.name)
             got = getattr(cfg, f.name)
             if isinstance(want, str):  # pytest 9's approx takes numbers only
                 assert got == want, f.name
