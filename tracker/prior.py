@@ -28,9 +28,10 @@ import numpy as np
 from .msc import los_basis
 
 # An intruder can enter the camera's field of regard at any range (one overtaking from
-# behind, one climbing into the view): on daa-risk a third of the first bearings within 500 m
-# came at 94-150 m. The prior reaches down to this (a third of DO-365's NMAC radius, 500 ft)
-# whatever the camera; without a stated detection range it reaches out to the second.
+# behind, one climbing into the view): on daa-risk 14 of 180 runs had their first bearing
+# within 500 m, the nearest at 83 m. The prior reaches down to this (a third of DO-365's NMAC
+# radius, 500 ft) whatever the camera; without a stated detection range it reaches out to the
+# second.
 NEAREST_FIRST_DETECTION_M = 50.0
 FARTHEST_FIRST_DETECTION_M = 5000.0
 
