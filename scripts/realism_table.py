@@ -35,13 +35,14 @@ from cosim.scenario import resolve  # noqa: E402
 
 ROWS = {
     "calm, perfect": [],
-    "detection range 2000 m": ["sensor.detection_range_m=2000"],
+    "detection range 2000 m": ["sensor.detection_range_m=2000", 'tracker.prior_range_m="auto"'],
     "detection probability 0.8": ["sensor.detection_probability=0.8"],
     "time-stamp jitter 5 ms": ["sensor.timestamp_jitter_s=0.005"],
     "misalignment 1 mrad": ["sensor.misalignment_sigma_mrad=1.0"],
     "nav position 1 m (white)": ["uav.nav_position_sigma_m=1.0"],
     "nav position bias 1.5 m": ["uav.nav_position_bias_sigma_m=1.5"],
-    "moderate turbulence": ['environment.turbulence="moderate"'],
+    # the process noise measured for moderate turbulence (docs/realism.md), not calm air's
+    "moderate turbulence": ['environment.turbulence="moderate"', "tracker.sigma_q_mps2=0.7"],
 }
 
 

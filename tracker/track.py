@@ -68,7 +68,7 @@ DIVERGED_SIGMA_Q_MPS2 = 3.0
 # costs range accuracy, where a smaller one in turbulence is overconfident by orders of
 # magnitude (docs/design.md); a calm world states its own (the thesis's 1e-4; 3e-3 for
 # JSBSim's aircraft in calm air).
-DEFAULT_SIGMA_Q_MPS2 = 0.75
+DEFAULT_SIGMA_Q_MPS2 = 0.7
 # The IMM's default model set (turn rates, deg/s; 0 = CV) and mean sojourn times (s), chosen
 # by measurement on the thesis's chapter-7 encounters (see docs/design.md).
 DEFAULT_IMM_RATES_DPS = (0.0, 5.0, -5.0, 10.0, -10.0, 15.0, -15.0)

@@ -373,3 +373,38 @@ def test_the_range_rule_streak_ends_a_track_only_when_unbroken():
                 assert first["end_s"] == t[first_at[3]]
             else:
                 assert first["end_reason"] != END_DIVERGED
+
+
+def test_a_bearing_bias_is_carried_in_the_tracks_covariance():
+    """40 runs whose bearings each carry a constant bias drawn with 0.5 mrad per angle (a
+    boresight misalignment) over 1 mrad of white noise: the estimated angles follow the biased
+    bearings, so without the bias in the covariance their NEES (2 dof) averages far above 2;
+    with ``bearing_bias_sigma_rad`` it is about 2, in the result and in the loop's own P alike,
+    and the estimates are the same."""
+    from tracker.track import BearingsStart, TrackLoop
+
+    t, pu, vu, att, zt = encounter(duration=12.0)
+    n, sigma, bias = 40, 1e-3, 5e-4
+    rng = np.random.default_rng(8)
+    y, R = level_bearings(zt, rng, sigma=sigma, n_runs=n)
+    y += rng.normal(0.0, bias, (n, 1, 2))
+    pos, vel = np.repeat(pu[None], n, 0), np.repeat(vu[None], n, 0)
+    R = np.broadcast_to(R, (n,) + R.shape)
+
+    def angle_nees(cfg):
+        start = BearingsStart(cfg.bearings_prior(), cfg.mixture_cells())
+        loop = TrackLoop(t, cfg, n, start)
+        loop_P = []
+        for k in range(len(t)):
+            loop.step(y[:, k], R[:, k], pos[:, k], vel[:, k])
+            loop_P.append(loop.P.copy())
+        res = loop.result()
+        assert np.array_equal(np.stack(loop_P, axis=1), res.P)
+        e = metrics.state_error(res.z, zt[None])[..., 1:3]
+        nees = np.einsum("nki,nkij,nkj->nk", e, np.linalg.inv(res.P[..., 1:3, 1:3]), e)
+        return res, np.mean(nees[:, len(t) // 2:])
+
+    plain, without = angle_nees(TrackerConfig(**CALM))
+    carried, with_bias = angle_nees(TrackerConfig(bearing_bias_sigma_rad=bias, **CALM))
+    assert np.array_equal(plain.z, carried.z)
+    assert without > 4.0 and 1.6 < with_bias < 2.6, (without, with_bias)

@@ -80,7 +80,7 @@ def test_a_target_lost_in_a_bank_comes_back_as_a_new_track():
 
 def test_the_process_noise_is_a_tracker_key_whatever_the_world():
     """The filter's process noise is tracker.sigma_q_mps2 alone: the default, or what a world
-    states for its reason (the thesis's 1e-4, calm JSBSim air's 3e-3, the DAA world's 0.75);
+    states for its reason (the thesis's 1e-4, calm JSBSim air's 3e-3, the DAA world's 0.7);
     the world's own keys (its truth, the target's noise, the turbulence) never change it."""
     from cosim.scenario import resolve_table
     from tracker.track import DEFAULT_SIGMA_Q_MPS2
@@ -92,7 +92,7 @@ def test_the_process_noise_is_a_tracker_key_whatever_the_world():
         assert engine.tracker_config(sc).sigma_q == DEFAULT_SIGMA_Q_MPS2
     assert engine.tracker_config(resolve("thesis-A")).sigma_q == 1e-4
     assert engine.tracker_config(resolve("jsbsim-A")).sigma_q == 3e-3
-    assert engine.tracker_config(resolve("daa-head-on")).sigma_q == 0.75
+    assert engine.tracker_config(resolve("daa-head-on")).sigma_q == 0.7
     assert engine.tracker_config(resolve("jsbsim-A", ["tracker.sigma_q_mps2=0.5"])).sigma_q \
         == 0.5
     for world in (["target.process_noise_mps2=0.02"], ['truth="jsbsim"'],
