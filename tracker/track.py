@@ -62,6 +62,10 @@ END_NONE, END_COAST, END_ELEVATION, END_DIVERGED = "", "no-measurement", "elevat
 # divergence in its run.
 RESTART_WIDENING = 4.0
 DIVERGED_SIGMA_Q_MPS2 = 3.0
+# ... but only within this long (s) of its end: a prediction over a longer gap (an intruder
+# that left the view and came back 40 s later) has lost what its bearings told, and the new
+# track starts from the prior at its first bearing.
+RESTART_PREDICTION_MAX_S = 10.0
 
 # Filter process noise (m/s^2): aircraft in moderate turbulence, as the DAA built-ins measure
 # it (docs/realism.md). One default for every world: in calm air it is underconfident and
@@ -669,6 +673,8 @@ def _track_steps(t, config: TrackerConfig, n, filt, start, q_scale0=None, q_swit
     from_prior = np.zeros(n, bool)  # the run's current track started from the bearings prior
     restart = _Restart(config, start)
     frames = collections.deque()  # (k, frame) of the last restart_buffer_s seconds
+    ended_at = np.full(n, -np.inf)  # when the run's last track ended
+    restart_gap = np.array(RESTART_PREDICTION_MAX_S)
 
     def end(hit, why, when):
         nonlocal alive, predicting, any_alive, all_alive, any_predicting, inflated
@@ -677,6 +683,7 @@ def _track_steps(t, config: TrackerConfig, n, filt, start, q_scale0=None, q_swit
             tracks[i][-1]["end_reason"] = why
         alive = alive & ~hit
         last_meas[hit] = np.inf
+        ended_at[hit] = when
         any_alive, all_alive = bool(np.count_nonzero(alive)), False
         if why == END_DIVERGED:
             predicting = predicting & ~hit
@@ -726,10 +733,10 @@ def _track_steps(t, config: TrackerConfig, n, filt, start, q_scale0=None, q_swit
             if start_now is not None and widen_restarts:
                 # A mixture track that ended without diverging is still predicted: the next
                 # one starts from that prediction, widened, and takes this bearing as an update
-                again = start_now & predicting
+                again = start_now & predicting & ~(tk - ended_at > restart_gap)
                 if np.count_nonzero(again):
                     filt.widen(again, RESTART_WIDENING)
-                    fresh = start_now & ~predicting
+                fresh = start_now & ~again
             rerun = None
             if fresh is not None and np.count_nonzero(fresh & rerun_after):
                 rerun = fresh & rerun_after

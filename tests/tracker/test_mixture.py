@@ -305,6 +305,24 @@ def test_a_coasted_track_restarts_from_its_own_widened_prediction():
     assert np.isfinite(res.nis[0, k])  # the restart's bearing was used as an update
 
 
+def test_a_track_lost_for_longer_than_the_restart_gap_starts_from_the_prior():
+    """Lost for 15 s (11-26 s), the target comes back: a prediction that old has lost what its
+    bearings told, so the new track starts from the prior at its first bearing (every cell,
+    that bearing not an update), not from the prediction."""
+    from tracker.track import RESTART_PREDICTION_MAX_S
+
+    t, y, R, pos, vel, zt = _inputs(1, duration=30.0)
+    gap = (t > 11.0) & (t < 26.0)
+    assert 15.0 - 2.0 > RESTART_PREDICTION_MAX_S  # the track ends 2 s into the gap
+    y[0, gap] = np.nan
+    cells = MixtureCells(8, 6, 1)
+    res = track_batch(t, y, R, pos, vel, TrackerConfig(**CALM), start=_start(cells))
+    assert [tr["end_reason"] for tr in res.tracks[0]] == ["no-measurement", ""]
+    k = int(np.flatnonzero(res.track_id[0] == 1)[0])
+    assert np.isnan(res.nis[0, k])  # the prior's angles, not an update
+    assert res.components.counts(1, len(t))[0, k] == cells.components
+
+
 def test_a_diverged_track_does_not_restart_the_same_way():
     """A 10 deg/s target S-turn (8-14 s) breaks the CV bank; the next track re-runs the
     bearings with a maneuvering target's process noise over the updates that broke it and
