@@ -90,3 +90,35 @@ def test_a_guess_narrows_the_prior_to_its_range():
 def test_bad_priors_are_refused(bad):
     with pytest.raises(ValueError):
         BearingsPrior(**bad)
+
+
+def test_the_auto_range_covers_every_range_a_first_bearing_can_come_at():
+    """From the nearest first detection to the detection model's largest range (a camera whose
+    detection fades calls it with the farthest range it declares at)."""
+    from tracker.prior import NEAREST_FIRST_DETECTION_M, detection_range_prior
+
+    assert detection_range_prior(4630.0) == (NEAREST_FIRST_DETECTION_M, 4630.0) == (50.0, 4630.0)
+    assert detection_range_prior() == detection_range_prior(0.0) == (50.0, 5000.0)
+    with pytest.raises(ValueError, match="exceed 50 m"):
+        detection_range_prior(40.0)
+
+
+@pytest.mark.parametrize("range_m, cells, why", [
+    ((10.0, 1e6), 16, "leaves"), ((10.0, 5e4), 16, "at least 22 range cells"),
+    ((50.0, 5000.0), 11, "at least 12 range cells")])
+def test_a_prior_range_the_mixture_cannot_hold_is_refused(range_m, cells, why):
+    """Cells wider than 1.5 (hi / lo), or a range outside the range rule's [1 m, 100 km]: the
+    config and the scenario refuse it, saying what would hold it; 16 cells over 50 m - 2.5 NM
+    (1.33 each) and [10, 5e4] over 22 cells are held."""
+    from cosim.scenario import ScenarioError, resolve
+    from tracker.prior import check_range_cells
+    from tracker.track import TrackerConfig
+
+    assert why in check_range_cells(range_m, cells)
+    with pytest.raises(ValueError, match="prior_range_m"):
+        TrackerConfig(prior_range_m=range_m, mixture_ranges=cells)
+    with pytest.raises(ScenarioError, match=why):
+        resolve("thesis-A", [f"tracker.prior_range_m=[{range_m[0]!r}, {range_m[1]!r}]",
+                             f"tracker.mixture_ranges={cells}"])
+    assert check_range_cells((50.0, 4630.0), 16) is None
+    assert check_range_cells((10.0, 5e4), 22) is None
