@@ -27,6 +27,8 @@ encounter is a batch of one (``track_record``), whose filter steps are compiled
 
 from __future__ import annotations
 
+import collections
+import dataclasses
 import functools
 from dataclasses import dataclass, field
 
@@ -49,6 +51,7 @@ from .prior import (
     DEFAULT_SPEED_MPS,
     BearingsPrior,
     MixtureCells,
+    check_range_cells,
 )
 from .records import BearingRecord
 
@@ -59,11 +62,17 @@ END_NONE, END_COAST, END_ELEVATION, END_DIVERGED = "", "no-measurement", "elevat
 # divergence in its run.
 RESTART_WIDENING = 4.0
 DIVERGED_SIGMA_Q_MPS2 = 3.0
+# ... but only within this long (s) of its end: a prediction over a longer gap (an intruder
+# that left the view and came back 40 s later) has lost what its bearings told, and the new
+# track starts from the prior at its first bearing.
+RESTART_PREDICTION_MAX_S = 10.0
 
-# Filter process noise for real aircraft (m/s^2), measured on JSBSim-flown aircraft: altitude
-# hold over a round earth (v^2/R in the tangent-plane frame), a heading hold that follows the
-# meridians, and autopilot wander; see docs/design.md.
-DEFAULT_SIGMA_Q_MPS2 = 3e-3
+# Filter process noise (m/s^2): aircraft in moderate turbulence, as the DAA built-ins measure
+# it (docs/realism.md). One default for every world: in calm air it is underconfident and
+# costs range accuracy, where a smaller one in turbulence is overconfident by orders of
+# magnitude (docs/design.md); a calm world states its own (the thesis's 1e-4; 3e-3 for
+# JSBSim's aircraft in calm air).
+DEFAULT_SIGMA_Q_MPS2 = 0.7
 # The IMM's default model set (turn rates, deg/s; 0 = CV) and mean sojourn times (s), chosen
 # by measurement on the thesis's chapter-7 encounters (see docs/design.md).
 DEFAULT_IMM_RATES_DPS = (0.0, 5.0, -5.0, 10.0, -10.0, 15.0, -15.0)
@@ -111,6 +120,15 @@ class TrackerConfig:
     mixture_headings: int = 8
     mixture_speeds: int = 1
     mixture_prune_weight: float = 1e-3
+    mixture_shared_noise: bool = True  # see MixtureBank
+    # A track that diverged restarts from the bearings of the last this many seconds (the
+    # bearings prior at the first of them, the mixture re-run over the rest); 0: from the
+    # prior at the next bearing alone.
+    restart_buffer_s: float = 10.0
+    # The bearings' calibration error (rad, 1 sigma per angle: a camera's boresight
+    # misalignment): constant over a run, so no number of bearings averages it away; the track's
+    # covariance adds it to the angles' variances (``reported_covariance``).
+    bearing_bias_sigma_rad: float = 0.0
 
     def __post_init__(self):
         if self.filter not in ("msc-ekf", "imm"):
@@ -136,8 +154,15 @@ class TrackerConfig:
         self.prior_speed_mps = tuple(float(v) for v in self.prior_speed_mps)
         self.bearings_prior()  # checks the prior's values
         self.mixture_cells()
+        why = check_range_cells(self.prior_range_m, self.mixture_ranges)
+        if why is not None:
+            raise ValueError(f"prior_range_m: {why}")
         if not 0.0 <= self.mixture_prune_weight < 1.0:
             raise ValueError("mixture_prune_weight must lie in [0, 1)")
+        if not 0.0 <= self.restart_buffer_s < np.inf:
+            raise ValueError("restart_buffer_s must be a number of seconds >= 0")
+        if not 0.0 <= self.bearing_bias_sigma_rad < np.inf:
+            raise ValueError("bearing_bias_sigma_rad must be >= 0")
 
     def bearings_prior(self, init_range_m=None, init_closing_speed_mps=None) -> BearingsPrior:
         """The bearings-only prior of a start; a guess of range or closing speed (sigmas
@@ -154,7 +179,8 @@ class TrackerConfig:
     def make_bank(self, filt=None) -> MixtureBank:
         """A mixture bank of this config's filter (or of ``filt``)."""
         return MixtureBank(self.make_filter() if filt is None else filt,
-                           prune_weight=self.mixture_prune_weight)
+                           prune_weight=self.mixture_prune_weight,
+                           shared_noise=self.mixture_shared_noise)
 
     def make_filter(self):
         if self.filter == "msc-ekf":
@@ -345,6 +371,23 @@ class MixtureSteps:
         return np.bincount(self.index, minlength=n * k_steps).reshape(n, k_steps)
 
 
+def reported_covariance(z, P, bias_sigma_rad):
+    """The track's covariance (N, 6, 6): the filter's P plus what the bearings' calibration
+    error (``bias_sigma_rad`` per angle, constant over the run) leaves in the estimated angles:
+    the estimate follows the biased bearings, so its azimuth and elevation errors carry the
+    bias (sigma / cos(el) in azimuth), while the rates and the range, which come from how the
+    bearings change, do not (the first-order consider covariance of an unestimated constant
+    bearing bias)."""
+    if not bias_sigma_rad:
+        return P
+    out = np.array(P, float)
+    var = bias_sigma_rad * bias_sigma_rad
+    with np.errstate(all="ignore"):
+        out[:, 1, 1] += var / np.cos(np.asarray(z)[:, 2]) ** 2
+    out[:, 2, 2] += var
+    return out
+
+
 def nis_window_threshold(window, probability):
     """Chi-square(2 window) quantile exceeded with ``probability`` by a consistent track's sum
     of ``window`` NIS values."""
@@ -487,20 +530,83 @@ class TrackLoop:
 
     @property
     def P(self):
-        return self.filt.P
+        return reported_covariance(self.filt.z, self.filt.P, self.config.bearing_bias_sigma_rad)
 
     def result(self) -> TrackResult:
         """The TrackResult of the frames stepped so far."""
         return self._steps.send(None)
 
 
-def _track_steps(t, config: TrackerConfig, n, filt, start):
+class _Restart:
+    """How a track that diverged starts again: the run's bearings of the last
+    ``config.restart_buffer_s`` seconds re-run through a mixture from the bearings prior (the
+    start's own prior where the start is ``BearingsStart``, else the config's) at the first of
+    them, with the run's process noise; that mixture (its components, or its mean and
+    covariance for a filter that is not a bank) becomes the new track. Nothing but bearings
+    and the own-ship's navigation goes in."""
+
+    def __init__(self, config: TrackerConfig, start):
+        self.buffer_s = float(config.restart_buffer_s)
+        # The re-run's own divergences restart from the bare prior (no re-run in a re-run).
+        self.config = dataclasses.replace(config, restart_buffer_s=0.0)
+        if isinstance(start, BearingsStart):
+            self.start = start
+        else:
+            self.start = BearingsStart(config.bearings_prior(), config.mixture_cells())
+
+    def rerun(self, t, frames, i, q_before, failed_from, q_after):
+        """Run i's buffered frames [(k, frame), ...] (the last one this frame) tracked from
+        the bearings prior: the filter after them (a bank, one run), or, if its track did not
+        live to this frame, the prior at this frame's bearing alone (which the track rules
+        then judge as any start). The process noise is
+        scaled by ``q_before`` up to ``failed_from`` (s: where the updates that ended the
+        track as diverged began) and by ``q_after`` from there on."""
+        for part in (frames, [frames[-1]]):
+            filt = _single_run(self.config.make_bank(), required=False)
+            k0 = part[0][0]
+            tp = t[k0:part[-1][0] + 1]
+            switch = int(np.searchsorted(tp, failed_from - 1e-9))
+            steps = _track_steps(tp, self.config, 1, filt, self.start,
+                                 q_scale0=np.array([q_before]),
+                                 q_switch=(switch, np.array([q_after])))
+            next(steps)
+            for j, (_, frame) in enumerate(part):
+                y_k, usable_k, startable_k, R_k, vel_k, step_in = frame
+                one = [np.array(a[i:i + 1]) for a in (y_k, usable_k, startable_k, R_k, vel_k)]
+                step = None if j == 0 else tuple(np.array(a[i:i + 1]) for a in step_in)
+                live = steps.send((*one, step))[0]
+            if live[0]:
+                break
+        return filt
+
+    @staticmethod
+    def insert(filt, n, i, sub):
+        """Run i of the track loop's filter starts from the re-run's filter ``sub``."""
+        where = np.zeros(n, bool)
+        where[i] = True
+        if hasattr(filt, "components"):
+            mix = sub.components()
+            c = mix.z.shape[1]
+            z_all = np.zeros((n, c, 6))
+            P_all = np.broadcast_to(np.eye(6), (n, c, 6, 6)).copy()
+            lw_all = np.zeros((n, c))
+            z_all[i], P_all[i], lw_all[i] = mix.z[0], mix.P[0], mix.logw[0]
+            filt.initialise(z_all, P_all, where=where, logw=lw_all)
+        else:
+            z_all = np.zeros((n, 6))
+            P_all = np.broadcast_to(np.eye(6), (n, 6, 6)).copy()
+            z_all[i], P_all[i] = sub.z[0], sub.P[0]
+            filt.initialise(z_all, P_all, where=where)
+
+
+def _track_steps(t, config: TrackerConfig, n, filt, start, q_scale0=None, q_switch=None):
     """The track loop as a generator (its state stays in local variables, which is what makes
     one run's step cheap): sent (y_safe_k, usable_k, startable_k, R_k, own_velocity_k, step)
     for each frame, where step is None at the first frame and otherwise (own velocity at the
     previous frame, displacement, velocity change); yields (live_k, rows_k) after each (rows_k:
-    a bank's live components, or None); sent None, it
-    returns the TrackResult (as the value of that send)."""
+    a bank's live components, or None); sent None, it returns the TrackResult (as the value of
+    that send). ``q_scale0`` (n,): the runs' process noise scales to begin with, and
+    ``q_switch`` (k, scales): their scales from frame k on (a restart's re-run)."""
     k_steps = len(t)
     m = filt.n_models
     prediction_nis = getattr(filt, "prediction_nis", None) or (
@@ -535,6 +641,8 @@ def _track_steps(t, config: TrackerConfig, n, filt, start):
     nis_ring = nis_buf.reshape(-1)  # the same memory, flat: cheaper to index
     ring_start = np.arange(n) * window
     nis_count = np.zeros(n, int)
+    nis_time = np.zeros((n, window))  # when each of them was taken
+    time_ring = nis_time.reshape(-1)
     nis_limit = nis_window_threshold(window, config.health_nis_probability)
     tracks = [[] for _ in range(n)]
     t_s = t.tolist()
@@ -548,6 +656,7 @@ def _track_steps(t, config: TrackerConfig, n, filt, start):
     full_window = np.array(window)
     nis_limit = np.array(nis_limit, float)
     update_first = start.update_first_bearing
+    bias_sigma = config.bearing_bias_sigma_rad
     finite_rows = np.logical_and.reduce
     bank = hasattr(filt, "components")  # a mixture bank (batched or compiled)
     stored = []  # a bank's components at live steps: (index, logw, z, P) per step
@@ -557,11 +666,24 @@ def _track_steps(t, config: TrackerConfig, n, filt, start):
     # After a diverged track the next one of its run assumes more process noise (at least the
     # maneuvering level, and twice as much again for each further divergence), so a restart
     # never repeats the track that failed: the model it had could not follow this target.
-    q_scale = np.ones(n)
+    q_scale = np.ones(n) if q_scale0 is None else np.array(q_scale0, float)
     q_restart = DIVERGED_SIGMA_Q_MPS2 / max(float(np.max(np.atleast_1d(
         getattr(filt, "sigma_q", None) if not bank else filt.inner.sigma_q))), 1e-300)
-    inflated = False
+    inflated = bool(np.any(q_scale != 1.0))
     widen_restarts = bank and getattr(start, "mixture", False)
+    # A track that diverged restarts from the bearings so far, never from its start again (an
+    # oracle's truth, a guess): the bearings prior at the first bearing of the last
+    # ``restart_buffer_s`` seconds, the mixture re-run over the rest (``rerun``). Its process
+    # noise grows only when the track that diverged was itself such a mixture: the model
+    # failed, not the start.
+    rerun_after = np.zeros(n, bool)  # the run's next track re-runs its buffered bearings
+    failed_from = np.zeros(n)  # when the window of updates that ended it as diverged began
+    q_before = np.ones(n)  # its process noise scale before that
+    from_prior = np.zeros(n, bool)  # the run's current track started from the bearings prior
+    restart = _Restart(config, start)
+    frames = collections.deque()  # (k, frame) of the last restart_buffer_s seconds
+    ended_at = np.full(n, -np.inf)  # when the run's last track ended
+    restart_gap = np.array(RESTART_PREDICTION_MAX_S)
 
     def end(hit, why, when):
         nonlocal alive, predicting, any_alive, all_alive, any_predicting, inflated
@@ -570,12 +692,22 @@ def _track_steps(t, config: TrackerConfig, n, filt, start):
             tracks[i][-1]["end_reason"] = why
         alive = alive & ~hit
         last_meas[hit] = np.inf
+        ended_at[hit] = when
         any_alive, all_alive = bool(np.count_nonzero(alive)), False
         if why == END_DIVERGED:
             predicting = predicting & ~hit
             any_predicting = bool(np.count_nonzero(predicting))
-            q_scale[hit] = np.maximum(2.0 * q_scale[hit], q_restart)
-            inflated = True
+            for i in np.flatnonzero(hit):
+                held = min(int(nis_count[i]), window)
+                failed_from[i] = (np.min(nis_time[i, np.arange(nis_count[i] - held,
+                                                               nis_count[i]) % window])
+                                  if held else when)
+            q_before[hit] = q_scale[hit]
+            grow = hit & from_prior
+            if np.count_nonzero(grow):
+                q_scale[grow] = np.maximum(2.0 * q_scale[grow], q_restart)
+                inflated = True
+            rerun_after[hit] = True
 
     k = 0
     with np.errstate(all="ignore"):
@@ -585,6 +717,12 @@ def _track_steps(t, config: TrackerConfig, n, filt, start):
                 break
             y_safe_k, usable_k, startable_k, R_k, vel_k, step_in = frame
             tk = t_s[k]
+            frames.append((k, frame))
+            while t_s[frames[0][0]] < tk - restart.buffer_s - 1e-9:
+                frames.popleft()
+            if q_switch is not None and k == q_switch[0]:
+                q_scale[:] = q_switch[1]
+                inflated = True
             if k > 0 and any_predicting:
                 step = StepInput(dt=dt_s[k - 1], own_velocity=step_in[0],
                                  own_displacement=step_in[1], own_velocity_change=step_in[2],
@@ -604,12 +742,22 @@ def _track_steps(t, config: TrackerConfig, n, filt, start):
             if start_now is not None and widen_restarts:
                 # A mixture track that ended without diverging is still predicted: the next
                 # one starts from that prediction, widened, and takes this bearing as an update
-                again = start_now & predicting
+                again = start_now & predicting & ~(tk - ended_at > restart_gap)
                 if np.count_nonzero(again):
                     filt.widen(again, RESTART_WIDENING)
-                    fresh = start_now & ~predicting
+                fresh = start_now & ~again
+            rerun = None
+            if fresh is not None and np.count_nonzero(fresh & rerun_after):
+                rerun = fresh & rerun_after
+                fresh = fresh & ~rerun
+                for i in np.flatnonzero(rerun):
+                    restart.insert(filt, n, i, restart.rerun(
+                        t, frames, i, q_before[i], failed_from[i], q_scale[i]))
+                rerun_after[rerun] = False
+                from_prior[rerun] = True
             if fresh is not None and np.count_nonzero(fresh):
                 sel = np.flatnonzero(fresh)
+                from_prior[sel] = getattr(start, "mixture", False)
                 previous = np.where(predicting[sel, None], filt.z[sel], np.nan)
                 init = start(sel, k, y_safe_k[sel], np.ascontiguousarray(R_k[sel]),
                              vel_k[sel], previous)
@@ -640,8 +788,10 @@ def _track_steps(t, config: TrackerConfig, n, filt, start):
                 clip_streak[start_now] = 0
                 nis_count[start_now] = 0
                 nis_buf[start_now] = 0.0
-                if not update_first:
+                if not update_first and fresh is not None:
                     updated[fresh, k] = True
+                if rerun is not None:  # the re-run took this bearing
+                    updated[rerun, k] = True
             if not any_alive:
                 upd = None
             elif all_alive and start_now is None:
@@ -650,6 +800,8 @@ def _track_steps(t, config: TrackerConfig, n, filt, start):
                 upd = alive & usable_k
                 if fresh is not None and not update_first:
                     upd &= ~fresh
+                if rerun is not None:
+                    upd &= ~rerun
             if upd is not None and np.count_nonzero(upd):
                 y_k = y_safe_k
                 R_k = np.ascontiguousarray(R_k)
@@ -668,6 +820,7 @@ def _track_steps(t, config: TrackerConfig, n, filt, start):
                 clip_streak = np.where(upd, (clip_streak + 1) * clipped, clip_streak)
                 slot = ring_start + nis_count % full_window
                 nis_ring[slot] = np.where(upd, nis_k, nis_ring[slot])
+                time_ring[slot] = np.where(upd, tk, time_ring[slot])
                 nis_count += upd
                 np.copyto(last_meas, tk, where=upd)
             if any_alive:
@@ -690,7 +843,7 @@ def _track_steps(t, config: TrackerConfig, n, filt, start):
             live[:, k] = alive
             numbers[:, k] = number
             out_z[:, k] = filt.z
-            out_P[:, k] = filt.P
+            out_P[:, k] = reported_covariance(filt.z, filt.P, bias_sigma)
             out_mu[:, k] = filt.model_probabilities
             out_zm[:, k] = filt.model_states
             rows_k = None

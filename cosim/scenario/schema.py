@@ -23,6 +23,7 @@ from pathlib import Path
 
 from tracker.avoid import AvoidConfig
 from tracker.daa import VOLUMES, DaaConfig
+from tracker.prior import NEAREST_FIRST_DETECTION_M, check_range_cells, detection_range_prior
 from tracker.track import TrackerConfig
 
 BUILTIN_DIR = Path(__file__).parent / "builtin"
@@ -50,14 +51,14 @@ def did_you_mean(word, choices, prefix=""):
 
 def _tracker_defaults():
     """The ``tracker.*`` defaults, in scenario units, from ``tracker.TrackerConfig``'s: one
-    source for the API and the scenarios. ``initial_guess = "truth"`` and ``sigma_q_mps2 =
-    "auto"`` are the simulator's (see ``cosim.run.engine``)."""
+    source for the API and the scenarios. No default reads a key of the simulated world
+    (truth, target, environment): a real tracker does not know them."""
     cfg = TrackerConfig()
     return {
         "filter": cfg.filter,
         "initial_guess": "bearings",
-        # The bearings-only prior: "auto" is [500 m, sensor.detection_range_m] (or
-        # [500, 5000] m without a detection range)
+        # The bearings-only prior: "auto" is [50 m, sensor.detection_range_m] (or
+        # [50, 5000] m without a detection range): every range a first bearing can come at
         "prior_range_m": "auto",
         "prior_speed_mps": list(cfg.prior_speed_mps),
         "prior_climb_mps": cfg.prior_climb_sigma_mps,
@@ -65,6 +66,11 @@ def _tracker_defaults():
         "mixture_headings": cfg.mixture_headings,
         "mixture_speeds": cfg.mixture_speeds,
         "mixture_prune_weight": cfg.mixture_prune_weight,
+        # every component of a mixture track with the same angular process noise (the
+        # mixture's range); false: each with the white acceleration sigma_q_mps2 itself
+        "mixture_shared_noise": cfg.mixture_shared_noise,
+        # a track that diverged restarts from the bearings of the last this many seconds
+        "restart_buffer_s": cfg.restart_buffer_s,
         "p_init": cfg.p_init,
         "likelihood": cfg.likelihood,
         "imm_models": [round(math.degrees(w), 12) for w in cfg.imm_models],
@@ -78,9 +84,12 @@ def _tracker_defaults():
         "range_error_m": cfg.sigma_range_m,
         "speed_error_mps": cfg.sigma_speed_mps,
         "random_initial_errors": True,
-        "sigma_q_mps2": "auto",
+        "sigma_q_mps2": cfg.sigma_q,
         # the bearing noise the filter assumes, per angle; 0 = the camera's sigma_az/el_mrad
         "sigma_bearing_mrad": 0.0,
+        # the bearings' calibration error the track's covariance carries (a boresight
+        # misalignment: constant, per angle, 1 sigma)
+        "bearing_bias_mrad": 0.0,
         "joseph": cfg.joseph,
         "range_rule": cfg.range_rule,
         "p1_geometry": "guess",
@@ -432,6 +441,8 @@ SCHEMA = {
         "mixture_headings": Num(1, 256, integer=True),
         "mixture_speeds": Num(1, 64, integer=True),
         "mixture_prune_weight": Num(0.0, 0.5),
+        "mixture_shared_noise": Bool(),
+        "restart_buffer_s": Num(0.0, 600.0),
         "p_init": Choice(("P1", "P2")),
         "likelihood": Choice(("gaussian", "innovation")),
         "imm_models": ImmModels(),
@@ -442,8 +453,9 @@ SCHEMA = {
         "range_error_m": Num(-1e6, 1e6),
         "speed_error_mps": Num(-1000.0, 1000.0),
         "random_initial_errors": Bool(),
-        "sigma_q_mps2": NumOr(Num(0.0, 100.0, lo_open=True), "auto"),
+        "sigma_q_mps2": Num(0.0, 100.0, lo_open=True),
         "sigma_bearing_mrad": Num(0.0, 1000.0),
+        "bearing_bias_mrad": Num(0.0, 1000.0),
         "joseph": Bool(),
         "range_rule": Choice(("clip", "reflect")),
         "p1_geometry": Choice(("truth", "guess")),
@@ -865,25 +877,26 @@ def _check_avoidance(sc):
 
 def prior_range_m(scenario):
     """The bearings-only prior's range interval: ``tracker.prior_range_m``, or with "auto"
-    [500 m, the camera's ``detection_range_m``] ([500, 5000] m without a detection range)."""
+    every range a first bearing can come at (``tracker.prior.detection_range_prior``: 50 m to
+    the camera's ``detection_range_m``, a sensor key a real system knows; 50-5000 m without
+    one)."""
     v = scenario["tracker"]["prior_range_m"]
     if v != "auto":
         return tuple(v)
-    det = scenario["sensor"]["detection_range_m"]
-    return (PRIOR_RANGE_MIN_M, det if det > 0 else PRIOR_RANGE_MAX_M)
-
-
-# The "auto" prior range: the nearest an intruder is first seen, and the farthest without a
-# stated detection range.
-PRIOR_RANGE_MIN_M, PRIOR_RANGE_MAX_M = 500.0, 5000.0
+    return detection_range_prior(scenario["sensor"]["detection_range_m"])
 
 
 def _check_prior(sc):
     det = sc["sensor"]["detection_range_m"]
-    if sc["tracker"]["prior_range_m"] == "auto" and 0 < det <= PRIOR_RANGE_MIN_M:
-        raise ScenarioError(f"tracker.prior_range_m: \"auto\" is [{PRIOR_RANGE_MIN_M:g}, "
-                            f"sensor.detection_range_m] but detection_range_m is {det:g}; "
-                            "allowed: a detection range above 500 m, or an explicit [lo, hi]")
+    if sc["tracker"]["prior_range_m"] == "auto" and 0 < det <= NEAREST_FIRST_DETECTION_M:
+        raise ScenarioError(f"tracker.prior_range_m: \"auto\" is "
+                            f"[{NEAREST_FIRST_DETECTION_M:g}, sensor.detection_range_m] but "
+                            f"detection_range_m is {det:g}; allowed: a detection range above "
+                            f"{NEAREST_FIRST_DETECTION_M:g} m, or an explicit [lo, hi]")
+    lo, hi = prior_range_m(sc)
+    why = check_range_cells((lo, hi), sc["tracker"]["mixture_ranges"]) if lo < hi else None
+    if why is not None:
+        raise ScenarioError(f"tracker.prior_range_m: {why}")
 
 
 def _check_above_ground(sc):

@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 
 from tests.tracker.daa_reference import brute_force_mixture
-from tests.tracker.encounters import encounter, level_bearings, target_s_turn
+from tests.tracker.encounters import CALM, encounter, level_bearings, target_s_turn
 from tracker import daa
 from tracker.filters import MscEkf, StepInput
 from tracker.mixture import MixtureBank
@@ -22,18 +22,19 @@ def _inputs(n_runs=1, seed=3, duration=14.0, **kw):
 
 
 def _start(cells=None):
-    return BearingsStart(BearingsPrior(speed_mps=(20.0, 120.0)), cells or MixtureCells(4, 4, 1))
+    return BearingsStart(BearingsPrior(CALM["prior_range_m"], (20.0, 120.0)),
+                         cells or MixtureCells(4, 4, 1))
 
 
 def test_one_component_is_its_inner_filter_bit_for_bit():
     """A bank of one component (a truth-like start) steps exactly as the filter alone."""
     t, y, R, pos, vel, zt = _inputs(2)
-    cfg = TrackerConfig()
+    cfg = TrackerConfig(**CALM)
     from tracker.track import HeadOnStart
 
     start = HeadOnStart(np.full(2, 3300.0), np.full(2, 160.0), cfg)
     for flt in ("msc-ekf", "imm"):
-        c = TrackerConfig(filter=flt)
+        c = TrackerConfig(filter=flt, **CALM)
         plain = track_batch(t, y, R, pos, vel, c, start=start, single_run=False)
         banked = track_batch(t, y, R, pos, vel, c, start=start, filt=c.make_bank(),
                              single_run=False)
@@ -44,7 +45,9 @@ def test_one_component_is_its_inner_filter_bit_for_bit():
 
 def _components_by_hand(t, y, R, pos, vel, cfg, prior, cells):
     """The bank's weights computed independently: each component as an MscEkf of its own,
-    its log-likelihoods summed by hand, normalised at the end (no pruning)."""
+    its log-likelihoods summed by hand, normalised at the end (no pruning); each component's
+    white acceleration scaled by its range over the mixture's, 1/r of the weighted mean of
+    1/r (the shared angular process noise)."""
     first = 0
     logw0, z0, P0 = prior.mixture(y[:, first], R[:, first], vel[:, first], cells)
     c = z0.shape[1]
@@ -52,9 +55,11 @@ def _components_by_hand(t, y, R, pos, vel, cfg, prior, cells):
     f.initialise(z0[0], P0[0])
     logw = logw0[0].copy()
     for k in range(1, len(t)):
+        w = np.exp(logw - logw.max())
+        z1_mix = np.sum(w * f.z[:, 0]) / np.sum(w)
         step = StepInput(t[k] - t[k - 1], np.repeat(vel[:, k - 1], c, 0),
                          np.repeat(pos[:, k] - pos[:, k - 1], c, 0),
-                         np.repeat(vel[:, k] - vel[:, k - 1], c, 0))
+                         np.repeat(vel[:, k] - vel[:, k - 1], c, 0), z1_mix / f.z[:, 0])
         f.predict(step)
         res = f.update(np.repeat(y[:, k], c, 0), np.repeat(R[:, k], c, 0), np.ones(c, bool))
         logw = logw - 0.5 * (res.nis + res.log_det_2pi_S)
@@ -65,11 +70,13 @@ def _components_by_hand(t, y, R, pos, vel, cfg, prior, cells):
 def test_weights_are_the_components_own_likelihoods():
     """Weights w_c proportional to the prior weight times the product of the component's own
     predictive bearing likelihoods, normalised (a bank that ignores a component's likelihood
-    or does not normalise fails); the mixture's mean and covariance are the weighted moments
-    with the spread of the means (a bank without the spread term fails)."""
+    or does not normalise fails), each component predicting with the mixture's angular
+    process noise (a bank whose components keep their own fails); the mixture's mean and
+    covariance are the weighted moments with the spread of the means (a bank without the
+    spread term fails)."""
     t, y, R, pos, vel, zt = _inputs(1, duration=4.0)  # before the S-turn: components disagree
-    cfg = TrackerConfig()
-    prior, cells = BearingsPrior(speed_mps=(20.0, 120.0)), MixtureCells(3, 4, 1)
+    cfg = TrackerConfig(**CALM)
+    prior, cells = BearingsPrior(CALM["prior_range_m"], (20.0, 120.0)), MixtureCells(3, 4, 1)
     w_ref, zc, Pc = _components_by_hand(t, y, R, pos, vel, cfg, prior, cells)
     bank = MixtureBank(MscEkf(cfg.sigma_q), prune_weight=0.0)
     loop = TrackLoop(t, cfg, 1, BearingsStart(prior, cells), filt=bank, single_run=False)
@@ -94,7 +101,7 @@ def test_mixture_covariance_against_sampling():
     """Samples of the mixture (component by weight, then its Gaussian) have the bank's mean
     and covariance."""
     t, y, R, pos, vel, zt = _inputs(1, duration=3.0)
-    cfg = TrackerConfig()
+    cfg = TrackerConfig(**CALM)
     bank = cfg.make_bank()
     loop = TrackLoop(t, cfg, 1, _start(MixtureCells(5, 6, 1)), filt=bank, single_run=False)
     loop.run(y, R, pos, vel)
@@ -114,7 +121,7 @@ def test_mixture_covariance_against_sampling():
 
 def test_pruned_components_go_and_the_heaviest_stays():
     t, y, R, pos, vel, zt = _inputs(1, duration=14.0)
-    cfg = TrackerConfig()
+    cfg = TrackerConfig(**CALM)
     counts = []
     for prune in (0.0, 1e-3, 0.4):
         bank = MixtureBank(MscEkf(cfg.sigma_q), prune_weight=prune)
@@ -137,7 +144,7 @@ def test_a_run_does_not_depend_on_its_batch_mates():
     t, y, R, pos, vel, zt = _inputs(3)
     y[1, 20:40] = np.nan  # a batch-mate with a gap and another start
     y[2] += 2e-4  # and one with other bearings
-    cfg = TrackerConfig()
+    cfg = TrackerConfig(**CALM)
     batch = track_batch(t, y, R, pos, vel, cfg, start=_start(), single_run=False)
     alone = track_batch(t, y[:1], R[:1], pos[:1], vel[:1], cfg, start=_start(),
                         single_run=False)
@@ -148,12 +155,32 @@ def test_a_run_does_not_depend_on_its_batch_mates():
     assert np.array_equal(a.index, b.index) and np.array_equal(a.z, b.z)
 
 
+def test_a_run_starting_while_a_batch_mate_updates_keeps_its_whole_prior():
+    """A run whose track starts at a frame where a batch-mate takes a bearing: its start's
+    components under the prune weight (the prior's near range cells) are kept until its own
+    first update, as when it is tracked alone (pruning only where a bearing was used)."""
+    t, y, R, pos, vel, zt = _inputs(2)
+    y[1, :15] = np.nan  # run 1 starts at 1.5 s, while run 0 is being updated
+    cfg = TrackerConfig(**CALM)
+    start = BearingsStart(BearingsPrior((50.0, 5000.0), (20.0, 120.0)), MixtureCells(16, 4, 1))
+    assert np.exp(start(np.arange(1), 0, y[1, 15:16], R[1, 15:16], vel[1, 15:16],
+                        None).logw).min() < cfg.mixture_prune_weight
+    batch = track_batch(t, y, R, pos, vel, cfg, start=start, single_run=False)
+    alone = track_batch(t, y[1:], R[1:], pos[1:], vel[1:], cfg, start=start, single_run=False)
+    k = len(t)
+    a, b = batch.components.for_run(1, k), alone.components.for_run(0, k)
+    assert np.count_nonzero(a.index == 15) == 64  # every cell at the start
+    assert np.array_equal(a.index, b.index) and np.array_equal(a.z, b.z)
+    for name in ("z", "P", "nis"):
+        assert np.array_equal(getattr(batch, name)[1:], getattr(alone, name), equal_nan=True)
+
+
 def test_mixture_p_lowc_is_the_weighted_sum_against_brute_force():
     """p_lowc of a mixture step against brute-force sampling of the mixture (component by
     weight, then its Gaussian, DAIDALUS's predicate on a time grid), where the components
     disagree: the heaviest component's alone is far from it."""
     t, y, R, pos, vel, zt = _inputs(1, duration=3.0, alpha_deg=0.0, beta_deg=0.0)
-    cfg = TrackerConfig()
+    cfg = TrackerConfig(**CALM)
     res = track_batch(t, y, R, pos, vel, cfg, start=_start(MixtureCells(6, 8, 1)),
                       single_run=False)
     k = 20
@@ -179,7 +206,7 @@ def test_mixture_cpa_spread_is_the_weighted_percentile_of_all_samples():
     percentile of the same pooled samples."""
     rng = np.random.default_rng(2)
     t, y, R, pos, vel, zt = _inputs(1, duration=3.0)
-    res = track_batch(t, y, R, pos, vel, TrackerConfig(), start=_start(MixtureCells(3, 2, 1)),
+    res = track_batch(t, y, R, pos, vel, TrackerConfig(**CALM), start=_start(MixtureCells(3, 2, 1)),
                       single_run=False)
     comp = res.components.for_run(0, len(t))
     rows = np.flatnonzero(comp.index == 25)[:2]
@@ -213,16 +240,55 @@ def test_one_run_compiled_bank_equals_the_batched_bank(flt):
     same components kept, estimates equal to rounding."""
     pytest.importorskip("numba")
     t, y, R, pos, vel, zt = _inputs(1, duration=12.0)
-    cfg = TrackerConfig(filter=flt)
+    cfg = TrackerConfig(filter=flt, **CALM)
     start = _start(MixtureCells(8, 6, 1))
     a = track_batch(t, y, R, pos, vel, cfg, start=start, single_run=False)
     b = track_batch(t, y, R, pos, vel, cfg, start=start, single_run=True)
     sd = np.sqrt(np.diagonal(a.P, axis1=-2, axis2=-1))
     assert np.nanmax(np.abs(a.z - b.z) / sd) < 1e-8
+    # the covariance too (the spread of the means in it), in units of its own sigmas
+    assert np.nanmax(np.abs(a.P - b.P) / (sd[..., :, None] * sd[..., None, :])) < 1e-8
     assert np.array_equal(a.components.index, b.components.index)
     np.testing.assert_allclose(b.components.logw, a.components.logw, atol=1e-8)
     np.testing.assert_allclose(b.model_probabilities, a.model_probabilities, atol=1e-9)
     assert a.tracks == b.tracks
+
+
+@pytest.mark.parametrize("compiled", [False, True])
+def test_a_mixture_on_the_azimuth_seam(compiled):
+    """Components either side of +-180 deg: the mixture's azimuth is their weighted mean
+    unwrapped about the first (180 deg, not 0) and its covariance the weighted covariances
+    plus the spread of the unwrapped means, in the batched and the compiled bank alike."""
+    if compiled:
+        pytest.importorskip("numba")
+    rng = np.random.default_rng(4)
+    c = 3
+    z = np.zeros((1, c, 6))
+    z[0, :, 0] = 1.0 / np.array([2000.0, 2600.0, 3300.0])
+    z[0, :, 1] = [np.pi - 2e-3, -np.pi + 1e-3, np.pi - 1e-3]
+    z[0, :, 2] = [0.01, 0.012, 0.008]
+    z[0, :, 3:] = rng.normal(0.0, 0.02, (c, 3))
+    A = rng.normal(0.0, 1.0, (c, 6, 6))
+    P = (A @ np.swapaxes(A, -1, -2) + 6 * np.eye(6)) * np.array(
+        [1e-5, 1e-3, 1e-3, 1e-2, 1e-2, 1e-2])[:, None] * 1e-5
+    P = 0.5 * (P + np.swapaxes(P, -1, -2))
+    w = np.array([0.5, 0.3, 0.2])
+    zu = z[0].copy()
+    zu[:, 1] = [np.pi - 2e-3, np.pi + 1e-3, np.pi - 1e-3]  # unwrapped by hand
+    mean = w @ zu
+    d = zu - mean
+    cov = np.einsum("c,cij->ij", w, P) + np.einsum("c,ci,cj->ij", w, d, d)
+    mean[1] = mean[1] - 2 * np.pi if mean[1] > np.pi else mean[1]
+    bank = MixtureBank(MscEkf(1e-4))
+    if compiled:
+        from tracker.single import SingleRunBank
+
+        bank = SingleRunBank(bank)
+    bank.initialise(z, P[None], logw=np.log(w)[None])
+    np.testing.assert_allclose(bank.z[0], mean, rtol=1e-12, atol=1e-15)
+    assert abs(bank.z[0, 1]) > 3.1
+    np.testing.assert_allclose(bank.P[0], cov, rtol=1e-10, atol=1e-22)
+    assert cov[1, 1] > 1.5 * np.einsum("c,c->", w, P[:, 1, 1])  # the spread matters here
 
 
 def test_a_coasted_track_restarts_from_its_own_widened_prediction():
@@ -231,7 +297,7 @@ def test_a_coasted_track_restarts_from_its_own_widened_prediction():
     prior: its range error is small at once, and its first bearing is an update."""
     t, y, R, pos, vel, zt = _inputs(1, duration=20.0)
     y[0, (t > 11.0) & (t < 14.0)] = np.nan
-    res = track_batch(t, y, R, pos, vel, TrackerConfig(), start=_start(MixtureCells(8, 6, 1)))
+    res = track_batch(t, y, R, pos, vel, TrackerConfig(**CALM), start=_start(MixtureCells(8, 6, 1)))
     assert [tr["end_reason"] for tr in res.tracks[0]] == ["no-measurement", ""]
     k = int(np.flatnonzero(res.track_id[0] == 1)[0])
     rrel = np.abs(1.0 / res.z[0, k, 0] * zt[k, 0] - 1.0)
@@ -239,15 +305,37 @@ def test_a_coasted_track_restarts_from_its_own_widened_prediction():
     assert np.isfinite(res.nis[0, k])  # the restart's bearing was used as an update
 
 
+def test_a_track_lost_for_longer_than_the_restart_gap_starts_from_the_prior():
+    """Lost for 15 s (11-26 s), the target comes back: a prediction that old has lost what its
+    bearings told, so the new track starts from the prior at its first bearing (every cell,
+    that bearing not an update), not from the prediction."""
+    from tracker.track import RESTART_PREDICTION_MAX_S
+
+    t, y, R, pos, vel, zt = _inputs(1, duration=30.0)
+    gap = (t > 11.0) & (t < 26.0)
+    assert 15.0 - 2.0 > RESTART_PREDICTION_MAX_S  # the track ends 2 s into the gap
+    y[0, gap] = np.nan
+    cells = MixtureCells(8, 6, 1)
+    res = track_batch(t, y, R, pos, vel, TrackerConfig(**CALM), start=_start(cells))
+    assert [tr["end_reason"] for tr in res.tracks[0]] == ["no-measurement", ""]
+    k = int(np.flatnonzero(res.track_id[0] == 1)[0])
+    assert np.isnan(res.nis[0, k])  # the prior's angles, not an update
+    assert res.components.counts(1, len(t))[0, k] == cells.components
+
+
 def test_a_diverged_track_does_not_restart_the_same_way():
-    """A 10 deg/s target S-turn breaks the CV bank once; the next track assumes a maneuvering
-    target's process noise and follows it (no loop of restarts that diverge alike)."""
+    """A 10 deg/s target S-turn (8-14 s) breaks the CV bank; the next track re-runs the
+    bearings with a maneuvering target's process noise over the updates that broke it and
+    follows the turn (no loop of restarts that diverge alike): after it the range is within
+    10 % in every run."""
     t, y, R, pos, vel, zt = _inputs(6, duration=25.0, target_turn=target_s_turn(10.0, 8.0, 6.0))
-    res = track_batch(t, y, R, pos, vel, TrackerConfig(), start=_start(MixtureCells(8, 6, 1)))
+    res = track_batch(t, y, R, pos, vel, TrackerConfig(**CALM), start=_start(MixtureCells(8, 6, 1)))
     started, diverged = res.track_counts()
     assert diverged.sum() >= 1  # the turn does break the CV model
-    assert diverged.max() <= 1
+    assert diverged.max() <= 2
     assert res.live[:, -1].all()
+    k = np.searchsorted(t, 20.0)
+    assert np.max(np.abs(zt[k:, 0] / res.z[:, k:, 0] - 1.0)) < 0.1
 
 
 def test_the_bearings_start_is_calibrated_on_truths_drawn_from_its_prior():
