@@ -220,9 +220,55 @@ def cmd_batch(args):
 
 
 def cmd_risk(args):
+    """Exit status as ``main``'s, and 1 also when a run failed in an arm (it is left out of
+    every ratio) beyond ``--allow-failures``."""
+    import math
+
     from .run import risk_study
 
-    sc, runs, seed, out, _ = _job_inputs(args, "risk", risk_study.read_study, "study")
+    sequential = args.target_halfwidth is not None or args.max_runs is not None
+    if args.resume:
+        old = risk_study.read_study(args.resume)
+        for flag, given, key in (("--target-halfwidth", args.target_halfwidth,
+                                  "target_halfwidth"), ("--max-runs", args.max_runs, "max_runs"),
+                                 ("--proposal", args.proposal, "proposal"),
+                                 ("--block-runs", args.block_runs, "block_runs")):
+            if given is not None and given != old[key]:
+                raise UsageError(f"{flag}: got {given}, but the study in {args.resume} has "
+                                 f"{old[key]}; allowed: leave it out or give the same")
+        if args.runs is not None and old["runs"] is None:
+            raise UsageError(f"--runs: the study in {args.resume} is sequential (--max-runs "
+                             f"{old['max_runs']}); allowed: leave it out")
+    elif sequential:
+        if args.runs is not None:
+            raise UsageError("--runs: a study to a --target-halfwidth takes --max-runs instead; "
+                             "allowed: --runs N, or --target-halfwidth H --max-runs N")
+        if args.target_halfwidth is None or args.max_runs is None:
+            raise UsageError("--target-halfwidth and --max-runs: allowed only together")
+        if not (math.isfinite(args.target_halfwidth) and args.target_halfwidth > 0):
+            raise UsageError(f"--target-halfwidth: got {args.target_halfwidth:g}; allowed: a "
+                             "number > 0")
+        if not 1 <= args.max_runs <= MAX_RUNS:
+            raise UsageError(f"--max-runs: got {args.max_runs}; allowed: an integer in "
+                             f"[1, {MAX_RUNS}]")
+    if args.block_runs is not None and not 1 <= args.block_runs <= MAX_RUNS:
+        raise UsageError(f"--block-runs: got {args.block_runs}; allowed: an integer in "
+                         f"[1, {MAX_RUNS}]")
+    if args.allow_failures is not None and args.allow_failures < 0:
+        raise UsageError(f"--allow-failures: got {args.allow_failures}; allowed: an integer "
+                         ">= 0")
+    job = argparse.Namespace(**vars(args))
+    if sequential and not args.resume:
+        job.runs = args.max_runs  # checked above; _job_inputs checks the rest
+    sc, runs, seed, out, meta = _job_inputs(job, "risk", risk_study.read_study, "study")
+    if meta is not None:
+        study = risk_study.from_meta(meta)
+    else:
+        study = risk_study.Study(
+            sc, seed, runs=None if sequential else runs,
+            target_halfwidth=args.target_halfwidth, max_runs=args.max_runs,
+            proposal=args.proposal or ("adaptive" if sequential else "scenario"),
+            block_runs=args.block_runs or risk_study.BLOCK_RUNS)
     if out is None:
         if sc["daa"]["avoid"] != "turn":
             say(f"cosim risk: {sc['name']} has daa.avoid = {sc['daa']['avoid']!r}: the "
@@ -231,20 +277,48 @@ def cmd_risk(args):
     if args.workers is not None and args.workers < 1:
         raise UsageError("--workers: allowed: an integer >= 1")
     workers = args.workers or batch_mod.default_workers()
+    spec = _record_spec(args, study.limit)
+    record = None if spec is None else (spec.folder, spec.runs, spec.failed)
+    allowed = args.allow_failures or 0
     t0 = time.perf_counter()
     try:
-        doc = risk_study.run_study(sc, runs, seed, out, workers, args.backend, args.scheduler,
+        doc = risk_study.run_study(study, out, workers, args.backend, args.scheduler,
                                    resume=bool(args.resume), overwrite=args.overwrite,
-                                   progress=batch_mod.Progress())
+                                   progress=batch_mod.Progress(), record=record,
+                                   report=lambda text: say(f"cosim risk: {text}"))
     except risk_study.RiskInterrupted as exc:
         print(f"cosim risk: {exc}", file=sys.stderr)
         return 128 + exc.signum
     wall = time.perf_counter() - t0
-    for line in risk_study.summary_table(doc):
+    for line in risk_study.summary_table(doc, allowed):
         say(line)
+    where = "blocks" if study.staged else ", ".join(risk_study.ARMS)
     say(f"{wall:.1f} s on {workers} workers ({args.backend}); wrote {out}/risk.json and the "
-        "arms' batches (" + ", ".join(f"{out}/{a}" for a in risk_study.ARMS) + ")")
-    return 0 if doc["runs"]["in_every_arm"] else 1
+        f"arms' batches ({out}/{{{where}}})")
+    if record is not None:
+        for arm in risk_study.ARMS:
+            for folder in sorted(out.glob(f"**/{arm}")):
+                if (folder / "batch.json").exists():
+                    _report_recordings(folder)
+    r = doc["runs"]
+    lost = r["failed_in_an_arm"]
+    if not lost:
+        return 0
+    first = lost[0]
+    arms = [a for a in risk_study.ARMS if any(f["run"] == first for f in r["failed"][a])]
+    reason = next((f["reason"] for a in arms for f in r["failed"][a] if f["run"] == first),
+                  "not flown in every arm")
+    what = (f"run {first} failed in {', '.join(arms) or 'an arm'}: {reason}")
+    if not r["in_every_arm"]:
+        print(f"cosim risk: error: every run failed in an arm ({len(lost)} of {r['flown']}; "
+              f"{what}); no ratio; risk.json lists each", file=sys.stderr)
+        return 1
+    if len(lost) > allowed:
+        print(f"cosim risk: error: {len(lost)} run(s) failed in an arm and are left out of "
+              f"every ratio ({what}); risk.json lists each; allowed: --allow-failures "
+              f"{len(lost)} to accept the ratios without them", file=sys.stderr)
+        return 1
+    return 0
 
 
 def _record_spec(args, runs):
@@ -515,23 +589,55 @@ def build_parser():
                     "95 %% chi-square band; run_facts.parquet says why (recorded_because)")
     sp.set_defaults(func=cmd_batch)
     sp = sub.add_parser("risk", help="risk ratios: the runs flown unmitigated, mitigated on our "
-                                     "tracker and on the oracle",
-                        description="Fly every encounter three ways on the same seeds (the same "
+                                     "tracker and on the oracle arms",
+                        description="Fly every encounter four ways on the same seeds (the same "
                                     "turbulence and camera noise): unmitigated, mitigated on our "
-                                    "tracker, and mitigated on the oracle (the true relative "
-                                    "state as the estimate: the limit of the avoidance logic), "
-                                    "each arm a batch folder in DIR; then write DIR/risk.json "
-                                    "(risk ratio, induced risk ratio and LoWC ratio with their "
-                                    "standard errors and bootstrap 95 % CIs, as DEGAS defines "
-                                    "them; the counts behind them; the alert statistics) and "
-                                    "print the table (docs/avoidance.md).",
+                                    "tracker, and two oracle studies: mitigated on the "
+                                    "sensor-oracle (the true state while the camera sees the "
+                                    "intruder, from its first detection) and on the oracle (the "
+                                    "true state at every frame), each arm a batch folder in DIR; "
+                                    "then write DIR/risk.json (risk ratio, induced risk ratio "
+                                    "and LoWC ratio with their standard errors and bootstrap "
+                                    "95 % CIs, as DEGAS defines them; the counts behind them; "
+                                    "the runs that failed; the alert statistics) and print the "
+                                    "table (docs/avoidance.md). Exit status 1 when a run failed "
+                                    "in an arm (unless --allow-failures).",
                         epilog="examples:\n  cosim risk daa-risk --runs 500 --seed 1 --out out/risk"
-                               "\n  cosim risk --resume out/risk",
+                               "\n  cosim risk daa-risk --target-halfwidth 0.05 --max-runs 10000 "
+                               "--seed 1 --out out/ci\n  cosim risk --resume out/risk",
                         usage="cosim risk NAME|FILE --runs N --seed S --out DIR [options]\n"
+                              "       cosim risk NAME|FILE --target-halfwidth H --max-runs N "
+                              "--seed S --out DIR [options]\n"
                               "       cosim risk --resume DIR [--workers N] [--backend ...]",
                         formatter_class=argparse.RawDescriptionHelpFormatter)
-    job_options(sp, "encounters", "the study", "replace another job's files in --out DIR "
-                "(otherwise a folder that holds another study, batch, run or track is refused)")
+    job_options(sp, "encounters (a fixed study; or --target-halfwidth with --max-runs)",
+                "the study", "replace another job's files in --out DIR (otherwise a folder "
+                "that holds another study, batch, run or track is refused)")
+    seq = sp.add_argument_group("a study to the confidence asked for")
+    seq.add_argument("--target-halfwidth", type=float, metavar="H", default=None,
+                     help="fly blocks of encounters until the 95 %% CI half-width of our "
+                          "tracker's risk ratio is at most H (checked after each block, in run "
+                          "order), or --max-runs have flown")
+    seq.add_argument("--max-runs", type=int, metavar="N", default=None,
+                     help="the most encounters a --target-halfwidth study flies")
+    seq.add_argument("--proposal", choices=("scenario", "adaptive"), default=None,
+                     help="where encounters are drawn from: the scenario's own [sample] "
+                          "proposal, or adaptive (a pilot block from it, then cross-entropy "
+                          "importance sampling of the miss distances and relative heading); "
+                          "default: adaptive with --target-halfwidth, scenario with --runs")
+    seq.add_argument("--block-runs", type=int, metavar="N", default=None,
+                     help="runs per block of a staged study (default 100; later blocks a tenth "
+                          "of the runs flown)")
+    sp.add_argument("--allow-failures", type=int, metavar="N", default=None,
+                    help="accept up to N runs that failed in an arm (left out of every ratio, "
+                         "the table says how many) instead of exiting 1")
+    sp.add_argument("--rrd-dir", metavar="DIR", help="write Rerun recordings of chosen runs "
+                    "here, each arm's in DIR/ARM (run-NNNNNN.rrd)")
+    sp.add_argument("--rrd-runs", metavar="LIST", help="runs to record in every arm: indices "
+                    "and ranges, e.g. 0-9,15")
+    sp.add_argument("--rrd-failed", action="store_true", help="also record the runs whose "
+                    "track diverged or ended while bearings still came, or whose NEES left its "
+                    "95 %% chi-square band")
     sp.set_defaults(func=cmd_risk)
     sp = sub.add_parser("track", help="track your own bearings: track.parquet, summary.json",
                         description="Track a recorded file of bearings and own-ship navigation "

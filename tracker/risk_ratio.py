@@ -21,7 +21,10 @@ Laboratory's DEGAS ones (degas-core, ``code/metrics_code/metrics_calc/computeMet
   resamples; ``RESAMPLES`` draws more, from a fixed seed, so the interval is the same every time.
 
 The induced ratio gets the same standard error and interval, with max(m - n, 0) as its metric.
-Everything is batch-first over encounters and depends on numpy and scipy only.
+``summaries`` gives several ratios of one set of encounters with every interval from the same
+resamples, drawn a block at a time (the same draws as ``resample_indices``, so the same
+intervals), so that a study of any size fits in memory. Everything is batch-first over
+encounters and depends on numpy and scipy only.
 """
 
 from __future__ import annotations
@@ -76,10 +79,20 @@ def bootstrap_ci(metric, nominal, weights, indices=None, confidence=CONFIDENCE):
     den = y.sum()
     if den <= 0:
         return [float("nan"), float("nan")]
-    stat = x.sum() / den
     idx = resample_indices(m.size) if indices is None else indices
+    return _interval(x.sum() / den, x[idx].sum(axis=1), y[idx].sum(axis=1), confidence)
+
+
+def _interval(stat, boot_x, boot_y, confidence=CONFIDENCE):
+    """The bias-corrected percentile interval of the statistic ``stat`` from the resampled
+    sums of its numerator and denominator."""
     with np.errstate(invalid="ignore", divide="ignore"):
-        boot = x[idx].sum(axis=1) / y[idx].sum(axis=1)
+        boot = boot_x / boot_y
+    return _percentile_interval(stat, boot, confidence)
+
+
+def _percentile_interval(stat, boot, confidence=CONFIDENCE):
+    """The bias-corrected percentile interval of ``stat`` from its resampled values."""
     boot = boot[~np.isnan(boot)]  # a resample without a nominal event: 0/0, left out
     if not boot.size:
         return [float("nan"), float("nan")]
@@ -133,3 +146,82 @@ def ratio_summary(mitigated, unmitigated, weights=None, indices=None):
 
 def _none(v):
     return None if v is None or not np.isfinite(v) else float(v)
+
+
+# The most encounter indices one block of resamples holds (int64: 160 MB)
+BLOCK_INDICES = 20_000_000
+
+
+def resample_sums(columns, resamples=RESAMPLES, seed=BOOTSTRAP_SEED):
+    """(resamples, C) sums of the columns (C, count) over each resample of the encounters:
+    the resamples of ``resample_indices(count, resamples, seed)``, drawn a block of
+    resamples at a time (the same draws, the same sums) so any count fits in memory."""
+    columns = np.atleast_2d(np.asarray(columns, float))
+    count = columns.shape[1]
+    out = np.empty((resamples, columns.shape[0]))
+    rng = np.random.default_rng(seed)
+    block = max(1, BLOCK_INDICES // max(count, 1))
+    for a in range(0, resamples, block):
+        b = min(resamples, a + block)
+        idx = rng.integers(0, count, size=(b - a, count))
+        for j, col in enumerate(columns):
+            out[a:b, j] = col[idx].sum(axis=1)
+    return out
+
+
+def summaries(cases, weights=None, resamples=RESAMPLES, seed=BOOTSTRAP_SEED, differences=()):
+    """``ratio_summary`` of several (mitigated, unmitigated) pairs of the same encounters,
+    ``cases`` {name: (mitigated, unmitigated)}, every interval from the same resamples (those
+    ``ratio_summary`` draws by default: the same documents) drawn a block at a time:
+    {name: summary}, None for each when there are no encounters. ``differences``: pairs
+    (a, b) of cases; each gives {"a - b": {"value", "ci95"}}, the difference of the two ratios
+    and its bias-corrected percentile interval over the same resamples (paired)."""
+    names = list(cases)
+    if not names:
+        return {}
+    arrays = {k: _as_arrays(*cases[k], weights) for k in names}
+    count = next(iter(arrays.values()))[0].size
+    if count == 0:
+        return {**dict.fromkeys(names), **{f"{a} - {b}": None for a, b in differences}}
+    columns, where = [], {}
+    for k in names:
+        m, n, w = arrays[k]
+        induced = np.maximum(m - n, 0.0)
+        where[k] = len(columns)
+        columns += [w * m, w * induced, w * n]
+    boot = resample_sums(columns, resamples, seed)
+    out = {}
+    for k in names:
+        m, n, w = arrays[k]
+        induced = np.maximum(m - n, 0.0)
+        j = where[k]
+        den = np.sum(w * n)
+
+        def block(metric, col, den=den, n=n, w=w, j=j):
+            value = float(np.sum(w * metric) / den) if den > 0 else None
+            ci = [float("nan")] * 2 if den <= 0 else _interval(
+                np.sum(w * metric) / den, boot[:, j + col], boot[:, j + 2])
+            return {"value": value, "se": _none(analytic_se(metric, n, w)),
+                    "ci95": [_none(v) for v in ci]}
+
+        out[k] = {
+            "ratio": block(m, 0),
+            "induced": block(induced, 1),
+            "counts": {"runs": int(m.size), "weight_sum": float(w.sum()),
+                       "mitigated_events": int(m.sum()), "unmitigated_events": int(n.sum()),
+                       "induced_events": int(induced.sum()),
+                       "mitigated_weighted": float(np.sum(w * m)),
+                       "unmitigated_weighted": float(den),
+                       "induced_weighted": float(np.sum(w * induced))},
+        }
+    for a, b in differences:
+        va, vb = out[a]["ratio"]["value"], out[b]["ratio"]["value"]
+        if va is None or vb is None:
+            out[f"{a} - {b}"] = {"value": None, "ci95": [None, None]}
+            continue
+        ja, jb = where[a], where[b]
+        with np.errstate(invalid="ignore", divide="ignore"):
+            diff = boot[:, ja] / boot[:, ja + 2] - boot[:, jb] / boot[:, jb + 2]
+        out[f"{a} - {b}"] = {"value": va - vb, "ci95": [
+            _none(v) for v in _percentile_interval(va - vb, diff)]}
+    return out

@@ -14,8 +14,11 @@ own plan and is flown ahead.
 
 Arms (``ARMS``): ``unmitigated`` runs the same loop with the guidance off (the nominal flights
 of a risk ratio); ``tracker`` acts on the product's track; ``oracle`` acts on the true relative
-state taken as the estimate (a near-zero covariance), the limit of this avoidance logic with
-perfect knowledge (an oracle study: its arm says so in every output). The mitigated arms avoid
+state taken as the estimate (a near-zero covariance): what this guidance does with perfect
+knowledge (an oracle study: its arm says so in every output); ``sensor-oracle`` acts on the true
+state only from the camera's first detection and only while the camera sees the intruder,
+coasting straight on the last one seen otherwise (``SensorOracle``: what the camera's coverage
+allows, an oracle study too). The mitigated arms avoid
 as the scenario's ``daa.avoid`` says ("off": they fly as the unmitigated one). Every arm draws
 from the run's streams exactly as ``engine.simulate`` does, so the arms fly the same turbulence
 and see the same camera and navigation noise; until its first command a run's flight is the
@@ -43,7 +46,8 @@ from ..truth.kinematic import CommandedTurnFlight, fly, target_start, unbanked_a
 from ..truth.maneuvers import schedule
 from . import engine, risk
 
-ARMS = ("unmitigated", "tracker", "oracle")
+ARMS = ("unmitigated", "tracker", "sensor-oracle", "oracle")
+ORACLE_ARMS = ("sensor-oracle", "oracle")  # arms that act on the truth, not on the track
 # The oracle's covariance: relative standard deviations of 1/r and range rate, and angle and
 # angle-rate sigmas, small enough that its probabilities are the truth's indicators.
 ORACLE_SIGMAS = (1e-4, 1e-7, 1e-7, 1e-4, 1e-8, 1e-8)
@@ -63,6 +67,23 @@ def oracle_estimate(x_true):
     scale = np.abs(z) * np.array([1, 0, 0, 1, 0, 0]) + np.array([0, 1, 1, 0, 1, 1])
     s = np.asarray(ORACLE_SIGMAS) * np.where(scale > 0, scale, 1e-12)
     return z, np.einsum("ni,ij->nij", s * s, np.eye(6))
+
+
+class SensorOracle:
+    """The sensor-oracle's knowledge of the intruder, frame by frame: nothing before the
+    camera's first detection; the true relative state at each frame with a bearing; between
+    them, the last one seen coasted on a straight line (its relative velocity held)."""
+
+    def __init__(self, n):
+        self.x = np.full((n, 6), np.nan)  # the last true state seen
+        self.t = np.full(n, np.nan)  # when
+
+    def frame(self, t_k, x_true_k, seen_k):
+        """The estimate (N, 6) of frame k (NaN where nothing was seen yet) and its live (N,)."""
+        self.x[seen_k], self.t[seen_k] = x_true_k[seen_k], t_k
+        x = self.x.copy()
+        x[:, :3] += (t_k - self.t)[:, None] * self.x[:, 3:]
+        return x, np.isfinite(self.t)
 
 
 # ------------------------------------------------------------------ one run's draws
@@ -260,11 +281,59 @@ class LoopResult:
 
 def fly_chunk(scenario, seeds, runs, arm="tracker", heartbeat=None):
     """The closed loop for runs (their SeedSequences ``seeds``) of ``scenario``; returns a
-    ``LoopResult`` (runs that failed to start are in ``failed``, run -> reason).
-    ``heartbeat()`` is called after each run's start and each frame (a hung worker's test)."""
+    ``LoopResult`` (runs that failed are in ``failed``, run -> reason).
+    ``heartbeat()`` is called after each run's start and each frame (a hung worker's test).
+
+    A run that fails fails alone: at its start (its draws, its aircraft's trim) it is left out;
+    an exception in the frame loop, which steps every run together, sends each run through the
+    loop alone to find the ones that raise it, and the others are flown together again. The
+    tracker steps a chunk's runs on its batch path however many of them are left (a chunk of
+    one planned run on its compiled path), so the others' numbers are bit for bit those they
+    have in the chunk."""
     beat = heartbeat or _no_beat
     if arm not in ARMS:
         raise ValueError(f"arm must be one of {ARMS}, not {arm!r}")
+    # A SeedSequence spawns its children once: every flight of a run draws from its own copy
+    keys = [(s.entropy, s.spawn_key, s.pool_size) for s in seeds]
+
+    def fresh(j):
+        entropy, spawn_key, pool_size = keys[j]
+        return np.random.SeedSequence(entropy, spawn_key=spawn_key, pool_size=pool_size)
+
+    batched = len(runs) > 1
+    failed, pending = {}, list(range(len(runs)))
+    while True:
+        try:
+            result = _fly(scenario, [runs[j] for j in pending], [fresh(j) for j in pending],
+                          arm, beat, batched)
+            result.failed = dict(sorted({**failed, **result.failed}.items()))
+            return result
+        except Exception as exc:  # noqa: BLE001 - find the runs whose failure it is
+            if len(pending) == 1:
+                failed[runs[pending[0]]] = _reason(exc)
+                return LoopResult([], [], None, None, None, None, [], [],
+                                  dict(sorted(failed.items())))
+            survivors = []
+            for j in pending:
+                try:
+                    alone = _fly(scenario, [runs[j]], [fresh(j)], arm, beat, batched)
+                except Exception as why:  # noqa: BLE001 - a run's failure is data
+                    failed[runs[j]] = _reason(why)
+                    continue
+                if alone.failed:
+                    failed.update(alone.failed)
+                else:
+                    survivors.append(j)
+            if len(survivors) == len(pending):
+                raise  # every run flies alone: the chunk fails only together
+            pending = survivors
+            if not pending:
+                return LoopResult([], [], None, None, None, None, [], [],
+                                  dict(sorted(failed.items())))
+
+
+def _fly(scenario, runs, seeds, arm, beat, batched):
+    """The runs' starts, then the loop of those that started."""
     t = engine.sample_times(scenario)
     n_k = len(t)
     failed, ok, draws_, truths = {}, [], [], []
@@ -283,7 +352,7 @@ def fly_chunk(scenario, seeds, runs, arm="tracker", heartbeat=None):
             beat()
         if not ok:
             return LoopResult([], [], None, None, None, None, [], [], failed)
-        return _loop(scenario, t, ok, draws_, truths, arm, failed, beat)
+        return _loop(scenario, t, ok, draws_, truths, arm, failed, beat, batched)
     finally:
         for tr in truths:
             if isinstance(tr, _JsbsimRun):
@@ -365,7 +434,7 @@ class _Camera:
         return np.where(valid, az, np.nan), np.where(valid, el, np.nan), in_view, valid
 
 
-def _loop(scenario, t, runs, draws_, truths, arm, failed, beat):
+def _loop(scenario, t, runs, draws_, truths, arm, failed, beat, batched=False):
     n, n_k = len(runs), len(t)
     cfg = engine.tracker_config(scenario)
     sen = scenario["sensor"]
@@ -375,8 +444,10 @@ def _loop(scenario, t, runs, draws_, truths, arm, failed, beat):
     pt = np.stack([tr.pt for tr in truths])
     vt = np.stack([tr.vt for tr in truths])
     x_true = np.full((n, n_k, 6), np.nan)
-    oracle_z = np.full((n, n_k, 6), np.nan) if arm == "oracle" else None
-    oracle_P = np.full((n, n_k, 6, 6), np.nan) if arm == "oracle" else None
+    oracle_z = np.full((n, n_k, 6), np.nan) if arm in ORACLE_ARMS else None
+    oracle_P = np.full((n, n_k, 6, 6), np.nan) if arm in ORACLE_ARMS else None
+    oracle_live = np.ones((n, n_k), bool)
+    sensed = SensorOracle(n) if arm == "sensor-oracle" else None
     az, el = np.full((n, n_k), np.nan), np.full((n, n_k), np.nan)
     valid, in_fov = np.zeros((n, n_k), bool), np.zeros((n, n_k), bool)
     nav = _Navigation(draws_, n_k)
@@ -388,7 +459,7 @@ def _loop(scenario, t, runs, draws_, truths, arm, failed, beat):
         start = _LoopStart(x_true, vt, errors, cfg, head_on=trk["initial_guess"] == "head-on")
     else:  # the bearings alone (the product's), or the thesis's guess
         start = engine.track_start(scenario, [_GuessRun(d) for d in draws_], cfg)
-    loop = TrackLoop(t, cfg, n, start)
+    loop = TrackLoop(t, cfg, n, start, single_run=False if batched else None)
     dcfg = risk.config(scenario)
     # A mitigated arm avoids as its scenario says (daa.avoid "off": it flies unmitigated)
     avoids = arm != "unmitigated" and scenario["daa"]["avoid"] == "turn"
@@ -428,10 +499,12 @@ def _loop(scenario, t, runs, draws_, truths, arm, failed, beat):
                               cfg.sigma_az_rad, cfg.sigma_el_rad)
         loop.step(y_k, R_k, nav_pos[:, k], nav_vel[:, k])
         rows = None
-        if arm == "oracle":
-            z_k, P_k = oracle_estimate(x_true[:, k])
-            oracle_z[:, k], oracle_P[:, k] = z_k, P_k
-            live_k = np.ones(n, bool)
+        if arm in ORACLE_ARMS:
+            x_k, live_k = (x_true[:, k], np.ones(n, bool)) if sensed is None else \
+                sensed.frame(t[k], x_true[:, k], valid[:, k])
+            with np.errstate(invalid="ignore"):
+                z_k, P_k = oracle_estimate(x_k)
+            oracle_z[:, k], oracle_P[:, k], oracle_live[:, k] = z_k, P_k, live_k
             logw_k, zc_k, Pc_k = no_weights, z_k[:, None], P_k[:, None]
         else:
             z_k, P_k, live_k = loop.z, loop.P, loop.live
@@ -457,8 +530,8 @@ def _loop(scenario, t, runs, draws_, truths, arm, failed, beat):
             for i, tr in enumerate(truths):
                 tr.advance(k + 1, None if np.isnan(commands[i, k]) else float(commands[i, k]))
     result = loop.result()
-    if arm == "oracle":  # the estimate it acted on, frame by frame
-        estimate = (oracle_z, oracle_P, np.ones((n, n_k), bool), None)
+    if arm in ORACLE_ARMS:  # the estimate it acted on, frame by frame
+        estimate = (oracle_z, oracle_P, oracle_live, None)
     else:
         estimate = (result.z, result.P, result.live, result.components)
     encounters, facts, columns = [], [], []
@@ -594,4 +667,5 @@ def planned_heading(scenario, t, psi0):
     return psi0 + _planned_heading_offset(scenario, t)
 
 
-__all__ = ["ARMS", "LoopResult", "fly_chunk", "oracle_estimate", "planned_heading"]
+__all__ = ["ARMS", "ORACLE_ARMS", "LoopResult", "SensorOracle", "fly_chunk", "oracle_estimate",
+           "planned_heading"]

@@ -63,7 +63,8 @@ COMMAND_FILES = {
               "scenario.toml", "versions.json", "chunks.json"),
     "run": ("run.parquet", "record.parquet", "summary.json"),
     "track": ("track.parquet", "summary.json"),
-    "risk": ("study.json", "unmitigated", "tracker", "oracle", "risk.json"),
+    "risk": ("study.json", "unmitigated", "tracker", "sensor-oracle", "oracle", "blocks",
+             "risk.json"),
 }
 
 

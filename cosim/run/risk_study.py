@@ -1,47 +1,67 @@
-"""``cosim risk``: the same encounters flown unmitigated, mitigated on our tracker and mitigated on
-the oracle, and the risk ratios between them (``tracker.risk_ratio``).
+"""``cosim risk``: the same encounters flown unmitigated, mitigated on our tracker, on the
+sensor-oracle and on the oracle, and the risk ratios between them (``risk_summary``,
+``tracker.risk_ratio``).
 
-A study's folder DIR holds ``study.json`` (the scenario, runs, seed), one batch folder per arm
-(``DIR/unmitigated``, ``DIR/tracker``, ``DIR/oracle``: ordinary batch folders, each with its
-``batch.json`` naming its arm, its parts, locks and resume) and, at the end, ``risk.json``. Each
-arm is a closed-loop batch (``cosim.run.closed_loop``) of the same runs with the same seeds, so
-the arms fly the same turbulence and see the same camera and navigation noise; the unmitigated
-arm flies the same loop with its guidance off. The study holds the lock of DIR for its whole
-run (a batch or another study there is refused); ``resume`` finishes the arms where they
-stopped, and an interrupted study keeps every finished chunk of every arm.
+Two kinds of study, each in its folder DIR with ``study.json`` (what defines it) and, at the
+end, ``risk.json``:
 
-``risk.json``: ``risk_ratio`` (NMAC), ``induced_risk_ratio`` (NMACs the mitigation caused) and
-``lowc_ratio`` (loss of well clear), each ``{"tracker": {"value", "se", "ci95"}, "oracle":
-{...}}``; ``runs`` (asked, in every arm, and those a run failed in); ``counts`` (per arm and
-ratio, the unweighted and weighted events behind it); ``alerts`` (per arm: runs that alerted,
-missed and false alerts, the median lead, runs that avoided, the median heading change and
-time held); ``oracle_note``.
+- **fixed** (``--runs N``, the scenario's own proposal): one batch folder per arm,
+  ``DIR/unmitigated``, ``DIR/tracker``, ``DIR/sensor-oracle``, ``DIR/oracle``, each an ordinary
+  batch (its ``batch.json`` names its arm) of the same N runs on the same seed;
+- **staged** (``--target-halfwidth H --max-runs N``, or ``--proposal adaptive``): blocks of
+  runs in run order, ``DIR/blocks/block-BBBB/ARM``, each block's arms batches of its runs on the
+  block's seed (block 0 on the study's seed, block b on ``block_seed(seed, b)``) and the
+  block's proposal (the scenario's, or the adaptive one fitted to the blocks before it,
+  ``proposal``). Blocks hold ``block_runs`` runs, later a tenth of the runs flown before them
+  (``BLOCK_GROWTH``, in whole ``block_runs``), so a study of any size has few checkpoints.
+  After each block the stopping rule reads every block so far: the study stops once the 95 %
+  CI half-width of our tracker's risk ratio is at most H (``stopping_halfwidth``), or at N
+  runs. The rule is evaluated only at these checkpoints, fixed in run order, on the finished
+  blocks' facts, so the same seed stops at the same run with any workers or backend, and a
+  resumed study where the uninterrupted one does.
+
+Every arm flies the same runs with the same seeds (the same turbulence, camera and navigation
+noise); the unmitigated arm flies the same loop with its guidance off. The study holds the lock
+of DIR for its whole run (a batch or another study there is refused); ``resume`` finishes the
+blocks and arms where they stopped, and redoes an arm whose finished files are missing or
+damaged (``arm_damage``). A run that fails in an arm is listed in risk.json and left out of
+every ratio; the command exits 1 when any did, unless allowed (``--allow-failures``).
 """
 
 from __future__ import annotations
 
 import json
 import math
+from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
 import pyarrow.parquet as pq
 
-from tracker import daa, risk_ratio
+from tracker import risk_ratio
 
 from ..io import outputs
-from . import batch, folders
+from . import batch, engine, folders, proposal, risk_summary
+from .closed_loop import ARMS
+from .risk_summary import (  # noqa: F401 - the study's names, used from here
+    LABELS,
+    MITIGATED,
+    ORACLE_NOTE,
+    TABLE_HEADER,
+    TABLE_RULE,
+    ArmUnreadable,
+    summary_table,
+)
 
-ARMS = ("unmitigated", "tracker", "oracle")
-MITIGATED = ("oracle", "tracker")
-STUDY_FORMAT = 1
-STUDY_FILES = ("study.json", "risk.json", *ARMS)
-ORACLE_NOTE = ("oracle: the true relative state taken as the estimate at every frame (an oracle "
-               "study, not the product): the limit of this avoidance logic")
-TABLE_HEADER = ("| mitigation | risk ratio [95 % CI] | induced risk ratio | "
-                "LoWC ratio [95 % CI] |")
-TABLE_RULE = "|---|---|---|---|"
-LABELS = {"oracle": "oracle", "tracker": "our tracker"}
+STUDY_FORMAT = 2
+PROPOSALS = ("scenario", "adaptive")
+BLOCK_RUNS = 100  # the runs of a staged study's first blocks
+BLOCK_GROWTH = 0.1  # later blocks: this share of the runs flown before them
+MIN_NOMINAL_EVENTS = 20  # unmitigated NMACs before the stopping rule may stop a study
+ZERO_EVENTS_HALF = 1.84  # without a mitigated NMAC: half of the rule of three (3.69 / n)
+_BLOCK_SPAWN = 2**32 - 1  # the spawn key of the blocks' seeds (the runs' keys are their index)
+STUDY_KEYS = ("format", "scenario", "seed", "runs", "target_halfwidth", "max_runs",
+              "proposal", "block_runs")
 
 
 class RiskIncomplete(batch.BatchIncomplete):
@@ -61,12 +81,84 @@ class RiskInterrupted(RuntimeError):
                          f"resume with: cosim risk --resume {out}")
 
 
-def study_meta(scenario, runs, seed):
-    return {"format": STUDY_FORMAT, "scenario": scenario, "runs": runs, "seed": seed}
+@dataclass(frozen=True)
+class Study:
+    """What defines a study (its study.json): the scenario and seed, and either ``runs`` (a
+    fixed number) or ``target_halfwidth`` with ``max_runs`` (a sequential study); the
+    ``proposal`` its blocks draw from and ``block_runs``."""
+
+    scenario: dict
+    seed: int
+    runs: int | None = None
+    target_halfwidth: float | None = None
+    max_runs: int | None = None
+    proposal: str = "scenario"
+    block_runs: int = BLOCK_RUNS
+
+    @property
+    def staged(self):
+        return self.proposal == "adaptive" or self.target_halfwidth is not None
+
+    @property
+    def limit(self):
+        return self.runs if self.runs is not None else self.max_runs
+
+    def meta(self):
+        return {"format": STUDY_FORMAT, "scenario": self.scenario, "seed": self.seed,
+                "runs": self.runs, "target_halfwidth": self.target_halfwidth,
+                "max_runs": self.max_runs, "proposal": self.proposal,
+                "block_runs": self.block_runs}
+
+    def problem(self):
+        """What makes the definition inconsistent (the flags' words), or None."""
+        if (self.runs is None) == (self.target_halfwidth is None):
+            return "allowed: --runs N (a fixed study) or --target-halfwidth H --max-runs N"
+        if (self.target_halfwidth is None) != (self.max_runs is None):
+            return "--target-halfwidth and --max-runs: allowed only together"
+        if self.proposal not in PROPOSALS:
+            return f"--proposal: got {self.proposal!r}; allowed: " + " | ".join(PROPOSALS)
+        h = self.target_halfwidth
+        if h is not None and not (isinstance(h, int | float) and math.isfinite(h) and h > 0):
+            return f"--target-halfwidth: got {h!r}; allowed: a number > 0"
+        for name, v in (("--runs", self.runs), ("--max-runs", self.max_runs),
+                        ("--block-runs", self.block_runs)):
+            if v is not None and (isinstance(v, bool) or not isinstance(v, int) or v < 1):
+                return f"{name}: got {v!r}; allowed: an integer >= 1"
+        return None
+
+    def blocks(self):
+        """The staged study's blocks in run order: (index, first run, runs), to ``limit``."""
+        first, index = 0, 0
+        while first < self.limit:
+            size = max(self.block_runs, self.block_runs * math.ceil(
+                BLOCK_GROWTH * first / self.block_runs))
+            size = min(size, self.limit - first)
+            yield index, first, size
+            first += size
+            index += 1
+
+    def what(self):
+        name = self.scenario["name"]
+        if self.target_halfwidth is None:
+            text = f"{name}, {self.runs} runs, seed {self.seed}"
+        else:
+            text = (f"{name}, to a half-width of {self.target_halfwidth:g} within "
+                    f"{self.max_runs} runs, seed {self.seed}")
+        return text + (", adaptive proposal" if self.proposal == "adaptive" else "")
+
+
+def block_seed(seed, index):
+    """The batch seed of a staged study's block: the study's for block 0, else a 63-bit one
+    drawn from it for the block (the runs of a block are the runs of that seed)."""
+    if index == 0:
+        return seed
+    words = np.random.SeedSequence(seed, spawn_key=(_BLOCK_SPAWN, index)).generate_state(
+        2, np.uint32)
+    return (int(words[0]) << 31) | (int(words[1]) >> 1)
 
 
 def read_study(out):
-    """study.json of a study folder, checked (its scenario validated again)."""
+    """study.json of a study folder, checked (its scenario validated again): its document."""
     from ..scenario.schema import ScenarioError, check_samples, validate
 
     path = Path(out) / "study.json"
@@ -78,187 +170,314 @@ def read_study(out):
         meta = json.loads(path.read_text(encoding="utf-8"))
     except (OSError, ValueError) as exc:
         raise batch.BatchError(f"{path}: unreadable ({outputs.os_cause(exc)})") from None
-    keys = {"format", "scenario", "runs", "seed"}
-    if not isinstance(meta, dict) or set(meta) != keys or meta["format"] != STUDY_FORMAT:
+    if isinstance(meta, dict) and meta.get("format") == 1:
+        raise batch.BatchError(f"{path}: a study of an earlier version (three arms, format 1); "
+                               "allowed: fly it anew with --overwrite")
+    if not isinstance(meta, dict) or set(meta) != set(STUDY_KEYS) or \
+            meta["format"] != STUDY_FORMAT:
         raise batch.BatchError(f"{path}: not a risk study description; allowed: format "
-                               f"{STUDY_FORMAT} with the keys " + ", ".join(sorted(keys)))
-    for key in ("runs", "seed"):
-        v = meta[key]
-        if isinstance(v, bool) or not isinstance(v, int) or v < (0 if key == "seed" else 1):
-            raise batch.BatchError(f"{path}: {key} is {v!r}; allowed: an integer >= "
-                                   f"{0 if key == 'seed' else 1}")
+                               f"{STUDY_FORMAT} with the keys " + ", ".join(STUDY_KEYS))
+    seed = meta["seed"]
+    if isinstance(seed, bool) or not isinstance(seed, int) or seed < 0:
+        raise batch.BatchError(f"{path}: seed is {seed!r}; allowed: an integer >= 0")
     try:
         meta["scenario"] = validate(meta["scenario"])
         check_samples(meta["scenario"], meta["scenario"]["sample"])
     except ScenarioError as exc:
         raise batch.BatchError(f"{path}: its scenario is not valid: {exc}") from None
+    why = from_meta(meta).problem()
+    if why is not None:
+        raise batch.BatchError(f"{path}: {why}")
     return meta
 
 
-def run_study(scenario, runs, seed, out, workers=None, backend="processes", scheduler=None,
-              resume=False, overwrite=False, progress=None):
-    """Fly (or finish) the three arms into ``out`` and write risk.json; returns its document.
-    The study claims ``out`` (``folders.claim_folder``, command "risk") for its whole run; each
-    arm's batch claims its own folder inside it as a part of the study. Raises
+def from_meta(meta):
+    return Study(meta["scenario"], meta["seed"], meta["runs"], meta["target_halfwidth"],
+                 meta["max_runs"], meta["proposal"], meta["block_runs"])
+
+
+@dataclass
+class _Context:
+    """What every arm of a study runs with."""
+
+    out: Path
+    claim: object
+    workers: int
+    backend: str
+    scheduler: str | None
+    progress: object
+    record: object
+    report: object
+
+
+def run_study(study, out, workers=None, backend="processes", scheduler=None, resume=False,
+              overwrite=False, progress=None, record=None, report=None):
+    """Fly (or finish) the study's arms into ``out`` and write risk.json; returns its
+    document. ``record``: (folder, runs, failed) of the runs to record, each arm's in
+    folder/ARM (as ``cosim batch --rrd-dir``); ``report(text)``: the study's progress in
+    lines. The study claims ``out`` (``folders.claim_folder``, command "risk") for its whole
+    run; each arm's batch claims its own folder inside it as a part of the study. Raises
     batch.BatchError (bad input), folders.FolderRefused (a folder another job holds),
     RiskIncomplete, RiskInterrupted or outputs.OutputError."""
     out = Path(out)
     workers = workers or batch.default_workers()
-    meta = study_meta(scenario, runs, seed)
+    report = report or _quiet
+    why = study.problem()
+    if why is not None:
+        raise batch.BatchError(why)
+    meta = study.meta()
     if resume:
         old = read_study(out)
-        if json.loads(json.dumps(outputs._clean(old))) != json.loads(json.dumps(
-                outputs._clean(meta))):
+        if _json(old) != _json(meta):
             raise batch.BatchError(f"--resume {out}: the study there differs; resume it with "
                                    "its own settings")
-    batch.check_fits(scenario, runs, workers, batch.chunk_size(scenario, runs))
+    first = next(study.blocks())[2] if study.staged else study.runs
+    batch.check_fits(study.scenario, first, workers, batch.chunk_size(study.scenario, first))
     batch.check_backend(backend, scheduler)
     job = folders.job_digest(meta)
-    what = f"{scenario['name']}, {runs} runs, seed {seed}"
-    with folders.claim_folder(out, "risk", job, what, overwrite=overwrite, resume=resume,
-                              resumable=True,
+    report(_start_line(study, out, workers, backend, resume))
+    with folders.claim_folder(out, "risk", job, study.what(), overwrite=overwrite,
+                              resume=resume, resumable=True,
                               flag="--resume" if resume else "--out") as claim:
-        if resume and (out / "risk.json").exists() and all(
-                (out / arm / "metrics.json").exists() for arm in ARMS):
-            claim.finish()
-            return json.loads((out / "risk.json").read_text())
         if not resume:
             outputs.write_json(out / "study.json", meta)
-        for arm in ARMS:
-            folder = out / arm
-            resume_arm = (folder / "batch.json").exists()
-            try:
-                batch.run_batch_to_dir(scenario, runs, seed, folder, workers, backend, scheduler,
-                                       resume=resume_arm, progress=progress, arm=arm,
-                                       within=claim)
-            except batch.BatchInterrupted as exc:
-                raise RiskInterrupted(exc.signum, out, _kept(out)) from None
-            except batch.BatchIncomplete as exc:
-                raise RiskIncomplete(out, exc.lost, exc.total) from None
-        doc = summarise(out, scenario, runs, seed)
+        ctx = _Context(out, claim, workers, backend, scheduler, progress, record, report)
+        doc = _run_staged(study, ctx) if study.staged else _run_fixed(study, ctx)
         outputs.write_json(out / "risk.json", doc)
         claim.finish()
         return doc
 
 
+def _quiet(text):
+    pass
+
+
+def _json(doc):
+    return json.loads(json.dumps(outputs._clean(doc)))
+
+
+def _start_line(study, out, workers, backend, resume):
+    verb = "finishing" if resume else "flying"
+    arms = ", ".join(ARMS)
+    if not study.staged:
+        return (f"{verb} {study.what()}: every encounter in {len(ARMS)} arms ({arms}), "
+                f"{len(ARMS) * study.runs} closed-loop flights, into {out} on {workers} workers "
+                f"({backend}); Ctrl-C keeps what finished (cosim risk --resume {out})")
+    goal = (f"until our risk ratio's 95 % CI half-width is at most {study.target_halfwidth:g} "
+            f"or {study.max_runs} encounters have flown" if study.target_halfwidth is not None
+            else f"{study.runs} encounters")
+    return (f"{verb} {study.what()}: {goal}, in blocks of {study.block_runs} runs (later a "
+            f"tenth of those flown), each in {len(ARMS)} arms ({arms}), proposal "
+            f"{study.proposal}, into {out} on {workers} workers ({backend}); Ctrl-C keeps what "
+            f"finished (cosim risk --resume {out})")
+
+
+# ------------------------------------------------------------------ the two kinds
+
+
+def _run_fixed(study, ctx):
+    cols = {}
+    for arm in ARMS:
+        cols[arm] = _fly_arm(ctx, study.scenario, study.runs, study.seed, ctx.out / arm, arm,
+                             0, ())
+    section = {"kind": "fixed", "proposal": "scenario", "runs": study.runs,
+               "stopped": {"reason": "runs", "text": f"all {study.runs} encounters flown "
+                           f"(--runs {study.runs})"}}
+    return risk_summary.summarise(study.scenario, study.seed, section, cols, study.runs,
+                                  study.runs)
+
+
+def block_folder(out, index, arm):
+    return Path(out) / "blocks" / f"block-{index:04d}" / arm
+
+
+def _run_staged(study, ctx):
+    drawn = tuple(proposal.adaptable(study.scenario)) if study.proposal == "adaptive" else ()
+    parts = {arm: [] for arm in ARMS}
+    blocks, stopped, flown = [], None, 0
+    for index, first, size in study.blocks():
+        scenario, how = _block_proposal(study, index, parts, drawn)
+        seed = block_seed(study.seed, index)
+        for arm in ARMS:
+            parts[arm].append(_fly_arm(ctx, scenario, size, seed, block_folder(ctx.out, index,
+                                                                                 arm),
+                                       arm, first, drawn))
+        flown = first + size
+        blocks.append({"block": index, "first_run": first, "runs": size, "seed": seed,
+                       "proposal": how})
+        check = checkpoint({arm: risk_summary.concatenate(parts[arm]) for arm in ARMS})
+        h, goal = check["halfwidth"], study.target_halfwidth
+        ctx.report(_block_line(index, first, size, how, check, goal, flown))
+        if goal is not None and h is not None and h <= goal:
+            stopped = {"reason": "target", "halfwidth": h, "text": (
+                f"stopped after {flown} encounters ({index + 1} blocks): our risk ratio's 95 % "
+                f"CI half-width {h:.4f} <= {goal:g}")}
+            break
+        if flown >= study.limit:
+            if goal is None:
+                stopped = {"reason": "runs", "halfwidth": h, "text": (
+                    f"all {flown} encounters flown (--runs {study.runs})")}
+            else:
+                stopped = {"reason": "max_runs", "halfwidth": h, "text": (
+                    f"stopped at --max-runs {study.max_runs}: our risk ratio's 95 % CI "
+                    f"half-width {'n/a' if h is None else format(h, '.4f')} > {goal:g}")}
+            break
+    cols = {arm: risk_summary.concatenate(parts[arm]) for arm in ARMS}
+    section = {"kind": "sequential" if study.target_halfwidth is not None else "fixed",
+               "proposal": study.proposal, "target_halfwidth": study.target_halfwidth,
+               "max_runs": study.max_runs, "runs": study.runs, "block_runs": study.block_runs,
+               "min_nominal_nmacs": MIN_NOMINAL_EVENTS, "flown": flown, "blocks": blocks,
+               "stopped": stopped}
+    return risk_summary.summarise(study.scenario, study.seed, section, cols, study.limit, flown)
+
+
+def _block_proposal(study, index, parts, drawn):
+    """The scenario block ``index`` draws from, and its description."""
+    if study.proposal == "scenario":
+        return study.scenario, {"adapted": False, "why": "the scenario's proposal"}
+    if index == 0:
+        return study.scenario, {"adapted": False, "why": "the pilot: the scenario's proposal"}
+    base = risk_summary.concatenate(parts["unmitigated"])
+    mine = risk_summary.concatenate(parts["tracker"])
+    common, i, j = np.intersect1d(base["run"], mine["run"], return_indices=True)
+    return proposal.fit(study.scenario, {k: base[f"drawn:{k}"][i] for k in drawn},
+                        mine["nmac"][j], base["nmac"][i], mine["lowc"][j], base["lowc"][i],
+                        base["weight"][i])
+
+
+def checkpoint(cols):
+    """Our tracker's risk ratio over the runs flown in every arm so far, and the stopping
+    rule's half-width (``stopping_halfwidth``)."""
+    common = cols["unmitigated"]["run"]
+    for arm in MITIGATED:
+        common = np.intersect1d(common, cols[arm]["run"])
+    base = cols["unmitigated"]
+    i = np.searchsorted(base["run"], common)
+    j = np.searchsorted(cols["tracker"]["run"], common)
+    n, w = base["nmac"][i], base["weight"][i]
+    s = risk_ratio.summaries({"tracker": (cols["tracker"]["nmac"][j], n)}, w)["tracker"]
+    return {"summary": s, "halfwidth": None if s is None else stopping_halfwidth(s, n, w)}
+
+
+def stopping_halfwidth(summary, nominal, weights):
+    """The half-width the stopping rule reads: half the 95 % CI of the risk ratio, once
+    ``MIN_NOMINAL_EVENTS`` unmitigated NMACs are in (None before, or without an interval).
+    Without a mitigated NMAC the bootstrap's interval is [0, 0] whatever the count, so the
+    half-width is then at least half the rule of three's upper end, ZERO_EVENTS_HALF / n, with
+    n the nominal NMACs' effective count (sum(w n))^2 / sum((w n)^2)."""
+    c = summary["counts"]
+    lo, hi = summary["ratio"]["ci95"]
+    if c["unmitigated_events"] < MIN_NOMINAL_EVENTS or lo is None or hi is None:
+        return None
+    half = (hi - lo) / 2.0
+    if c["mitigated_events"] == 0:
+        wn = np.asarray(weights, float) * np.asarray(nominal, bool)
+        half = max(half, ZERO_EVENTS_HALF * float(np.sum(wn ** 2)) / float(np.sum(wn)) ** 2)
+    return half
+
+
+def _block_line(index, first, size, how, check, goal, flown):
+    s = check["summary"]
+    text = (f"block {index} (runs {first}-{first + size - 1}, "
+            f"{'adapted proposal' if how.get('adapted') else how['why']}) done, {flown} "
+            "encounters: ")
+    if s is None or s["ratio"]["value"] is None:
+        return text + "no unmitigated NMAC yet"
+    r, c = s["ratio"], s["counts"]
+    lo, hi = r["ci95"]
+    text += (f"our risk ratio {r['value']:.3f} [{'n/a' if lo is None else format(lo, '.3f')}, "
+             f"{'n/a' if hi is None else format(hi, '.3f')}] on {c['unmitigated_events']} "
+             "unmitigated NMACs")
+    h = check["halfwidth"]
+    if goal is not None:
+        text += (f"; half-width {h:.4f} " + ("<=" if h <= goal else ">") + f" {goal:g}"
+                 if h is not None else f"; the rule waits for {MIN_NOMINAL_EVENTS} NMACs")
+    return text
+
+
+# ------------------------------------------------------------------ one arm
+
+
+def _fly_arm(ctx, scenario, runs, seed, folder, arm, first, drawn):
+    """Fly, finish or check one arm's batch; returns its columns (``risk_summary.read_arm``).
+    A finished arm whose files are missing or damaged is flown again (the same bytes)."""
+    holder = folders.read_holder(folder) if folder.is_dir() else None
+    complete = holder is not None and holder.state == "complete" and \
+        (folder / "metrics.json").exists()
+    resume, overwrite = (folder / "batch.json").exists(), False
+    if complete:
+        why = arm_damage(folder, scenario, runs)
+        if why is None:
+            return risk_summary.read_arm(folder, first, drawn)
+        ctx.report(f"{folder}: {why}; the arm is flown again")
+        resume, overwrite = False, True
+    try:
+        batch.run_batch_to_dir(scenario, runs, seed, folder, ctx.workers, ctx.backend,
+                               ctx.scheduler, resume=resume, progress=ctx.progress, arm=arm,
+                               within=ctx.claim, overwrite=overwrite,
+                               record=_record_spec(ctx.record, arm, first, runs))
+    except batch.BatchInterrupted as exc:
+        raise RiskInterrupted(exc.signum, ctx.out, _kept(ctx.out)) from None
+    except batch.BatchIncomplete as exc:
+        raise RiskIncomplete(ctx.out, exc.lost, exc.total) from None
+    return risk_summary.read_arm(folder, first, drawn)
+
+
+def arm_damage(folder, scenario, runs):
+    """Why a finished arm's files are not the ones its batch wrote (missing, unreadable,
+    holding other counts), or None."""
+    folder = Path(folder)
+    for name in ("metrics.json", "runs.parquet", "batch.json"):
+        if not (folder / name).exists():
+            return f"{name} is missing"
+    try:
+        cols = risk_summary.read_arm(folder)
+    except ArmUnreadable as exc:
+        return str(exc).replace(f"{folder}/", "")
+    ok = len(cols["run"])
+    try:
+        rows = pq.ParquetFile(folder / "runs.parquet").metadata.num_rows
+    except (OSError, ValueError) as exc:
+        return f"runs.parquet is unreadable ({exc})"
+    k = len(engine.sample_times(scenario))
+    if ok and rows != ok * k:
+        return f"runs.parquet holds {rows} rows, not {ok} runs of {k} samples"
+    if ok + len(cols["failed"]) != runs:
+        return f"metrics.json accounts for {ok + len(cols['failed'])} of its {runs} runs"
+    return None
+
+
+def _record_spec(record, arm, first, runs):
+    """The RecordSpec of an arm's batch (its runs first .. first + runs - 1), or None."""
+    if record is None:
+        return None
+    folder, chosen, failed = record
+    local = frozenset(r - first for r in chosen if first <= r < first + runs)
+    if not local and not failed:
+        return None
+    where = Path(folder) / arm
+    targets = () if first == 0 else tuple(
+        (r, str(where / f"run-{first + r:06d}.rrd")) for r in range(runs))
+    return batch.RecordSpec(str(where), local, bool(failed), targets)
+
+
 def _kept(out):
     parts = []
-    for arm in ARMS:
-        folder = out / arm
+    arms = [(arm, out / arm) for arm in ARMS]
+    blocks = sorted((out / "blocks").glob("block-*")) if (out / "blocks").is_dir() else []
+    if blocks:
+        done = [b for b in blocks if all((b / arm / "metrics.json").exists() for arm in ARMS)]
+        if done:
+            parts.append(f"{len(done)} complete block(s)")
+        arms = [(f"{b.name} {arm}", b / arm) for b in blocks if b not in done for arm in ARMS]
+    for name, folder in arms:
         if (folder / "metrics.json").exists():
-            parts.append(f"{arm} complete")
+            parts.append(f"{name} complete")
         elif (folder / "batch.json").exists():
             try:
                 done = len(batch.finished_parts(folder))
                 total = len(batch.plan_of(batch.read_batch_meta(folder)))
-                parts.append(f"{arm} {done} of {total} chunks")
+                parts.append(f"{name} {done} of {total} chunks")
             except batch.BatchError:
-                parts.append(f"{arm} started")
+                parts.append(f"{name} started")
     return ", ".join(parts) or "nothing"
-
-
-# ------------------------------------------------------------------ the ratios
-
-
-def arm_facts(folder):
-    """{run: facts} of an arm's finished batch."""
-    rows = pq.read_table(Path(folder) / "run_facts.parquet").to_pylist()
-    return {r["run"]: r for r in rows}
-
-
-def summarise(out, scenario, runs, seed):
-    """risk.json's document from the three arms' run facts."""
-    facts = {arm: arm_facts(Path(out) / arm) for arm in ARMS}
-    common = sorted(set.intersection(*(set(f) for f in facts.values())))
-    failed = sorted(set(range(runs)) - set(common))
-    base = [facts["unmitigated"][r] for r in common]
-    w = np.array([f.get("weight", 1.0) for f in base], float)
-    for arm in MITIGATED:  # the arms flew the same encounters: the same weights
-        other = np.array([facts[arm][r].get("weight", 1.0) for r in common], float)
-        if not np.array_equal(other, w):
-            raise RuntimeError(f"the {arm} arm's weights differ from the unmitigated arm's")
-    n_nom = np.array([f["nmac"] for f in base], bool)
-    l_nom = np.array([f["lowc"] for f in base], bool)
-    idx = risk_ratio.resample_indices(len(common)) if common else None
-    doc = {"scenario": scenario["name"], "seed": seed,
-           "runs": {"asked": runs, "in_every_arm": len(common), "failed_in_an_arm": failed},
-           "weighted": "weight" in (base[0] if base else {}),
-           "risk_ratio": {}, "induced_risk_ratio": {}, "lowc_ratio": {},
-           "counts": {}, "alerts": {}, "oracle_note": ORACLE_NOTE,
-           "definitions": "DEGAS computeMetric (tracker.risk_ratio): weighted ratio, analytic "
-                          "se, bias-corrected percentile bootstrap 95 % CI "
-                          f"({risk_ratio.RESAMPLES} resamples)"}
-    for arm in MITIGATED:
-        f = [facts[arm][r] for r in common]
-        n_m = np.array([x["nmac"] for x in f], bool)
-        l_m = np.array([x["lowc"] for x in f], bool)
-        nm = risk_ratio.ratio_summary(n_m, n_nom, w, idx) if common else None
-        lw = risk_ratio.ratio_summary(l_m, l_nom, w, idx) if common else None
-        doc["risk_ratio"][arm] = nm["ratio"] if nm else None
-        doc["induced_risk_ratio"][arm] = nm["induced"] if nm else None
-        doc["lowc_ratio"][arm] = lw["ratio"] if lw else None
-        doc["counts"][arm] = {"nmac": nm["counts"] if nm else None,
-                              "lowc": lw["counts"] if lw else None}
-        doc["alerts"][arm] = alert_statistics(f)
-    doc["alerts"]["unmitigated"] = alert_statistics(base)
-    return doc
-
-
-def alert_statistics(facts):
-    """Alerting and avoidance figures of an arm's runs."""
-    lowc = np.array([f["lowc"] for f in facts], bool)
-    start = np.array([np.nan if f.get("lowc_start_s") is None else f["lowc_start_s"]
-                      for f in facts])
-    alert = np.array([np.nan if f.get("alert_time_s") is None else f["alert_time_s"]
-                      for f in facts])
-    out = daa.alerting_figures(lowc, start, alert)
-    avoided = [f for f in facts if f.get("avoid_start_s") is not None]
-    out["avoided_runs"] = len(avoided)
-    out["nmac_runs"] = int(sum(bool(f["nmac"]) for f in facts))
-    if avoided:
-        out["median_max_heading_change_deg"] = float(np.median(
-            [f["max_heading_change_deg"] for f in avoided]))
-        held = [f["avoid_end_s"] - f["avoid_start_s"] for f in avoided
-                if f.get("avoid_end_s") is not None]
-        out["cleared_runs"] = len(held)
-        out["median_avoidance_s"] = float(np.median(held)) if held else None
-    return out
-
-
-def _cell(block, ci=True):
-    if not block or block.get("value") is None:
-        return "n/a"
-    text = f"{block['value']:.3f}"
-    if ci:
-        lo, hi = block["ci95"]
-        text += " [" + ", ".join("n/a" if v is None else f"{v:.3f}" for v in (lo, hi)) + "]"
-    return text
-
-
-def summary_table(doc):
-    """The printed summary: the ratios' table, then the counts behind it."""
-    lines = [TABLE_HEADER, TABLE_RULE]
-    for arm in MITIGATED:
-        lines.append(f"| {LABELS[arm]} | {_cell(doc['risk_ratio'][arm])} | "
-                     f"{_cell(doc['induced_risk_ratio'][arm], ci=False)} | "
-                     f"{_cell(doc['lowc_ratio'][arm])} |")
-    r = doc["runs"]
-    lines.append(f"runs: {r['in_every_arm']} of {r['asked']} in every arm"
-                 + (f" ({len(r['failed_in_an_arm'])} failed in an arm)"
-                    if r["failed_in_an_arm"] else ""))
-    for arm in MITIGATED:
-        c = doc["counts"][arm]
-        if c["nmac"] is None:
-            continue
-        n, lw = c["nmac"], c["lowc"]
-        lines.append(f"{LABELS[arm]}: NMAC {n['mitigated_events']} mitigated / "
-                     f"{n['unmitigated_events']} unmitigated ({n['induced_events']} induced), "
-                     f"LoWC {lw['mitigated_events']} / {lw['unmitigated_events']}; weighted "
-                     f"{_g(n['mitigated_weighted'])} / {_g(n['unmitigated_weighted'])}, "
-                     f"{_g(lw['mitigated_weighted'])} / {_g(lw['unmitigated_weighted'])}")
-    lines.append(ORACLE_NOTE)
-    return lines
-
-
-def _g(x):
-    return "n/a" if x is None or not math.isfinite(x) else f"{x:.4g}"

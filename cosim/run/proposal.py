@@ -1,0 +1,110 @@
+"""The adaptive proposal of a risk study: cross-entropy importance sampling on the miss
+distances and the relative heading, fitted to the encounters flown so far.
+
+A study with ``--proposal adaptive`` flies its first block (the pilot) from the scenario's own
+proposal. Each later block draws the keys of ``ADAPTED_KEYS`` that the scenario samples from a
+uniform or piecewise-uniform distribution from a piecewise-uniform on a finer grid (each of the
+scenario's bins cut into ``SPLIT`` equal bins, a plain uniform into ``UNIFORM_BINS``), whose bin
+probabilities are the cross-entropy update from every encounter flown before the block:
+
+- the target is the nominal measure times the score s = |m - R n| of each encounter (m: an NMAC
+  on our tracker's flight, n: on the unmitigated one, R their weighted ratio so far): the
+  proposal that minimises the variance of the ratio estimate sum(w m) / sum(w n) is
+  proportional to the nominal density times |m - R n| (the delta method on the ratio); without
+  a nominal NMAC yet the score is an NMAC in either flight, without one either a loss of well
+  clear in either (|l_m - R_l l_n|), and without any event the scenario's proposal is kept;
+- within the family of independent piecewise-uniform keys the cross-entropy optimum is the
+  product of the target's marginals: bin j of key d gets sum(w s [x_d in j]) / sum(w s) over
+  the encounters so far, each with its weight w (nominal over the density of the proposal it
+  was drawn from, times the relative speed);
+- mixed with the scenario's proposal (``DEFENSIVE`` of each key's probability), so that every
+  bin keeps a share and no weight exceeds the scenario's own by more than 1 / DEFENSIVE per key.
+
+Each encounter's weight is the nominal density over the density of the proposal its block was
+drawn from (the block's own scenario, kept in its arms' ``batch.json``), so the weighted
+estimates stay unbiased however the proposal moves; the fit reads only the flown encounters'
+outcomes in run order, so it is the same for the same seed on any workers or backend.
+"""
+
+from __future__ import annotations
+
+import copy
+
+import numpy as np
+
+ADAPTED_KEYS = ("geometry.hmd_m", "geometry.vmd_m", "geometry.relative_heading_deg")
+SPLIT = 4  # each bin of the scenario's proposal cut into this many
+UNIFORM_BINS = 12  # a plain uniform cut into this many
+DEFENSIVE = 0.2  # the share of each key's probability kept on the scenario's proposal
+# The columns of an arm's run facts the fit reads (besides drawn values)
+FACT_COLUMNS = ("nmac", "lowc")
+
+
+def adaptable(scenario):
+    """The [sample] entries the adaptive proposal draws anew: {key: (edges, base probabilities
+    on the fine grid, nominal table)} for the keys of ADAPTED_KEYS sampled from a uniform or a
+    piecewise-uniform (an entry without a nominal is its own nominal)."""
+    out = {}
+    for key in ADAPTED_KEYS:
+        spec = scenario["sample"].get(key)
+        if not isinstance(spec, dict) or spec.get("dist") not in ("uniform",
+                                                                   "piecewise-uniform"):
+            continue
+        if spec["dist"] == "uniform":
+            if not spec["high"] > spec["low"]:
+                continue
+            edges = np.linspace(spec["low"], spec["high"], UNIFORM_BINS + 1)
+            base = np.full(UNIFORM_BINS, 1.0 / UNIFORM_BINS)
+        else:
+            coarse = np.asarray(spec["edges"], float)
+            p = np.asarray(spec["weights"], float)
+            p = p / p.sum()
+            edges = np.concatenate([np.linspace(a, b, SPLIT + 1)[:-1]
+                                    for a, b in zip(coarse[:-1], coarse[1:], strict=True)]
+                                   + [coarse[-1:]])
+            base = np.repeat(p / SPLIT, SPLIT)
+        nominal = spec.get("nominal") or {k: v for k, v in spec.items() if k != "nominal"}
+        out[key] = (edges, base, nominal)
+    return out
+
+
+def scores(m, n, lm, ln, w):
+    """Each encounter's cross-entropy score (see the module), and which events it reads."""
+    m, n, lm, ln = (np.asarray(x, bool).astype(float) for x in (m, n, lm, ln))
+    w = np.asarray(w, float)
+    if np.sum(w * n) > 0:
+        return np.abs(m - np.sum(w * m) / np.sum(w * n) * n), "nmac"
+    if np.any(m):
+        return m, "nmac"
+    if np.sum(w * ln) > 0:
+        return np.abs(lm - np.sum(w * lm) / np.sum(w * ln) * ln), "lowc"
+    if np.any(lm):
+        return lm, "lowc"
+    return np.zeros_like(w), None
+
+
+def fit(scenario, drawn, m, n, lm, ln, w):
+    """The block scenario of the adapted proposal from the encounters flown so far (``drawn``
+    {key: values}, their tracker and unmitigated NMACs m, n and losses of well clear lm, ln,
+    and weights w); returns (scenario, description). The scenario is ``scenario`` itself when
+    there is nothing to adapt or no event to adapt to."""
+    keys = adaptable(scenario)
+    if not keys:
+        return scenario, {"adapted": False, "why": "no sampled key among "
+                          + ", ".join(ADAPTED_KEYS) + " with a uniform or piecewise-uniform"}
+    s, event = scores(m, n, lm, ln, w)
+    target = np.asarray(w, float) * s
+    if event is None or not target.sum() > 0:
+        return scenario, {"adapted": False, "why": "no NMAC and no loss of well clear yet"}
+    out = copy.deepcopy(scenario)
+    doc = {"adapted": True, "score": event, "keys": {}}
+    for key, (edges, base, nominal) in keys.items():
+        x = np.asarray(drawn[key], float)
+        j = np.clip(np.searchsorted(edges, x, side="right") - 1, 0, len(base) - 1)
+        mass = np.bincount(j, weights=target, minlength=len(base)) / target.sum()
+        p = (1.0 - DEFENSIVE) * mass + DEFENSIVE * base
+        spec = {"dist": "piecewise-uniform", "edges": [float(e) for e in edges],
+                "weights": [float(v) for v in p], "nominal": copy.deepcopy(nominal)}
+        out["sample"][key] = spec
+        doc["keys"][key] = {"edges": spec["edges"], "weights": spec["weights"]}
+    return out, doc
