@@ -290,8 +290,9 @@ def cmd_risk(args):
         print(f"cosim risk: {exc}", file=sys.stderr)
         return 128 + exc.signum
     wall = time.perf_counter() - t0
-    for line in risk_study.summary_table(doc, allowed):
-        say(line)
+    if doc["runs"]["in_every_arm"]:
+        for line in risk_study.summary_table(doc, allowed):
+            say(line)
     where = "blocks" if study.staged else ", ".join(risk_study.ARMS)
     say(f"{wall:.1f} s on {workers} workers ({args.backend}); wrote {out}/risk.json and the "
         f"arms' batches ({out}/{{{where}}})")

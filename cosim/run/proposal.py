@@ -8,11 +8,13 @@ scenario's bins cut into ``SPLIT`` equal bins, a plain uniform into ``UNIFORM_BI
 probabilities are the cross-entropy update from every encounter flown before the block:
 
 - the target is the nominal measure times the score s = |m - R n| of each encounter (m: an NMAC
-  on our tracker's flight, n: on the unmitigated one, R their weighted ratio so far): the
-  proposal that minimises the variance of the ratio estimate sum(w m) / sum(w n) is
-  proportional to the nominal density times |m - R n| (the delta method on the ratio); without
-  a nominal NMAC yet the score is an NMAC in either flight, without one either a loss of well
-  clear in either (|l_m - R_l l_n|), and without any event the scenario's proposal is kept;
+  on our tracker's flight, n: on the unmitigated one, R their weighted ratio so far, at least
+  ``RATIO_FLOOR``): the proposal that minimises the variance of the ratio estimate
+  sum(w m) / sum(w n) is proportional to the nominal density times |m - R n| (the delta method
+  on the ratio); the floor keeps the unmitigated NMACs in the target while the mitigated ones
+  are too few to place (a ratio estimated at 0 would give them no share). Without a nominal
+  NMAC yet the score is an NMAC on our tracker's flight, without one a loss of well clear
+  (|l_m - R_l l_n|, the same way), and without any event the scenario's proposal is kept;
 - within the family of independent piecewise-uniform keys the cross-entropy optimum is the
   product of the target's marginals: bin j of key d gets sum(w s [x_d in j]) / sum(w s) over
   the encounters so far, each with its weight w (nominal over the density of the proposal it
@@ -36,6 +38,7 @@ ADAPTED_KEYS = ("geometry.hmd_m", "geometry.vmd_m", "geometry.relative_heading_d
 SPLIT = 4  # each bin of the scenario's proposal cut into this many
 UNIFORM_BINS = 12  # a plain uniform cut into this many
 DEFENSIVE = 0.2  # the share of each key's probability kept on the scenario's proposal
+RATIO_FLOOR = 0.1  # the least ratio the score takes (see the module)
 # The columns of an arm's run facts the fit reads (besides drawn values)
 FACT_COLUMNS = ("nmac", "lowc")
 
@@ -73,11 +76,13 @@ def scores(m, n, lm, ln, w):
     m, n, lm, ln = (np.asarray(x, bool).astype(float) for x in (m, n, lm, ln))
     w = np.asarray(w, float)
     if np.sum(w * n) > 0:
-        return np.abs(m - np.sum(w * m) / np.sum(w * n) * n), "nmac"
+        r = max(RATIO_FLOOR, np.sum(w * m) / np.sum(w * n))
+        return np.abs(m - r * n), "nmac"
     if np.any(m):
         return m, "nmac"
     if np.sum(w * ln) > 0:
-        return np.abs(lm - np.sum(w * lm) / np.sum(w * ln) * ln), "lowc"
+        r = max(RATIO_FLOOR, np.sum(w * lm) / np.sum(w * ln))
+        return np.abs(lm - r * ln), "lowc"
     if np.any(lm):
         return lm, "lowc"
     return np.zeros_like(w), None

@@ -32,6 +32,7 @@ from __future__ import annotations
 
 import json
 import math
+import signal
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -235,17 +236,23 @@ def run_study(study, out, workers=None, backend="processes", scheduler=None, res
     batch.check_fits(study.scenario, first, workers, batch.chunk_size(study.scenario, first))
     batch.check_backend(backend, scheduler)
     job = folders.job_digest(meta)
-    report(_start_line(study, out, workers, backend, resume))
     with folders.claim_folder(out, "risk", job, study.what(), overwrite=overwrite,
                               resume=resume, resumable=True,
-                              flag="--resume" if resume else "--out") as claim:
-        if not resume:
-            outputs.write_json(out / "study.json", meta)
-        ctx = _Context(out, claim, workers, backend, scheduler, progress, record, report)
-        doc = _run_staged(study, ctx) if study.staged else _run_fixed(study, ctx)
-        outputs.write_json(out / "risk.json", doc)
-        claim.finish()
-        return doc
+                              flag="--resume" if resume else "--out") as claim, \
+            batch.interrupts_raise():
+        try:
+            if not resume:
+                outputs.write_json(out / "study.json", meta)
+            report(_start_line(study, out, workers, backend, resume))
+            ctx = _Context(out, claim, workers, backend, scheduler, progress, record, report)
+            doc = _run_staged(study, ctx) if study.staged else _run_fixed(study, ctx)
+            outputs.write_json(out / "risk.json", doc)
+            claim.finish()
+            return doc
+        except batch.Interrupted as exc:  # between the arms' batches (each handles its own)
+            for s in (signal.SIGINT, signal.SIGTERM):  # a second Ctrl-C must not cut this
+                signal.signal(s, signal.SIG_IGN)
+            raise RiskInterrupted(exc.signum, out, _kept(out)) from None
 
 
 def _quiet(text):
@@ -320,7 +327,9 @@ def _run_staged(study, ctx):
             else:
                 stopped = {"reason": "max_runs", "halfwidth": h, "text": (
                     f"stopped at --max-runs {study.max_runs}: our risk ratio's 95 % CI "
-                    f"half-width {'n/a' if h is None else format(h, '.4f')} > {goal:g}")}
+                    + (f"half-width {h:.4f} > {goal:g}" if h is not None else
+                       f"half-width not yet read (the rule needs {MIN_NOMINAL_EVENTS} "
+                       "unmitigated NMACs)"))}
             break
     cols = {arm: risk_summary.concatenate(parts[arm]) for arm in ARMS}
     section = {"kind": "sequential" if study.target_halfwidth is not None else "fixed",

@@ -215,9 +215,10 @@ def summary_table(doc, allowed_failures=None):
                      f"LoWC {lw['mitigated_events']} / {lw['unmitigated_events']}; weighted "
                      f"{_g(n['mitigated_weighted'])} / {_g(n['unmitigated_weighted'])}, "
                      f"{_g(lw['mitigated_weighted'])} / {_g(lw['unmitigated_weighted'])}")
-    stopped = (doc.get("study") or {}).get("stopped")
-    if stopped:
-        lines.append(f"study: {stopped['text']}")
+    study = doc.get("study") or {}
+    if study.get("stopped") and (study.get("kind") != "fixed" or study.get("proposal") !=
+                                 "scenario"):
+        lines.append(f"study: {study['stopped']['text']}")
     lines.append(ORACLE_NOTE)
     return lines
 

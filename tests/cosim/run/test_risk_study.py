@@ -38,7 +38,7 @@ def test_avoidance_off_in_both_arms_gives_ratios_of_exactly_one(tmp_path, capsys
     assert main(["risk", "thesis-C", "--runs", "6", "--seed", "2", "--out", str(out),
                  "--workers", "1", *sets()]) == 0
     doc = json.loads((out / "risk.json").read_text())
-    for arm in ("tracker", "oracle"):
+    for arm in ("tracker", "sensor-oracle", "oracle"):
         for key in ("risk_ratio", "lowc_ratio"):
             block = doc[key][arm]
             if block["value"] is not None:  # no nominal event: no ratio
@@ -59,14 +59,14 @@ def test_the_study_writes_its_arms_ratios_and_table(tmp_path, capsys):
     facts = {arm: pq.read_table(out / arm / "run_facts.parquet").to_pylist()
              for arm in risk_study.ARMS}
     # the arms flew the same encounters (the same draws, the same weights)
-    for arm in ("tracker", "oracle"):
+    for arm in ("tracker", "sensor-oracle", "oracle"):
         assert [f["drawn:geometry.hmd_m"] for f in facts[arm]] == \
             [f["drawn:geometry.hmd_m"] for f in facts["unmitigated"]]
         assert json.loads((out / arm / "batch.json").read_text())["arm"] == arm
     # the counts behind the ratios are the arms' own facts
     w = [f["weight"] for f in facts["unmitigated"]]
     lowc0 = [f["lowc"] for f in facts["unmitigated"]]
-    for arm in ("tracker", "oracle"):
+    for arm in ("tracker", "sensor-oracle", "oracle"):
         c = doc["counts"][arm]["lowc"]
         lowc = [f["lowc"] for f in facts[arm]]
         assert c["unmitigated_events"] == sum(lowc0) and c["mitigated_events"] == sum(lowc)
@@ -80,8 +80,15 @@ def test_the_study_writes_its_arms_ratios_and_table(tmp_path, capsys):
     text = capsys.readouterr().out.splitlines()
     i = text.index(risk_study.TABLE_HEADER)
     assert text[i + 1] == "|---|---|---|---|"
-    assert text[i + 2].startswith("| oracle | ") and text[i + 3].startswith("| our tracker | ")
-    assert "oracle study" in doc["oracle_note"]
+    assert [row.split(" | ")[0] for row in text[i + 2:i + 5]] == [
+        "| our tracker", "| sensor-oracle (an oracle study)", "| oracle (an oracle study)"]
+    assert "oracle studies" in doc["oracle_note"] and "not a bound" in doc["oracle_note"]
+    assert "limit of this avoidance logic" not in "\n".join(text)
+    # every ratio of every mitigated arm, each with its value, se and interval
+    for key in ("risk_ratio", "induced_risk_ratio", "lowc_ratio"):
+        assert set(doc[key]) == {"tracker", "sensor-oracle", "oracle"}
+        for block in doc[key].values():
+            assert set(block) == {"value", "se", "ci95"}
     # scripts/risk_figure.py draws the study
     png = tmp_path / "risk.png"
     res = subprocess.run([sys.executable, str(ROOT / "scripts" / "risk_figure.py"), str(out),
