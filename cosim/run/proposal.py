@@ -3,9 +3,10 @@ distances and the relative heading, fitted to the encounters flown so far.
 
 A study with ``--proposal adaptive`` flies its first block (the pilot) from the scenario's own
 proposal. Each later block draws the keys of ``ADAPTED_KEYS`` that the scenario samples from a
-uniform or piecewise-uniform distribution from a piecewise-uniform on a finer grid (each of the
-scenario's bins cut into ``SPLIT`` equal bins, a plain uniform into ``UNIFORM_BINS``), whose bin
-probabilities are the cross-entropy update from every encounter flown before the block:
+uniform or piecewise-uniform distribution from a piecewise-uniform on a grid of bins (``grid``:
+the scenario's own bins cut at the NMAC and well-clear thresholds, so that the NMAC cylinder is
+whole bins; the relative heading in ``HEADING_BINS`` equal bins), whose bin probabilities are
+the cross-entropy update from every encounter flown before the block:
 
 - the target is the nominal measure times the score s = |m - R n| of each encounter (m: an NMAC
   on our tracker's flight, n: on the unmitigated one, R their weighted ratio so far, at least
@@ -34,10 +35,11 @@ import copy
 
 import numpy as np
 
+from tracker import daa
+
 ADAPTED_KEYS = ("geometry.hmd_m", "geometry.vmd_m", "geometry.relative_heading_deg")
-SPLIT = 4  # each bin of the scenario's proposal cut into this many
-UNIFORM_BINS = 12  # a plain uniform cut into this many
-DEFENSIVE = 0.2  # the share of each key's probability kept on the scenario's proposal
+HEADING_BINS = 8  # the relative heading's bins (45 deg over a full turn)
+DEFENSIVE = 0.3  # the share of each key's probability kept on the scenario's proposal
 RATIO_FLOOR = 0.1  # the least ratio the score takes (see the module)
 # The columns of an arm's run facts the fit reads (besides drawn values)
 FACT_COLUMNS = ("nmac", "lowc")
@@ -45,7 +47,7 @@ FACT_COLUMNS = ("nmac", "lowc")
 
 def adaptable(scenario):
     """The [sample] entries the adaptive proposal draws anew: {key: (edges, base probabilities
-    on the fine grid, nominal table)} for the keys of ADAPTED_KEYS sampled from a uniform or a
+    on the grid, nominal table)} for the keys of ADAPTED_KEYS sampled from a uniform or a
     piecewise-uniform (an entry without a nominal is its own nominal)."""
     out = {}
     for key in ADAPTED_KEYS:
@@ -53,22 +55,36 @@ def adaptable(scenario):
         if not isinstance(spec, dict) or spec.get("dist") not in ("uniform",
                                                                    "piecewise-uniform"):
             continue
-        if spec["dist"] == "uniform":
-            if not spec["high"] > spec["low"]:
-                continue
-            edges = np.linspace(spec["low"], spec["high"], UNIFORM_BINS + 1)
-            base = np.full(UNIFORM_BINS, 1.0 / UNIFORM_BINS)
-        else:
-            coarse = np.asarray(spec["edges"], float)
-            p = np.asarray(spec["weights"], float)
-            p = p / p.sum()
-            edges = np.concatenate([np.linspace(a, b, SPLIT + 1)[:-1]
-                                    for a, b in zip(coarse[:-1], coarse[1:], strict=True)]
-                                   + [coarse[-1:]])
-            base = np.repeat(p / SPLIT, SPLIT)
+        if spec["dist"] == "uniform" and not spec["high"] > spec["low"]:
+            continue
+        edges, base = grid(scenario, key, spec)
         nominal = spec.get("nominal") or {k: v for k, v in spec.items() if k != "nominal"}
         out[key] = (edges, base, nominal)
     return out
+
+
+def grid(scenario, key, spec):
+    """The bins of an adapted key and the scenario's proposal's probability of each: its own
+    bins (a uniform: one) cut at +- the NMAC and the scenario's well-clear thresholds (the
+    horizontal ones for the horizontal miss, the vertical ones for the vertical), the relative
+    heading in HEADING_BINS equal bins."""
+    if spec["dist"] == "uniform":
+        coarse, p = np.array([spec["low"], spec["high"]], float), np.ones(1)
+    else:
+        coarse, p = np.asarray(spec["edges"], float), np.asarray(spec["weights"], float)
+    p = p / p.sum()
+    lo, hi = coarse[0], coarse[-1]
+    if key == "geometry.relative_heading_deg":
+        cuts = np.linspace(lo, hi, HEADING_BINS + 1)
+    else:
+        axis = "dthr_m" if key == "geometry.hmd_m" else "zthr_m"
+        volumes = (daa.VOLUMES["nmac"], daa.VOLUMES[scenario["daa"]["well_clear"]])
+        cuts = [s * getattr(v, axis) for v in volumes for s in (-1.0, 1.0)]
+    edges = np.unique(np.concatenate([coarse, [c for c in cuts if lo < c < hi]]))
+    # each new bin's share of the coarse bin it lies in
+    i = np.clip(np.searchsorted(coarse, edges[:-1], side="right") - 1, 0, len(p) - 1)
+    base = p[i] * np.diff(edges) / np.diff(coarse)[i]
+    return edges, base / base.sum()
 
 
 def scores(m, n, lm, ln, w):
