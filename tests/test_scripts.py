@@ -28,6 +28,7 @@ COVERED = {
     "rerun_screenshot.py": "tests/test_scripts.py::test_rerun_screenshot_recording_only",
     "risk_figure.py": "tests/cosim/run/test_risk_study.py::"
                       "test_the_study_writes_its_arms_ratios_and_table",
+    "risk_cost.py": "tests/cosim/run/test_risk_cluster.py::test_risk_cost_script_quick",
     "track_example.py": "tests/test_scripts.py::test_track_example",
     "tune_tracker.py": "tests/test_scripts.py::test_tune_tracker",
 }

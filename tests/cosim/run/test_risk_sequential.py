@@ -30,10 +30,10 @@ RUNS = 200
 
 
 def weighted_mean(x, w):
-    """The self-normalised weighted mean and its standard error (plain: w = 1)."""
-    x, w = np.asarray(x, float), np.asarray(w, float)
-    p = np.sum(w * x) / np.sum(w)
-    return p, math.sqrt(np.sum((w * (x - p)) ** 2)) / np.sum(w)
+    """The importance-sampling mean sum(w x) / N, unbiased for the nominal mean whatever the
+    proposal, and its standard error (plain: w = 1, the sample mean)."""
+    wx = np.asarray(w, float) * np.asarray(x, float)
+    return wx.mean(), wx.std(ddof=1) / math.sqrt(wx.size)
 
 
 def test_the_adaptive_proposals_weighted_estimates_are_plain_monte_carlos(tmp_path):
@@ -101,7 +101,7 @@ def test_a_blocks_weights_are_nominal_over_its_own_proposal():
     for j, (lo, hi) in enumerate(((-300, 300), (-40, 40), (120, 240))):
         for a, b in ((lo, lo + 0.1 * (hi - lo)), (lo + 0.45 * (hi - lo), lo + 0.55 * (hi - lo))):
             share, se = weighted_mean((x[:, j] >= a) & (x[:, j] < b), w)
-            assert abs(share - 0.1) < 4 * se + 1e-3, (j, a, b, share, se)
+            assert abs(share - 0.1) < 4 * se, (j, a, b, share, se)
 
 
 @pytest.fixture(scope="module")
