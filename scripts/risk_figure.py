@@ -3,12 +3,13 @@ encounter's horizontal miss flown unmitigated against mitigated.
 
     python scripts/risk_figure.py out/risk --out docs/avoidance-figures/risk.png
 
-Left: the risk ratio, induced risk ratio and LoWC ratio of the oracle and our tracker, the bars
-at the values and the whiskers at the bootstrap 95 % CIs (risk.json). Right: per encounter, the
-horizontal miss at the closest approach flown without avoidance (x) and with it (y), our tracker
-and the oracle, the marker's area by the encounter's weight, misses up to 2.5 km (those that
-pass farther are off the plot); the lines mark DO-365's non-cooperative well-clear radius
-(2200 ft) and the NMAC radius (500 ft).
+Left: the risk ratio, induced risk ratio and LoWC ratio of our tracker, the sensor-oracle and
+the oracle (oracle studies both), the bars at the values and the whiskers at the bootstrap 95 %
+CIs (risk.json). Right: per encounter, the horizontal miss at the closest approach flown
+without avoidance (x) and with it (y), each mitigated arm, the marker's area by the encounter's
+weight, misses up to 2.5 km (those that pass farther are off the plot); the lines mark DO-365's
+non-cooperative well-clear radius (2200 ft) and the NMAC radius (500 ft). A staged study's
+blocks (DIR/blocks/block-BBBB/ARM) are read in run order.
 """
 
 from __future__ import annotations
@@ -21,6 +22,8 @@ import numpy as np
 import pyarrow.parquet as pq
 
 FT = 0.3048
+ARMS = ("unmitigated", "tracker", "sensor-oracle", "oracle")
+MITIGATED = ("tracker", "sensor-oracle", "oracle")
 
 
 def main(argv=None):
@@ -35,16 +38,25 @@ def main(argv=None):
 
     study = Path(args.study)
     doc = json.loads((study / "risk.json").read_text())
-    facts = {arm: {r["run"]: r for r in pq.read_table(study / arm / "run_facts.parquet")
-                   .to_pylist()} for arm in ("unmitigated", "tracker", "oracle")}
+    blocks = doc.get("study", {}).get("blocks")
+    facts = {}
+    for arm in ARMS:
+        facts[arm] = {}
+        where = ([(study / arm, 0)] if not blocks else
+                 [(study / "blocks" / f"block-{b['block']:04d}" / arm, b["first_run"])
+                  for b in blocks])
+        for folder, first in where:
+            path = folder / "run_facts.parquet"
+            if path.exists():  # an arm whose every run failed has none
+                facts[arm].update({first + r["run"]: r for r in pq.read_table(path).to_pylist()})
     fig, (ax, bx) = plt.subplots(1, 2, figsize=(12, 5))
     keys = [("risk_ratio", "risk ratio"), ("induced_risk_ratio", "induced risk ratio"),
             ("lowc_ratio", "LoWC ratio")]
-    colors = {"oracle": "tab:gray", "tracker": "tab:red"}
-    names = {"oracle": "oracle", "tracker": "our tracker"}
-    width = 0.38
-    for j, arm in enumerate(("oracle", "tracker")):
-        x = np.arange(len(keys)) + (j - 0.5) * width
+    colors = {"oracle": "tab:gray", "sensor-oracle": "tab:blue", "tracker": "tab:red"}
+    names = {"oracle": "oracle", "sensor-oracle": "sensor-oracle", "tracker": "our tracker"}
+    width = 0.27
+    for j, arm in enumerate(MITIGATED):
+        x = np.arange(len(keys)) + (j - 1) * width
         vals, lo, hi = [], [], []
         for key, _ in keys:
             b = doc[key][arm] or {}
@@ -63,19 +75,19 @@ def main(argv=None):
     r = doc["runs"]
     ax.set_title(f"{doc['scenario']}: {r['in_every_arm']} encounters, seed {doc['seed']}")
     ax.legend()
-    common = sorted(set(facts["unmitigated"]) & set(facts["tracker"]) & set(facts["oracle"]))
+    common = sorted(set.intersection(*(set(facts[arm]) for arm in ARMS)))
     w = np.array([facts["unmitigated"][k].get("weight", 1.0) for k in common])
-    size = 60.0 * w / w.max() + 4.0
+    size = 60.0 * w / w.max() + 4.0 if common else w
     h0 = np.abs([facts["unmitigated"][k]["hmd_m"] for k in common])
-    for arm in ("oracle", "tracker"):
+    for arm in MITIGATED:
         h1 = np.abs([facts[arm][k]["hmd_m"] for k in common])
         bx.scatter(h0, h1, s=size, color=colors[arm], alpha=0.6, label=names[arm])
     top = 2500.0  # the conflicts; encounters that pass farther are off the plot
     bx.plot([0, top], [0, top], color="k", lw=0.8)
     for radius, what in ((2200 * FT, "well clear 2200 ft"), (500 * FT, "NMAC 500 ft")):
-        bx.axhline(radius, color="tab:blue", lw=0.8, ls="--")
-        bx.axvline(radius, color="tab:blue", lw=0.8, ls="--")
-        bx.text(top, radius, what, ha="right", va="bottom", fontsize=8, color="tab:blue")
+        bx.axhline(radius, color="tab:green", lw=0.8, ls="--")
+        bx.axvline(radius, color="tab:green", lw=0.8, ls="--")
+        bx.text(top, radius, what, ha="right", va="bottom", fontsize=8, color="tab:green")
     bx.set_xlim(0, top)
     bx.set_ylim(0, top)
     bx.set_xlabel("|horizontal miss| flown unmitigated (m)")
