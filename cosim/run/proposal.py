@@ -10,10 +10,11 @@ the cross-entropy update from every encounter flown before the block:
 
 - the target is the nominal measure times the score s = |m - R n| of each encounter (m: an NMAC
   on our tracker's flight, n: on the unmitigated one, R their weighted ratio so far, at least
-  ``RATIO_FLOOR``): the proposal that minimises the variance of the ratio estimate
-  sum(w m) / sum(w n) is proportional to the nominal density times |m - R n| (the delta method
-  on the ratio); the floor keeps the unmitigated NMACs in the target while the mitigated ones
-  are too few to place (a ratio estimated at 0 would give them no share). Without a nominal
+  ``RATIO_FLOOR`` and at most 1 - ``RATIO_FLOOR``): the proposal that minimises the variance of
+  the ratio estimate sum(w m) / sum(w n) is proportional to the nominal density times
+  |m - R n| (the delta method on the ratio); the bounds keep every NMAC in the target while the
+  first blocks are too few to place them (a ratio estimated at 0 would give the prevented ones
+  no share, at 1 the ones the mitigation did not change). Without a nominal
   NMAC yet the score is an NMAC on our tracker's flight, without one a loss of well clear
   (|l_m - R_l l_n|, the same way), and without any event the scenario's proposal is kept;
 - within the family of independent piecewise-uniform keys the cross-entropy optimum is the
@@ -40,7 +41,7 @@ from tracker import daa
 ADAPTED_KEYS = ("geometry.hmd_m", "geometry.vmd_m", "geometry.relative_heading_deg")
 HEADING_BINS = 8  # the relative heading's bins (45 deg over a full turn)
 DEFENSIVE = 0.3  # the share of each key's probability kept on the scenario's proposal
-RATIO_FLOOR = 0.1  # the least ratio the score takes (see the module)
+RATIO_FLOOR = 0.1  # the score's ratio lies in [RATIO_FLOOR, 1 - RATIO_FLOOR] (see the module)
 # The columns of an arm's run facts the fit reads (besides drawn values)
 FACT_COLUMNS = ("nmac", "lowc")
 
@@ -92,12 +93,12 @@ def scores(m, n, lm, ln, w):
     m, n, lm, ln = (np.asarray(x, bool).astype(float) for x in (m, n, lm, ln))
     w = np.asarray(w, float)
     if np.sum(w * n) > 0:
-        r = max(RATIO_FLOOR, np.sum(w * m) / np.sum(w * n))
+        r = np.clip(np.sum(w * m) / np.sum(w * n), RATIO_FLOOR, 1.0 - RATIO_FLOOR)
         return np.abs(m - r * n), "nmac"
     if np.any(m):
         return m, "nmac"
     if np.sum(w * ln) > 0:
-        r = max(RATIO_FLOOR, np.sum(w * lm) / np.sum(w * ln))
+        r = np.clip(np.sum(w * lm) / np.sum(w * ln), RATIO_FLOOR, 1.0 - RATIO_FLOOR)
         return np.abs(lm - r * ln), "lowc"
     if np.any(lm):
         return lm, "lowc"

@@ -312,9 +312,13 @@ def _run_staged(study, ctx):
         flown = first + size
         blocks.append({"block": index, "first_run": first, "runs": size, "seed": seed,
                        "proposal": how})
-        check = checkpoint({arm: risk_summary.concatenate(parts[arm]) for arm in ARMS})
+        check = checkpoint({arm: risk_summary.concatenate(parts[arm]) for arm in ARMS}, first)
         h, goal = check["halfwidth"], study.target_halfwidth
         ctx.report(_block_line(index, first, size, how, check, goal, flown))
+        if not check["block_ok"]:
+            stopped = {"reason": "failed", "halfwidth": h, "text": (
+                f"stopped after block {index}: none of its {size} runs flew in every arm")}
+            break
         if goal is not None and h is not None and h <= goal:
             stopped = {"reason": "target", "halfwidth": h, "text": (
                 f"stopped after {flown} encounters ({index + 1} blocks): our risk ratio's 95 % "
@@ -354,18 +358,21 @@ def _block_proposal(study, index, parts, drawn):
                         base["weight"][i])
 
 
-def checkpoint(cols):
-    """Our tracker's risk ratio over the runs flown in every arm so far, and the stopping
-    rule's half-width (``stopping_halfwidth``)."""
+def checkpoint(cols, last_first=None):
+    """Our tracker's risk ratio over the runs flown in every arm so far, the stopping rule's
+    half-width (``stopping_halfwidth``), and whether the last block (runs from
+    ``last_first``) has a run flown in every arm."""
     common = cols["unmitigated"]["run"]
     for arm in MITIGATED:
         common = np.intersect1d(common, cols[arm]["run"])
+    block_ok = last_first is None or bool(np.any(common >= last_first))
     base = cols["unmitigated"]
     i = np.searchsorted(base["run"], common)
     j = np.searchsorted(cols["tracker"]["run"], common)
     n, w = base["nmac"][i], base["weight"][i]
     s = risk_ratio.summaries({"tracker": (cols["tracker"]["nmac"][j], n)}, w)["tracker"]
-    return {"summary": s, "halfwidth": None if s is None else stopping_halfwidth(s, n, w)}
+    return {"summary": s, "halfwidth": None if s is None else stopping_halfwidth(s, n, w),
+            "block_ok": block_ok}
 
 
 def stopping_halfwidth(summary, nominal, weights):
