@@ -254,6 +254,10 @@ def cmd_risk(args):
     if args.block_runs is not None and not 1 <= args.block_runs <= MAX_RUNS:
         raise UsageError(f"--block-runs: got {args.block_runs}; allowed: an integer in "
                          f"[1, {MAX_RUNS}]")
+    if args.block_runs is not None and not args.resume and not sequential and \
+            args.proposal != "adaptive":
+        raise UsageError("--block-runs: a study in blocks only; allowed with --target-halfwidth "
+                         "or --proposal adaptive")
     if args.allow_failures is not None and args.allow_failures < 0:
         raise UsageError(f"--allow-failures: got {args.allow_failures}; allowed: an integer "
                          ">= 0")

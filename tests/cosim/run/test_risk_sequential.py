@@ -130,7 +130,8 @@ def test_a_study_to_a_target_halfwidth_stops_there_and_says_why(reference):
     lo, hi = doc["risk_ratio"]["tracker"]["ci95"]
     assert (hi - lo) / 2 == pytest.approx(s["stopped"]["halfwidth"])
     # the block before the last did not meet the target: the study stopped at the first one
-    assert "> 0.15" in [line for line in stdout.splitlines() if "block" in line][-2]
+    blocks = [line for line in stdout.splitlines() if line.startswith("cosim risk: block ")]
+    assert len(blocks) == len(s["blocks"]) and "> 0.15" in blocks[-2] and "<= 0.15" in blocks[-1]
     assert f"study: stopped after {s['flown']} encounters" in stdout
     assert [b["first_run"] for b in s["blocks"]] == [20 * i for i in range(len(s["blocks"]))]
 
@@ -138,7 +139,7 @@ def test_a_study_to_a_target_halfwidth_stops_there_and_says_why(reference):
 def test_the_stopping_point_and_bytes_do_not_depend_on_workers_or_a_kill(reference, tmp_path):
     ref, _ = reference
     out = tmp_path / "cut"
-    proc = cosim_popen("risk", "thesis-C", *ARGS, "--out", out, "--workers", "2", *sets())
+    proc = cosim_popen("risk", "thesis-C", *ARGS, "--out", out, "--workers", "1", *sets())
     try:
         wait_for(lambda: (risk_study.block_folder(out, 1, "tracker") / "metrics.json").exists(),
                  "the second block's tracker arm", proc)

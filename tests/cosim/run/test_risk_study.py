@@ -158,6 +158,20 @@ def test_an_interrupted_study_resumes_to_the_same_bytes(tmp_path, sig):
     (["risk", "--resume", "nowhere"], "not a risk study folder"),
     (["risk", "thesis-C", "--runs", "2", "--seed", "1", "--out", "X", "--set",
       "daa.avoid=\"dodge\""], "daa.avoid"),
+    (["risk", "thesis-C", "--runs", "2", "--target-halfwidth", "0.1", "--max-runs", "9",
+      "--seed", "1", "--out", "X"], "--runs: a study to a --target-halfwidth takes --max-runs"),
+    (["risk", "thesis-C", "--target-halfwidth", "0.1", "--seed", "1", "--out", "X"],
+     "--target-halfwidth and --max-runs: allowed only together"),
+    (["risk", "thesis-C", "--target-halfwidth", "0", "--max-runs", "9", "--seed", "1", "--out",
+      "X"], "--target-halfwidth: got 0; allowed: a number > 0"),
+    (["risk", "thesis-C", "--target-halfwidth", "nan", "--max-runs", "9", "--seed", "1",
+      "--out", "X"], "--target-halfwidth: got nan"),
+    (["risk", "thesis-C", "--target-halfwidth", "0.1", "--max-runs", "0", "--seed", "1",
+      "--out", "X"], "--max-runs: got 0"),
+    (["risk", "thesis-C", "--runs", "5", "--block-runs", "2", "--seed", "1", "--out", "X"],
+     "--block-runs: a study in blocks only"),
+    (["risk", "thesis-C", "--runs", "5", "--allow-failures", "-1", "--seed", "1", "--out", "X"],
+     "--allow-failures: got -1"),
 ])
 def test_bad_input_is_one_line_exit_2_and_writes_nothing(tmp_path, capsys, argv, message):
     argv = [str(tmp_path / a) if a in ("X", "nowhere") else a for a in argv]
