@@ -115,3 +115,27 @@ def test_interval_covers_the_true_ratio_about_95_percent_of_the_time():
 def test_bad_weights_are_refused():
     with pytest.raises(ValueError, match="weights"):
         rr.ratio_summary(M, N, -W)
+
+
+def test_summaries_are_ratio_summary_on_the_same_resamples_drawn_in_blocks(monkeypatch):
+    """Several ratios of one set, every interval from one stream of resamples drawn a block
+    at a time: the documents ratio_summary gives each alone; the paired difference of two
+    ratios is the bias-corrected percentile interval of the resampled differences."""
+    rng = np.random.default_rng(3)
+    n = rng.random(301) < 0.4
+    a = n & (rng.random(301) < 0.3) | (rng.random(301) < 0.02)
+    b = n & (rng.random(301) < 0.6)
+    w = rng.random(301) + 0.2
+    whole = {"a": rr.ratio_summary(a, n, w), "b": rr.ratio_summary(b, n, w)}
+    monkeypatch.setattr(rr, "BLOCK_INDICES", 301 * 7)  # blocks of 7 resamples
+    got = rr.summaries({"a": (a, n), "b": (b, n)}, w, differences=[("a", "b")])
+    assert got["a"] == whole["a"] and got["b"] == whole["b"]
+    idx = rr.resample_indices(301)
+    x_a, x_b, y = (w * a)[idx].sum(1), (w * b)[idx].sum(1), (w * n)[idx].sum(1)
+    diff = x_a / y - x_b / y
+    va, vb = whole["a"]["ratio"]["value"], whole["b"]["ratio"]["value"]
+    d = got["a - b"]
+    assert d["value"] == pytest.approx(va - vb)
+    lo, hi = matlab_cper(diff, va - vb)
+    assert d["ci95"] == pytest.approx([lo, hi], abs=1e-12)
+    assert rr.summaries({"a": (a[:0], n[:0])}, w[:0]) == {"a": None}
