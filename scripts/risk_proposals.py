@@ -38,7 +38,7 @@ ANALOG = ["geometry.kind=\"cpa\"", "geometry.t_cpa_s=28", "duration_s=30", "uav.
           '= [0.1, 0.2, 0.4, 0.2, 0.1], nominal = {dist = "uniform", low = -457.2, high = '
           '457.2}}, "geometry.relative_heading_deg" = {dist = "uniform", low = -180.0, high = '
           '180.0}, "geometry.target_speed_mps" = {dist = "uniform", low = 60.0, high = 120.0}}']
-QUICK = {"target_halfwidth": 0.3, "max_runs": 40, "block_runs": 20}
+QUICK = {"target_halfwidth": 0.3, "max_runs": 20, "block_runs": 10}
 
 
 def main(argv=None):
@@ -54,7 +54,7 @@ def main(argv=None):
     ap.add_argument("--work", default=None, help="folder of the two studies (default: a "
                     "temporary one)")
     ap.add_argument("--quick", action="store_true", help="the analog to a half-width of 0.3 "
-                    "within 40 runs, blocks of 20 (the test's)")
+                    "within 20 runs, blocks of 10 (the test's)")
     args = ap.parse_args(argv)
     from cosim.run import risk_study
     from cosim.scenario import resolve

@@ -29,6 +29,8 @@ COVERED = {
     "risk_figure.py": "tests/cosim/run/test_risk_study.py::"
                       "test_the_study_writes_its_arms_ratios_and_table",
     "risk_cost.py": "tests/cosim/run/test_risk_cluster.py::test_risk_cost_script_quick",
+    "risk_proposals.py": "tests/cosim/run/test_risk_sequential.py::"
+                         "test_risk_proposals_script_quick",
     "track_example.py": "tests/test_scripts.py::test_track_example",
     "tune_tracker.py": "tests/test_scripts.py::test_tune_tracker",
 }

@@ -16,14 +16,14 @@ from cosim.scenario import resolve
 from tests.cosim.faults import cosim_popen, cosim_run, kill_quietly
 
 # Kinematic head-on encounters whose tracker starts from the thesis's guess: the initial range
-# plus an error of 2.5 km sigma. With seed 3 run 2's guess is a negative range: the product
+# plus an error of 2.5 km sigma. With seed 9 run 3's guess is a negative range: the product
 # refuses it (engine.initial_guess), inside the loop's track start.
-GUESS = ["geometry.kind=\"cpa\"", "geometry.t_cpa_s=20", "geometry.vmd_m=-10",
-         "geometry.relative_heading_deg=180", "duration_s=24", "uav.maneuvers=[]",
+GUESS = ["geometry.kind=\"cpa\"", "geometry.t_cpa_s=12", "geometry.vmd_m=-10",
+         "geometry.relative_heading_deg=180", "duration_s=14", "uav.maneuvers=[]",
          "daa.avoid=\"turn\"", "daa.samples=8", "tracker.initial_guess=\"thesis\"",
          "tracker.random_initial_errors=true", "tracker.range_error_m=2500",
          'sample={"geometry.hmd_m" = {dist = "uniform", low = -600.0, high = 600.0}}']
-SEED, BAD = 3, 2
+SEED, BAD = 9, 3
 
 
 def sets(extra=()):
@@ -37,9 +37,10 @@ def fly(sc, runs, arm="tracker"):
 def test_a_run_that_raises_in_the_loop_fails_alone_the_others_bit_for_bit():
     sc = resolve("thesis-C", GUESS)
     full = fly(sc, range(5))
-    assert full.runs == [0, 1, 3, 4] and list(full.failed) == [BAD]
+    others = [r for r in range(5) if r != BAD]
+    assert full.runs == others and list(full.failed) == [BAD]
     assert full.failed[BAD].startswith("ValueError: initial range guess ")
-    rest = fly(sc, [0, 1, 3, 4])
+    rest = fly(sc, others)
     assert not rest.failed
     for name in ("z", "P", "live", "nis"):
         np.testing.assert_array_equal(getattr(full.track, name), getattr(rest.track, name))

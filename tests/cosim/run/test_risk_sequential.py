@@ -157,3 +157,25 @@ def test_the_stopping_point_and_bytes_do_not_depend_on_workers_or_a_kill(referen
             a = risk_study.block_folder(out, b["block"], arm) / "run_facts.parquet"
             assert a.read_bytes() == (risk_study.block_folder(ref, b["block"], arm)
                                       / "run_facts.parquet").read_bytes()
+
+
+def test_risk_proposals_script_quick(tmp_path):
+    import subprocess
+    import sys
+    from pathlib import Path
+
+    root = Path(__file__).resolve().parents[3]
+    res = subprocess.run([sys.executable, str(root / "scripts" / "risk_proposals.py"),
+                          "--quick", "--workers", "1", "--work", str(tmp_path)],
+                         capture_output=True, text=True, timeout=900, cwd=root)
+    assert res.returncode == 0, res.stderr
+    lines = res.stdout.splitlines()
+    assert lines[0].startswith("daa-risk-analog: to a half-width of 0.3 within 20 encounters")
+    flown = {}
+    for p in ("scenario", "adaptive"):
+        line = next(x for x in lines if x.startswith(f"proposal {p}: "))
+        flown[p] = int(line.split()[2])
+        assert "risk ratio tracker " in line and 10 <= flown[p] <= 20
+        assert json.loads((tmp_path / p / "risk.json").read_text())["study"]["proposal"] == p
+    assert lines[-1] == (f"adaptive / scenario encounters: {flown['adaptive']} / "
+                         f"{flown['scenario']} = {flown['adaptive'] / flown['scenario']:.3f}")
