@@ -27,7 +27,12 @@ the cross-entropy update from every encounter flown before the block:
 Each encounter's weight is the nominal density over the density of the proposal its block was
 drawn from (the block's own scenario, kept in its arms' ``batch.json``), so the weighted
 estimates stay unbiased however the proposal moves; the fit reads only the flown encounters'
-outcomes in run order, so it is the same for the same seed on any workers or backend.
+outcomes in run order, so it is the same for the same seed on any workers or backend. The
+pilot block fits the proposal and is left out of the study's ratios (``risk_study``): drawn
+from the scenario's proposal, its encounters weigh several times more than the adapted blocks'
+(on the daa-risk analog, NMAC weights 1.39 against 0.28) and held 72 % of the estimate's
+variance after 600 encounters. Each later block's sums are unbiased given the blocks before it,
+so the estimate without the pilot is too.
 """
 
 from __future__ import annotations

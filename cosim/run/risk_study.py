@@ -125,6 +125,10 @@ class Study:
                         ("--block-runs", self.block_runs)):
             if v is not None and (isinstance(v, bool) or not isinstance(v, int) or v < 1):
                 return f"{name}: got {v!r}; allowed: an integer >= 1"
+        if self.proposal == "adaptive" and self.limit <= self.block_runs:
+            flag = "--runs" if self.runs is not None else "--max-runs"
+            return (f"{flag}: got {self.limit}; allowed with --proposal adaptive: more than "
+                    f"--block-runs {self.block_runs} (the pilot block only fits the proposal)")
         return None
 
     def blocks(self):
@@ -300,6 +304,10 @@ def block_folder(out, index, arm):
 
 def _run_staged(study, ctx):
     drawn = tuple(proposal.adaptable(study.scenario)) if study.proposal == "adaptive" else ()
+    # An adaptive study's pilot block fits its proposal and is left out of the ratios: drawn
+    # from the scenario's proposal, its encounters weigh several times more than the adapted
+    # blocks' and would hold most of the estimate's variance
+    pilot = next(study.blocks())[2] if study.proposal == "adaptive" else 0
     parts = {arm: [] for arm in ARMS}
     blocks, stopped, flown = [], None, 0
     for index, first, size in study.blocks():
@@ -312,7 +320,8 @@ def _run_staged(study, ctx):
         flown = first + size
         blocks.append({"block": index, "first_run": first, "runs": size, "seed": seed,
                        "proposal": how})
-        check = checkpoint({arm: risk_summary.concatenate(parts[arm]) for arm in ARMS}, first)
+        check = checkpoint({arm: risk_summary.concatenate(parts[arm]) for arm in ARMS}, first,
+                           pilot)
         h, goal = check["halfwidth"], study.target_halfwidth
         ctx.report(_block_line(index, first, size, how, check, goal, flown))
         if not check["block_ok"]:
@@ -339,9 +348,10 @@ def _run_staged(study, ctx):
     section = {"kind": "sequential" if study.target_halfwidth is not None else "fixed",
                "proposal": study.proposal, "target_halfwidth": study.target_halfwidth,
                "max_runs": study.max_runs, "runs": study.runs, "block_runs": study.block_runs,
-               "min_nominal_nmacs": MIN_NOMINAL_EVENTS, "flown": flown, "blocks": blocks,
-               "stopped": stopped}
-    return risk_summary.summarise(study.scenario, study.seed, section, cols, study.limit, flown)
+               "min_nominal_nmacs": MIN_NOMINAL_EVENTS, "flown": flown,
+               "pilot_runs": pilot, "blocks": blocks, "stopped": stopped}
+    return risk_summary.summarise(study.scenario, study.seed, section, cols, study.limit, flown,
+                                  first_in_estimate=pilot)
 
 
 def _block_proposal(study, index, parts, drawn):
@@ -358,14 +368,15 @@ def _block_proposal(study, index, parts, drawn):
                         base["weight"][i])
 
 
-def checkpoint(cols, last_first=None):
-    """Our tracker's risk ratio over the runs flown in every arm so far, the stopping rule's
-    half-width (``stopping_halfwidth``), and whether the last block (runs from
-    ``last_first``) has a run flown in every arm."""
+def checkpoint(cols, last_first=None, first_in_estimate=0):
+    """Our tracker's risk ratio over the runs flown in every arm so far (from
+    ``first_in_estimate`` on), the stopping rule's half-width (``stopping_halfwidth``), and
+    whether the last block (runs from ``last_first``) has a run flown in every arm."""
     common = cols["unmitigated"]["run"]
     for arm in MITIGATED:
         common = np.intersect1d(common, cols[arm]["run"])
     block_ok = last_first is None or bool(np.any(common >= last_first))
+    common = common[common >= first_in_estimate]
     base = cols["unmitigated"]
     i = np.searchsorted(base["run"], common)
     j = np.searchsorted(cols["tracker"]["run"], common)
@@ -397,6 +408,8 @@ def _block_line(index, first, size, how, check, goal, flown):
     text = (f"block {index} (runs {first}-{first + size - 1}, "
             f"{'adapted proposal' if how.get('adapted') else how['why']}) done, {flown} "
             "encounters: ")
+    if s is None and how.get("why", "").startswith("the pilot"):
+        return text + "the pilot fits the proposal (it is left out of the ratios)"
     if s is None or s["ratio"]["value"] is None:
         return text + "no unmitigated NMAC yet"
     r, c = s["ratio"], s["counts"]

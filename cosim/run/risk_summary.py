@@ -102,13 +102,16 @@ def concatenate(parts):
     return out
 
 
-def summarise(scenario, seed, study, arms, asked, flown):
+def summarise(scenario, seed, study, arms, asked, flown, first_in_estimate=0):
     """risk.json's document: ``arms`` {arm: columns} (``read_arm``, every block) of the
     ``flown`` runs 0 .. flown - 1 (of ``asked``), ``study`` the study's own section (its
-    kind, proposal, blocks, why it stopped)."""
+    kind, proposal, blocks, why it stopped). The ratios read the runs from
+    ``first_in_estimate`` on (an adaptive study's pilot block fits its proposal only)."""
     common = arms["unmitigated"]["run"]
     for arm in MITIGATED:
         common = np.intersect1d(common, arms[arm]["run"])
+    lost = sorted(set(range(flown)) - set(common.tolist()))
+    common = common[common >= first_in_estimate]
     rows = {arm: np.searchsorted(arms[arm]["run"], common) for arm in ARMS}
     base = {k: v[rows["unmitigated"]] for k, v in arms["unmitigated"].items() if k != "failed"}
     w = base["weight"]
@@ -117,9 +120,9 @@ def summarise(scenario, seed, study, arms, asked, flown):
             raise RuntimeError(f"the {arm} arm's weights differ from the unmitigated arm's")
     failed = {arm: [{"run": int(r), "reason": why} for r, why in sorted(arms[arm]["failed"])]
               for arm in ARMS}
-    lost = sorted(set(range(flown)) - set(common.tolist()))
     doc = {"scenario": scenario["name"], "seed": seed, "study": study,
-           "runs": {"asked": asked, "flown": flown, "in_every_arm": int(common.size),
+           "runs": {"asked": asked, "flown": flown,
+                    "in_every_arm": flown - len(lost), "in_estimate": int(common.size),
                     "failed_in_an_arm": [int(r) for r in lost], "failed": failed},
            "weighted": bool(common.size) and not np.all(w == 1.0),
            "risk_ratio": {}, "induced_risk_ratio": {}, "lowc_ratio": {}, "risk_split": {},
@@ -197,6 +200,9 @@ def summary_table(doc, allowed_failures=None):
     r = doc["runs"]
     n_out = len(r["failed_in_an_arm"])
     text = f"runs: {r['in_every_arm']} of {r['flown']} flown in every arm"
+    if r["in_estimate"] != r["in_every_arm"]:
+        text += (f", {r['in_estimate']} in the ratios (the pilot block's "
+                 f"{r['in_every_arm'] - r['in_estimate']} fit the adaptive proposal only)")
     if n_out:
         per_arm = ", ".join(f"{arm} {len(r['failed'][arm])}" for arm in ARMS
                             if r["failed"][arm])

@@ -51,6 +51,9 @@ def test_the_adaptive_proposals_weighted_estimates_are_plain_monte_carlos(tmp_pa
     cols = {arm: risk_summary.concatenate([risk_summary.read_arm(
         risk_study.block_folder(tmp_path / "adaptive", b["block"], arm), b["first_run"],
         proposal.ADAPTED_KEYS) for b in blocks]) for arm in ("unmitigated", "tracker")}
+    assert doc["study"]["pilot_runs"] == 50 and doc["runs"]["in_estimate"] == RUNS - 50
+    est = cols["unmitigated"]["run"] >= 50  # the pilot block fits the proposal only
+    cols = {arm: {k: v[est] for k, v in c.items() if k != "failed"} for arm, c in cols.items()}
     w = cols["unmitigated"]["weight"]
     n, m = cols["unmitigated"]["nmac"], cols["tracker"]["nmac"]
     figures = {}
@@ -71,8 +74,7 @@ def test_the_adaptive_proposals_weighted_estimates_are_plain_monte_carlos(tmp_pa
     # the adapted blocks draw the NMAC cylinder more often than the nominal does
     h, v = cols["unmitigated"]["drawn:geometry.hmd_m"], cols["unmitigated"]["drawn:geometry.vmd_m"]
     inside = (np.abs(h) < 152.4) & (np.abs(v) < 30.48)
-    later = cols["unmitigated"]["run"] >= 50
-    assert inside[later].mean() > 0.55 > 152.4 / 300 * 30.48 / 40, text
+    assert inside.mean() > 0.55 > 152.4 / 300 * 30.48 / 40, text
     print(text)
 
 
