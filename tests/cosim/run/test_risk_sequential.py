@@ -168,7 +168,8 @@ def test_risk_proposals_script_quick(tmp_path):
 
     root = Path(__file__).resolve().parents[3]
     res = subprocess.run([sys.executable, str(root / "scripts" / "risk_proposals.py"),
-                          "--quick", "--workers", "1", "--work", str(tmp_path)],
+                          "--quick", "--workers", "1", "--work", str(tmp_path),
+                          "--set", "geometry.t_cpa_s=10", "--set", "duration_s=12"],
                          capture_output=True, text=True, timeout=900, cwd=root)
     assert res.returncode == 0, res.stderr
     lines = res.stdout.splitlines()
