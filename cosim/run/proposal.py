@@ -21,8 +21,9 @@ the cross-entropy update from every encounter flown before the block:
   product of the target's marginals: bin j of key d gets sum(w s [x_d in j]) / sum(w s) over
   the encounters so far, each with its weight w (nominal over the density of the proposal it
   was drawn from, times the relative speed);
-- mixed with the scenario's proposal (``DEFENSIVE`` of each key's probability), so that every
-  bin keeps a share and no weight exceeds the scenario's own by more than 1 / DEFENSIVE per key.
+- mixed with the scenario's proposal (``DEFENSIVE`` of each key's probability: 0.3 for the miss
+  distances, 0.6 for the heading), so that every bin keeps a share and no weight exceeds the
+  scenario's own by more than 1 / DEFENSIVE per key (18 times in all).
 
 Each encounter's weight is the nominal density over the density of the proposal its block was
 drawn from (the block's own scenario, kept in its arms' ``batch.json``), so the weighted
@@ -45,7 +46,12 @@ from tracker import daa
 
 ADAPTED_KEYS = ("geometry.hmd_m", "geometry.vmd_m", "geometry.relative_heading_deg")
 HEADING_BINS = 8  # the relative heading's bins (45 deg over a full turn)
-DEFENSIVE = 0.3  # the share of each key's probability kept on the scenario's proposal
+# The share of each key's probability kept on the scenario's proposal. The heading keeps more:
+# its bins are fitted to the NMACs the tracker fails to prevent, but an induced NMAC can come at
+# any heading, and there a thin heading bin multiplies its weight (on the synthetic model of
+# docs/avoidance.md the ratio's sd at 600 encounters: 0.0251 with 0.3, 0.0222 with 0.6, 0.0421
+# on the scenario's proposal)
+DEFENSIVE = {"geometry.hmd_m": 0.3, "geometry.vmd_m": 0.3, "geometry.relative_heading_deg": 0.6}
 RATIO_FLOOR = 0.1  # the score's ratio lies in [RATIO_FLOOR, 1 - RATIO_FLOOR] (see the module)
 # The columns of an arm's run facts the fit reads (besides drawn values)
 FACT_COLUMNS = ("nmac", "lowc")
@@ -129,7 +135,7 @@ def fit(scenario, drawn, m, n, lm, ln, w):
         x = np.asarray(drawn[key], float)
         j = np.clip(np.searchsorted(edges, x, side="right") - 1, 0, len(base) - 1)
         mass = np.bincount(j, weights=target, minlength=len(base)) / target.sum()
-        p = (1.0 - DEFENSIVE) * mass + DEFENSIVE * base
+        p = (1.0 - DEFENSIVE[key]) * mass + DEFENSIVE[key] * base
         spec = {"dist": "piecewise-uniform", "edges": [float(e) for e in edges],
                 "weights": [float(v) for v in p], "nominal": copy.deepcopy(nominal)}
         out["sample"][key] = spec
