@@ -31,9 +31,9 @@ estimates stay unbiased however the proposal moves; the fit reads only the flown
 outcomes in run order, so it is the same for the same seed on any workers or backend. The
 pilot block fits the proposal and is left out of the study's ratios (``risk_study``): drawn
 from the scenario's proposal, its encounters weigh several times more than the adapted blocks'
-(on the daa-risk analog, NMAC weights 1.39 against 0.28) and held 72 % of the estimate's
-variance after 600 encounters. Each later block's sums are unbiased given the blocks before it,
-so the estimate without the pilot is too.
+(on the daa-risk analog of ``scripts/risk_proposals.py``, NMAC weights 1.39 against 0.28)
+and held 72 % of the estimate's variance after 600 encounters. Each later block's sums are
+unbiased given the blocks before it, so the estimate without the pilot is too.
 """
 
 from __future__ import annotations
@@ -48,9 +48,7 @@ ADAPTED_KEYS = ("geometry.hmd_m", "geometry.vmd_m", "geometry.relative_heading_d
 HEADING_BINS = 8  # the relative heading's bins (45 deg over a full turn)
 # The share of each key's probability kept on the scenario's proposal. The heading keeps more:
 # its bins are fitted to the NMACs the tracker fails to prevent, but an induced NMAC can come at
-# any heading, and there a thin heading bin multiplies its weight (on the synthetic model of
-# docs/avoidance.md the ratio's sd at 600 encounters: 0.0251 with 0.3, 0.0222 with 0.6, 0.0421
-# on the scenario's proposal)
+# any heading, and there a thin heading bin multiplies its weight
 DEFENSIVE = {"geometry.hmd_m": 0.3, "geometry.vmd_m": 0.3, "geometry.relative_heading_deg": 0.6}
 RATIO_FLOOR = 0.1  # the score's ratio lies in [RATIO_FLOOR, 1 - RATIO_FLOOR] (see the module)
 # The columns of an arm's run facts the fit reads (besides drawn values)
