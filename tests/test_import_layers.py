@@ -18,7 +18,8 @@ import pytest
 
 ROOT = Path(__file__).resolve().parents[1]
 STAGES = ("scenario", "traffic", "truth", "sensing", "io", "run", "commands")
-COMMANDS = {"cli", "command", "api", "regress", "thesis", "__init__", "__main__"}  # the top: may import any stage
+# the top: may import any stage
+COMMANDS = {"cli", "command", "api", "regress", "thesis", "__init__", "__main__"}
 TRACKER_NEVER = ("cosim", "jsbsim", "rerun")
 
 

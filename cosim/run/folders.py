@@ -68,7 +68,8 @@ COMMAND_FILES = {
               "scenario.toml", "versions.json", "chunks.json"),
     "run": ("run.parquet", "record.parquet", "summary.json"),
     "track": ("track.parquet", "summary.json"),
-    "risk": ("study.json", "unmitigated", "tracker", "oracle", "risk.json"),
+    "risk": ("study.json", "unmitigated", "tracker", "sensor-oracle", "oracle", "blocks",
+             "risk.json"),
     "encounters": ("encounters.json", "tracks", "geometry.csv", "scenario.toml"),
 }
 
