@@ -82,7 +82,8 @@ def tracked(tmp_path_factory):
     path = d / "flight.csv"
     truth = hand_written_record(path)
     args = ["track", str(path), "--out", str(d / "out"), "--set", "sensor.sigma_az_mrad=0.2",
-            "--set", "sensor.sigma_el_mrad=0.2", "--rrd", str(d / "track.rrd")]
+            "--set", "sensor.sigma_el_mrad=0.2", "--set", "tracker.sigma_q_mps2=3e-3",
+            "--rrd", str(d / "track.rrd")]  # the record's calm world: its intruder flies straight
     assert main(args) == 0
     return path, d, truth, pq.read_table(d / "out" / "track.parquet").to_pydict()
 
@@ -95,7 +96,7 @@ def test_the_estimate_finds_the_truth_that_wrote_the_record(tracked):
     assert live.all()  # a 1 s gap is coasted through
     rng = np.array(cols["range_est_m"])
     rel_err = np.abs(rng / r_true - 1.0)
-    assert rel_err[0] > 0.2  # no guess: the first estimate is the prior's (500-5000 m)
+    assert rel_err[0] > 0.2  # no guess: the first estimate is the prior's (50-5000 m)
     late = t >= 15
     assert rel_err[late].max() < 0.03, rel_err[late].max()
     est = np.column_stack([cols[f"target_{a}_est_m"] for a in AXES])
@@ -111,7 +112,7 @@ def test_the_estimate_finds_the_truth_that_wrote_the_record(tracked):
     assert summary["rows"] == len(t) and summary["bearings"] == int(upd.sum())
     assert summary["sensor_sigma_mrad"] == [0.2, 0.2]
     assert summary["start"]["kind"] == "bearings"
-    assert summary["start"]["prior_range_m"] == [500.0, 5000.0]
+    assert summary["start"]["prior_range_m"] == [50.0, 5000.0]
     assert summary["init_range_m"] is None
     lo, hi = summary["nis_band_95"]
     # Every bearing but the one that started the track is an update.
@@ -120,7 +121,8 @@ def test_the_estimate_finds_the_truth_that_wrote_the_record(tracked):
 
 def test_the_python_api_gives_the_same_numbers(tracked):
     path, _, _, cols = tracked
-    sc = resolve_table({}, ["sensor.sigma_az_mrad=0.2", "sensor.sigma_el_mrad=0.2"])
+    sc = resolve_table({}, ["sensor.sigma_az_mrad=0.2", "sensor.sigma_el_mrad=0.2",
+                            "tracker.sigma_q_mps2=3e-3"])
     res = track_record(load_record(path), engine.tracker_config(sc))
     for j in range(6):
         np.testing.assert_array_equal(np.array(cols[f"z{j + 1}_est"]), res.z[0, :, j])
