@@ -376,7 +376,7 @@ def cmd_risk(args):
     if args.workers is not None and args.workers < 1:
         raise UsageError("--workers: allowed: an integer >= 1")
     workers = args.workers or batch_mod.default_workers()
-    spec = _record_spec(args, study.limit)
+    spec = _record_spec(args, study.limit, out)
     record = None if spec is None else (spec.folder, spec.runs, spec.failed)
     allowed = args.allow_failures or 0
     t0 = time.perf_counter()
