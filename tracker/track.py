@@ -554,7 +554,7 @@ class _Restart:
         else:
             self.start = BearingsStart(config.bearings_prior(), config.mixture_cells())
 
-    def rerun(self, t, frames, i, q_before, failed_from, q_after):
+    def replay(self, t, frames, i, q_before, failed_from, q_after):
         """Run i's buffered frames [(k, frame), ...] (the last one this frame) tracked from
         the bearings prior: the filter after them (a bank, one run), or, if its track did not
         live to this frame, the prior at this frame's bearing alone (which the track rules
@@ -673,10 +673,10 @@ def _track_steps(t, config: TrackerConfig, n, filt, start, q_scale0=None, q_swit
     widen_restarts = bank and getattr(start, "mixture", False)
     # A track that diverged restarts from the bearings so far, never from its start again (an
     # oracle's truth, a guess): the bearings prior at the first bearing of the last
-    # ``restart_buffer_s`` seconds, the mixture re-run over the rest (``rerun``). Its process
+    # ``restart_buffer_s`` seconds, the mixture re-run over the rest (``replay``). Its process
     # noise grows only when the track that diverged was itself such a mixture: the model
     # failed, not the start.
-    rerun_after = np.zeros(n, bool)  # the run's next track re-runs its buffered bearings
+    replay_after = np.zeros(n, bool)  # the run's next track re-runs its buffered bearings
     failed_from = np.zeros(n)  # when the window of updates that ended it as diverged began
     q_before = np.ones(n)  # its process noise scale before that
     from_prior = np.zeros(n, bool)  # the run's current track started from the bearings prior
@@ -707,7 +707,7 @@ def _track_steps(t, config: TrackerConfig, n, filt, start, q_scale0=None, q_swit
             if np.count_nonzero(grow):
                 q_scale[grow] = np.maximum(2.0 * q_scale[grow], q_restart)
                 inflated = True
-            rerun_after[hit] = True
+            replay_after[hit] = True
 
     k = 0
     with np.errstate(all="ignore"):
@@ -746,15 +746,15 @@ def _track_steps(t, config: TrackerConfig, n, filt, start, q_scale0=None, q_swit
                 if np.count_nonzero(again):
                     filt.widen(again, RESTART_WIDENING)
                 fresh = start_now & ~again
-            rerun = None
-            if fresh is not None and np.count_nonzero(fresh & rerun_after):
-                rerun = fresh & rerun_after
-                fresh = fresh & ~rerun
-                for i in np.flatnonzero(rerun):
-                    restart.insert(filt, n, i, restart.rerun(
+            replayed = None
+            if fresh is not None and np.count_nonzero(fresh & replay_after):
+                replayed = fresh & replay_after
+                fresh = fresh & ~replayed
+                for i in np.flatnonzero(replayed):
+                    restart.insert(filt, n, i, restart.replay(
                         t, frames, i, q_before[i], failed_from[i], q_scale[i]))
-                rerun_after[rerun] = False
-                from_prior[rerun] = True
+                replay_after[replayed] = False
+                from_prior[replayed] = True
             if fresh is not None and np.count_nonzero(fresh):
                 sel = np.flatnonzero(fresh)
                 from_prior[sel] = getattr(start, "mixture", False)
@@ -790,8 +790,8 @@ def _track_steps(t, config: TrackerConfig, n, filt, start, q_scale0=None, q_swit
                 nis_buf[start_now] = 0.0
                 if not update_first and fresh is not None:
                     updated[fresh, k] = True
-                if rerun is not None:  # the re-run took this bearing
-                    updated[rerun, k] = True
+                if replayed is not None:  # the re-run took this bearing
+                    updated[replayed, k] = True
             if not any_alive:
                 upd = None
             elif all_alive and start_now is None:
@@ -800,8 +800,8 @@ def _track_steps(t, config: TrackerConfig, n, filt, start, q_scale0=None, q_swit
                 upd = alive & usable_k
                 if fresh is not None and not update_first:
                     upd &= ~fresh
-                if rerun is not None:
-                    upd &= ~rerun
+                if replayed is not None:
+                    upd &= ~replayed
             if upd is not None and np.count_nonzero(upd):
                 y_k = y_safe_k
                 R_k = np.ascontiguousarray(R_k)

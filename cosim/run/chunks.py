@@ -385,14 +385,14 @@ def _physical_memory():
 
 def check_fits(scenario, runs, workers, chunk_runs):
     """Refuse up front a batch whose every run would fail: a scenario that cannot be flown yet,
-    values the tracker cannot use, or chunks that cannot be held in this machine's memory at
-    once (MemoryError in each)."""
+    values the tracker cannot use, speeds its airframes cannot trim at, or chunks that cannot
+    be held in this machine's memory at once (MemoryError in each)."""
     from ..scenario.schema import check_trackable
-    from ..traffic import check_flyable
+    from ..traffic import check_flyable as check_traffic_flyable
 
-    check_flyable(scenario)
+    check_traffic_flyable(scenario)
     check_trackable(scenario)
-    check_flyable(scenario)
+    check_airframes(scenario)
     k = len(engine.sample_times(scenario))
     check_memory(scenario, k, min(chunk_runs, runs), max(1, min(workers, -(-runs // chunk_runs))),
                  f"duration_s {scenario['duration_s']:g} at sensor.rate_hz "
@@ -450,7 +450,7 @@ def trim_speeds(model, altitude_lo, altitude_hi):
     return float(lo.max()), float(hi.min())
 
 
-def check_flyable(scenario):
+def check_airframes(scenario):
     """Refuse up front JSBSim runs whose airframe cannot fly the scenario's speed (fixed or
     sampled) at its altitude: each such run would fail its trim on its own. Names the key,
     the airframe and where it trims."""

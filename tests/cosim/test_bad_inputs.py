@@ -17,7 +17,8 @@ from tests.cosim.faults import cosim_run
 from tests.cosim.test_cli_inputs import refused
 from tests.cosim.test_cli_track import hand_written_record
 
-TRACK = ["--init-range-m", "3000", "--init-closing-speed-mps", "150"]
+TRACK = ["--init-range-m", "3000", "--init-closing-speed-mps", "150",
+         "--set", "tracker.sigma_q_mps2=3e-3"]  # the hand-written record's calm world
 
 
 @pytest.fixture(scope="module")
