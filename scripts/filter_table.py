@@ -12,7 +12,7 @@ DIR/filter_table.json and DIR/filter_table.md.
     python scripts/filter_table.py thesis-A --quick        # 3 runs, 4 rows, 200 particles
 
 Rows (``--rows``, in this order by default): ours (the scenario's tracker), pf (the reference,
-``--particles``, default 1000), bound, 1x1, 16x1, 8x1, 8x8, 24x8, 16x8x2, imm, oracle (the
+``--particles``, default 1000), bound, 16x1, 8x1, 8x8, 24x8, 16x8x2, imm, oracle (the
 truth start: an oracle, not a filter). Exit status 0 done, 1 every run failed, 2 bad input
 (one line, nothing run or written), 130 / 143 stopped by SIGINT / SIGTERM (every worker
 stopped, nothing written).

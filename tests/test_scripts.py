@@ -149,7 +149,7 @@ def test_filter_table_quick(tmp_path):
                  tmp_path / "t", cwd=tmp_path)
     assert out.startswith("thesis-A: 3 of 3 runs (seed 1); reference 200 particles, ")
     doc = json.loads((tmp_path / "t" / "filter_table.json").read_text())
-    assert [r["name"] for r in doc["rows"]] == ["ours", "pf", "bound", "1x1"]
+    assert [r["name"] for r in doc["rows"]] == ["ours", "pf", "bound", "8x1"]
     assert doc["times_s"] == [2.0, 5.0, 8.0, 10.0, 12.0, 15.0, 20.0]
     table = (tmp_path / "t" / "filter_table.md").read_text()
     assert table in out and table.count("\n") == 6

@@ -52,9 +52,6 @@ ROWS = {
     OURS: (None, ()),
     REFERENCE: ("reference particle filter", ()),
     BOUND: ("posterior bound with the prior", ()),
-    "1x1": ("one wide Gaussian (1 x 1)", ("tracker.mixture_ranges=1",
-                                          "tracker.mixture_headings=1",
-                                          "tracker.mixture_speeds=1")),
     "16x1": ("Peach's range bank (16 x 1)", ("tracker.mixture_ranges=16",
                                              "tracker.mixture_headings=1",
                                              "tracker.mixture_speeds=1")),
@@ -73,7 +70,7 @@ ROWS = {
                                       "tracker.mixture_speeds=1")),
     "oracle": ("oracle: truth start", ('tracker.initial_guess="truth"',)),
 }
-QUICK_ROWS = (OURS, REFERENCE, BOUND, "1x1")
+QUICK_ROWS = (OURS, REFERENCE, BOUND, "8x1")
 QUICK_RUNS, QUICK_PARTICLES = 3, 200
 
 

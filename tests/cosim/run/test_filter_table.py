@@ -20,7 +20,7 @@ TIMES = (2.0, 5.0, 8.0)
 @pytest.fixture(scope="module")
 def table():
     return filter_table.filter_table("thesis-A", SETS, 3, 1, ["ours", "pf", "bound", "oracle",
-                                                              "1x1"],
+                                                              "8x1"],
                                      n_particles=100, workers=1, times=TIMES)
 
 
@@ -72,7 +72,7 @@ def test_the_oracle_row_is_the_truth_start_on_the_same_runs(table):
     s = metrics.summarise(res.track_view(), res.z_true)
     np.testing.assert_allclose(np.array(r["oracle"]["rmse_rrel_per_step"], float),
                                s["rmse_rrel"], rtol=1e-12)
-    assert r["1x1"]["rmse_rrel"] != r["ours"]["rmse_rrel"] != r["oracle"]["rmse_rrel"]
+    assert r["8x1"]["rmse_rrel"] != r["ours"]["rmse_rrel"] != r["oracle"]["rmse_rrel"]
 
 
 def test_same_bytes_with_one_or_two_workers(monkeypatch):

@@ -88,9 +88,9 @@ TRACKER_RTOL = 1e-6
 JSBSIM_RTOL = 1e-9
 # BATCH's tracker metrics and JSBSIM's last sample; a change to the tracker or the autopilot
 # that you mean moves them: print them with _measure(os.environ) and paste them here
-TRACKER_REFERENCE = {"rrel_5": 0.2711196183520448, "rrel_10": 0.8078778657510995,
-                     "rrel_15": 0.9967707272866142, "ttg_10": 22.41474194973435,
-                     "anees": 28.58256936839782}
+TRACKER_REFERENCE = {"rrel_5": 0.23318215741945075, "rrel_10": 0.36702702776767804,
+                     "rrel_15": 0.16978844833162526, "ttg_10": 18.72998706301518,
+                     "anees": 12.208001763866147}
 JSBSIM_REFERENCE = {"target": [2600.382435308991, 13.911792981835134, -1486.2255059965735],
                     "uav": [200.03974181563828, 0.19490109049403767, -1500.0298792345234],
                     "az_cam_rad": 0.0038347844818595136}
@@ -137,7 +137,8 @@ import contextlib, io, json, sys
 import pyarrow.parquet as pq
 sys.path.insert(0, sys.argv[2])
 from cosim.cli import main
-from tests.cosim.run.test_streams import BATCH, JSBSIM, VARIED, truth_and_bearing_hash
+from tests.cosim.run.test_streams import (BATCH, HASHED_AS, JSBSIM, VARIED,
+                                          truth_and_bearing_hash)
 out, res = sys.argv[1], {}
 with contextlib.redirect_stdout(io.StringIO()):
     for name, args in (("batch", BATCH), ("varied", VARIED)):
@@ -149,10 +150,12 @@ res["tracker"] = {"rrel_5": m["rmse_at_s"]["rrel"]["5"], "rrel_10": m["rmse_at_s
                   "rrel_15": m["rmse_at_s"]["rrel"]["15"], "ttg_10": m["rmse_at_s"]["ttg"]["10"],
                   "anees": m["anees_verdict"]["time_mean"]}
 t = pq.read_table(f"{out}/jsbsim/run.parquet").to_pydict()
-res["jsbsim"] = {s: [t[f"{s}_{a}_m"][-1] for a in ("n", "e", "d")] for s in ("target", "uav")}
-res["jsbsim"]["az_cam_rad"] = t["az_cam_rad"][-1]
-res["rows"] = {c: [pq.read_table(f"{out}/batch/runs.parquet").column(c)[i].as_py()
-                   for i in ROWS] for c in COLUMNS}
+res["jsbsim"] = {s: [t[f"{s}_{a}_m"][-1] for a in ("north", "east", "down")]
+                 for s in ("target", "uav")}
+res["jsbsim"]["az_cam_rad"] = t["az_rad"][-1]
+named = {old: new for new, old in HASHED_AS.items()}
+runs = pq.read_table(f"{out}/batch/runs.parquet")
+res["rows"] = {c: [runs.column(named.get(c, c))[i].as_py() for i in ROWS] for c in COLUMNS}
 print(json.dumps(res))
 """
 
