@@ -49,7 +49,7 @@ def test_a_run_that_raises_in_the_loop_fails_alone_the_others_bit_for_bit():
     for a, b in zip(full.encounters, rest.encounters, strict=True):
         np.testing.assert_array_equal(a.uav_position, b.uav_position)
         np.testing.assert_array_equal(a.az, b.az)
-    assert full.facts == rest.facts
+    assert json.dumps(full.facts) == json.dumps(rest.facts)  # (NaN bands compare as text)
 
 
 @pytest.fixture(scope="module")
@@ -118,14 +118,15 @@ def test_resume_redoes_an_arm_whose_files_are_damaged(failed_study, tmp_path, da
 
 def test_a_study_whose_every_run_fails_says_so_in_one_line(tmp_path):
     out = tmp_path / "o"
-    rc, stdout, err = cosim_run("risk", "daa-head-on", "--runs", "2", "--seed", "1", "--out",
-                                out, "--workers", "1", "--set", "geometry.target_speed_mps=1000")
+    # guesses of 1000 km sigma: with seed 5 both runs' are negative ranges, refused per run
+    rc, stdout, err = cosim_run("risk", "thesis-C", "--runs", "2", "--seed", "5", "--out",
+                                out, "--workers", "1", *sets(["tracker.range_error_m=1e6"]))
     assert rc == 1
     lines = err.strip().splitlines()
     assert len(lines) == 1 and "Traceback" not in err, err
     assert lines[0].startswith("cosim risk: error: every run failed in an arm (2 of 2; run 0 "
                                "failed in unmitigated, tracker, sensor-oracle, oracle: "
-                               "TrimError: ")
+                               "ValueError: initial range guess "), lines[0]
     doc = json.loads((out / "risk.json").read_text())
     assert doc["runs"]["in_every_arm"] == 0 and doc["risk_ratio"]["tracker"] is None
     assert "| mitigation |" not in stdout
