@@ -65,6 +65,57 @@ class Track:
                      self.vertical_rate_mps, self.turn_rate_rad_s)
 
 
+@dataclass(frozen=True)
+class States:
+    """A track's kinematic states at given times (arrays of their shape): the position
+    (north, east, altitude up), the airspeed along the flight path, the heading of the
+    horizontal air velocity, and the commands held then (acceleration, vertical rate, turn
+    rate)."""
+
+    north_m: np.ndarray
+    east_m: np.ndarray
+    altitude_m: np.ndarray
+    airspeed_mps: np.ndarray
+    heading_rad: np.ndarray
+    acceleration_mps2: np.ndarray
+    vertical_rate_mps: np.ndarray
+    turn_rate_rad_s: np.ndarray
+
+    @property
+    def horizontal_speed_mps(self):
+        return horizontal_speed(self.airspeed_mps, self.vertical_rate_mps)
+
+    def velocity_ned(self):
+        """The air velocity (..., 3), north, east, down."""
+        vh = self.horizontal_speed_mps
+        return np.stack([vh * np.cos(self.heading_rad), vh * np.sin(self.heading_rad),
+                         -self.vertical_rate_mps], axis=-1)
+
+
+def at(track: Track, times) -> States:
+    """The track's states at any ``times`` within [0, T] (s), by the kinematics of
+    ``integrate`` (within a second: the commands of its row, the horizontal position
+    integrated from the second's start by 3-point Gauss-Legendre on the part flown; exact at
+    the grid's seconds)."""
+    t = np.asarray(times, float)
+    last = len(track.t_s) - 1
+    if np.any(t < 0.0) or np.any(t > last + 1e-9):
+        raise ValueError(f"times outside the track's [0, {last}] s")
+    k = np.clip(np.floor(t).astype(int), 0, max(last - 1, 0))
+    tau = t - k
+    a, hdot, w = (track.acceleration_mps2[k], track.vertical_rate_mps[k],
+                  track.turn_rate_rad_s[k])
+    v0, psi0 = track.airspeed_mps[k], track.heading_rad[k]
+    s = tau[..., None] * _NODES
+    vh = horizontal_speed(v0[..., None] + a[..., None] * s, hdot[..., None])
+    ang = psi0[..., None] + w[..., None] * s
+    dn = tau * ((vh * np.cos(ang)) @ _WEIGHTS)
+    de = tau * ((vh * np.sin(ang)) @ _WEIGHTS)
+    return States(track.north_m[k] + dn, track.east_m[k] + de,
+                  track.altitude_m[k] + hdot * tau, v0 + a * tau, wrap(psi0 + w * tau), a,
+                  hdot, w)
+
+
 def wrap(angle):
     """Angles in [0, 2 pi)."""
     return np.mod(angle, 2.0 * np.pi)
