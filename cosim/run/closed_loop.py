@@ -108,6 +108,7 @@ class RunDraws:
     unit_velocity: np.ndarray
     uav_noise: np.ndarray | None  # kinematic truth: the process noise's standard draws
     target_noise: np.ndarray | None
+    history: object = None  # an encounter-model intruder's airframe and clipped track
 
 
 def run_draws(base, seed_sequence, n):
@@ -117,8 +118,12 @@ def run_draws(base, seed_sequence, n):
     scenario = cpa.with_start_geometry(scenario)
     sen, uav = scenario["sensor"], scenario["uav"]
     draws = {}
+    scenario, flown = engine.intruder_history(scenario, rngs)
+    if flown is not None:
+        draws.update(flown.facts)
     if sampling.weighted(base):
-        draws["weight"] = engine.run_weight(base, scenario, drawn)
+        draws["weight"] = engine.run_weight(base, scenario, drawn,
+                                            None if flown is None else flown.encounter)
     seeds, noise = None, {}
     if scenario["truth"] == "jsbsim":
         seeds = environment.turbulence_seeds(scenario["environment"], rngs["turbulence"])
@@ -148,7 +153,8 @@ def run_draws(base, seed_sequence, n):
             "ned", uav["nav_position_bias_sigma_m"] * unit_bias, strict=True)})
     return RunDraws(scenario, drawn, draws, seeds, offsets, mis, noise_az, noise_el, detect_u,
                     errors, att_noise, bias_att, unit_bias, unit_position, unit_velocity,
-                    noise.get("uav"), noise.get("target"))
+                    noise.get("uav"), noise.get("target"),
+                    None if flown is None else flown.clipped)
 
 
 # ------------------------------------------------------------------ truth, flown frame by frame
@@ -235,7 +241,7 @@ def _noise_walk(t, sigma, units):
 
 class _JsbsimRun:
     def __init__(self, d: RunDraws, t):
-        self.flight = jsbsim_truth.ClosedLoopFlight(d.scenario, d.turbulence_seeds)
+        self.flight = jsbsim_truth.ClosedLoopFlight(d.scenario, d.turbulence_seeds, d.history)
         self.pt, self.vt = self.flight.target_at_samples()
 
     def advance(self, k, rate, vertical=None):

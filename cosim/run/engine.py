@@ -112,13 +112,17 @@ def simulate(scenario, seed_sequence) -> Encounter:
     sen, trk = scenario["sensor"], scenario["tracker"]
     t = sample_times(scenario)
     extra, draws = {}, {}
+    scenario, flown = intruder_history(scenario, rngs)
+    if flown is not None:
+        draws.update(flown.facts)
     if sampling.weighted(base):
-        draws["weight"] = run_weight(base, scenario, drawn)
+        draws["weight"] = run_weight(base, scenario, drawn,
+                                     None if flown is None else flown.encounter)
     if scenario["truth"] == "jsbsim":
         seeds = environment.turbulence_seeds(scenario["environment"], rngs["turbulence"])
         if seeds is not None:
             draws.update(turbulence_seed_uav=seeds[0], turbulence_seed_target=seeds[1])
-        flight = jsbsim_truth.fly(scenario, seeds)
+        flight = jsbsim_truth.fly(scenario, seeds, None if flown is None else flown.clipped)
         pu, vu, att = flight.uav_position, flight.uav_velocity, flight.uav_attitude
         pt, vt = flight.target_position, flight.target_velocity
         extra = dict(target_attitude=flight.target_attitude, columns=flight.columns,
@@ -170,6 +174,17 @@ def simulate(scenario, seed_sequence) -> Encounter:
                      float(errors[0, 1]), scenario, drawn, mounting, nav_attitude,
                      initial_errors=errors, **extra, **nav, draws=draws,
                      realism_columns=realism or None)
+
+
+def intruder_history(scenario, rngs):
+    """(the run's scenario, its ``intruder_history.FlownIntruder``) for an encounter-model
+    run (``geometry.kind = "uncor"``: its encounter from the run's "traffic" stream, the
+    intruder's airframe and clipped track); (scenario, None) otherwise."""
+    if scenario["geometry"]["kind"] != "uncor":
+        return scenario, None
+    from .intruder_history import flown_intruder
+
+    return flown_intruder(scenario, rngs["traffic"])
 
 
 def run_weight(base, scenario, drawn, encounter=None):

@@ -131,12 +131,27 @@ GAIN_PROPERTIES = {
 
 
 @dataclass(frozen=True)
+class FlightEnvelope:
+    """What an airframe flies in steady, straight flight, measured with JSBSim's trim
+    (``cosim.truth.envelope``, ``scripts/airframe_envelopes.py``): at each altitude (rows) and
+    true airspeed (columns), the steepest steady climb and descent (m/s, descent negative);
+    NaN where it does not trim level."""
+
+    altitudes_m: tuple
+    speeds_kt: tuple
+    climb_mps: tuple
+    descent_mps: tuple
+
+
+@dataclass(frozen=True)
 class AircraftType:
-    """A stock JSBSim model and how our autopilot flies it."""
+    """A stock JSBSim model and how our autopilot flies it (and, where measured, what it can
+    fly: ``envelope``, for the encounter model's histories)."""
 
     model: str
     gains: AutopilotGains
     retract_gear: bool = False
+    envelope: FlightEnvelope | None = None
 
 
 # Gains were tuned on steady turns at the conditions below (both directions), then checked to

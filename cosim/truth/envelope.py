@@ -18,7 +18,7 @@ from .aircraft import AIRCRAFT_TYPES, FT
 from .aircraft_folder import jsbsim_log_captured
 
 KT = 1852.0 / 3600.0
-BISECTIONS = 11  # of the flight-path angle in [0, 0.35] rad: 0.0002 rad
+BISECTIONS = 8  # of the flight-path angle in [0, 0.35] rad: 0.0014 rad
 
 
 class Trimmer:

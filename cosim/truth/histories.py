@@ -279,3 +279,50 @@ def pilot_reference(track: Track, start_s, n_frames, warm_frames, rate_hz, wind_
     climb = np.where(own < 0.0, hd0, s_now.vertical_rate_mps)
     return PilotReference(chi.tolist(), rate.tolist(), (s_end.airspeed_mps / FT).tolist(),
                           (alt / FT).tolist(), (climb / FT).tolist())
+
+
+# ------------------------------------------------------------------ the JSBSim pilot
+
+
+# The turn lead of each airframe (s): how far ahead its turn-rate reference is read, the
+# roll-in its autopilot needs (bank command filter and roll-rate limit)
+TURN_LEAD_S = {"c172x": 0.6, "t6texan2": 0.4}
+
+
+def pilot_gains(model):
+    """The airframe's autopilot gains with the climb-rate limit a history pilot gives it."""
+    return dataclasses.replace(AIRCRAFT_TYPES[model].gains,
+                               climb_rate_limit_fps=HISTORY_CLIMB_LIMIT_FPS)
+
+
+class HistoryPilot:
+    """The commands of a JSBSim intruder flying a track, frame by frame (a commander for
+    ``cosim.truth.jsbsim``'s stepper: ``plan`` gives it for every frame, and it is called
+    with the frame's time and the ground track flown): the turn rate of the reference's ground
+    track, led by the airframe's roll-in, plus ``TRACK_GAIN_PER_S`` times the track error; the
+    airspeed to hold; the vertical rate fed forward, with ``hold_ft`` the altitude held each
+    frame (the stepper writes it)."""
+
+    def __init__(self, aircraft, track: Track, n_frames, warm_frames, wind_ned_mps, model):
+        from .aircraft import RATE_HZ
+
+        self.rate_hz = RATE_HZ
+        ref = pilot_reference(track, 0.0, max(n_frames, 1), warm_frames, RATE_HZ,
+                              wind_ned_mps, TURN_LEAD_S[model])
+        self.chi, self.rate = ref.track_rad, ref.track_rate_rad_s
+        self.airspeed_fps, self.climb_fps = ref.airspeed_fps, ref.climb_fps
+        self.hold_ft = ref.altitude_ft
+        self.warm_frames = warm_frames
+        self.set_airspeed_fps = aircraft.writer("ap/airspeed-hold-fps")
+        self.set_climb_ff_fps = aircraft.writer("ap/climb-rate-ff-fps")
+        self.set_climb_ff_fps(self.climb_fps[0])  # the warm-up's
+
+    def plan(self, n_frames):
+        return [self] * n_frames
+
+    def turn_rate(self, t_s, track_rad):
+        f = min(int(round(t_s * self.rate_hz)), len(self.chi) - 1)
+        self.set_airspeed_fps(self.airspeed_fps[f])
+        self.set_climb_ff_fps(self.climb_fps[f + self.warm_frames])
+        error = (self.chi[f] - track_rad + math.pi) % (2.0 * math.pi) - math.pi
+        return self.rate[f] + TRACK_GAIN_PER_S * error

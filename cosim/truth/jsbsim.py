@@ -48,7 +48,8 @@ from functools import lru_cache
 import numpy as np
 from scipy.spatial.transform import Rotation
 
-from . import environment
+from ..traffic.tracks import Track
+from . import environment, histories
 from .aircraft import FT, RATE_HZ, STATE_PROPERTIES, Aircraft, Geodetic
 from .guidance import HeadingLegs, wrap_pi
 from .kinematic import target_start
@@ -189,11 +190,16 @@ class JsbsimFlight:
     # _pitch_rad, _yaw_rad (JSBSim's local-level Euler angles) for side "uav" and "target"
 
 
-def _truth_key(scenario, turbulence_seeds=None):
+def _truth_key(scenario, turbulence_seeds=None, history=None):
     """Everything that shapes the flight: the grid, the geometry (start keys derived for
-    ``kind = "cpa"``), both aircraft and their maneuvers, the air mass and, when turbulent, the
-    run's turbulence seeds."""
+    ``kind = "cpa"``), both aircraft and their maneuvers, the air mass, when turbulent, the
+    run's turbulence seeds, and an intruder's history (``cosim.truth.histories.Clipped``: its
+    airframe and clipped track) when it flies one."""
     keep = {k: scenario[k] for k in ("duration_s", "geometry", "uav", "target", "environment")}
+    if history is not None:
+        keep["history"] = {"airframe": history.airframe,
+                           "track": {k: np.asarray(v, float).tolist()
+                                     for k, v in history.track.columns().items()}}
     keep["rate_hz"] = scenario["sensor"]["rate_hz"]
     for side in ("uav", "target"):  # noise and navigation errors do not change the flight
         keep[side] = {k: v for k, v in keep[side].items() if not k.startswith("nav_")}
@@ -204,11 +210,12 @@ def _truth_key(scenario, turbulence_seeds=None):
     return json.dumps(keep, sort_keys=True)
 
 
-def fly(scenario, turbulence_seeds=None) -> JsbsimFlight:
+def fly(scenario, turbulence_seeds=None, history=None) -> JsbsimFlight:
     """Both aircraft's flight; ``turbulence_seeds`` (one per aircraft, from
-    ``environment.turbulence_seeds``) is needed when the scenario is turbulent. Calm flights are
-    cached per process; turbulent ones are the run's own and are not."""
-    key = _truth_key(scenario, turbulence_seeds)
+    ``environment.turbulence_seeds``) is needed when the scenario is turbulent; ``history``
+    (a ``cosim.truth.histories.Clipped``) an intruder flying an encounter model's track. Calm
+    flights are cached per process; turbulent ones are the run's own and are not."""
+    key = _truth_key(scenario, turbulence_seeds, history)
     if environment.turbulent(scenario["environment"]):
         return _fly(key)
     return _fly_cached(key)
@@ -247,6 +254,7 @@ class _Setup:
     warm_frames: int
     every: int
     n_samples: int
+    history: object = None  # the intruder's (airframe, clipped track), when it flies one
 
     @property
     def n_frames(self):
@@ -266,11 +274,15 @@ class _Setup:
                                        airspeed_mps=g["uav_speed_mps"], heading_rad=self.heading,
                                        start_ned_m=self.uav_start - (v_uav0 + self.wind)
                                        * self.warmup, wind_ned_mps=self.wind)
+            model, gains = sc["target"]["aircraft"], None
+            if self.history is not None:
+                model = self.history[0]
+                gains = histories.pilot_gains(model)
             aircraft["target"] = Aircraft(
-                sc["target"]["aircraft"], origin=self.origin, airspeed_mps=tgt_speed,
+                model, origin=self.origin, airspeed_mps=tgt_speed,
                 heading_rad=math.atan2(self.v_tgt0[1], self.v_tgt0[0]),
                 start_ned_m=self.uav_start + self.rel_p0 - (self.v_tgt0 + self.wind)
-                * self.warmup, flight_path_rad=tgt_gamma, wind_ned_mps=self.wind)
+                * self.warmup, flight_path_rad=tgt_gamma, wind_ned_mps=self.wind, gains=gains)
             seeds = sc.get("turbulence_seeds", (None, None))
             for a, seed in zip(aircraft.values(), seeds, strict=True):
                 environment.set_turbulence(a, sc["environment"], seed)
@@ -282,7 +294,12 @@ class _Setup:
 
     def recorders(self, aircraft):
         climb = {"uav": 0.0, "target": -float(self.v_tgt0[2])}
-        return {side: _Recorder(a, ManeuverCommander(self.sc[side]["maneuvers"]), climb[side])
+        commanders = {side: ManeuverCommander(self.sc[side]["maneuvers"]) for side in aircraft}
+        if self.history is not None:
+            model, track = self.history
+            commanders["target"] = histories.HistoryPilot(
+                aircraft["target"], track, self.n_frames, self.warm_frames, self.wind, model)
+        return {side: _Recorder(a, commanders[side], climb[side])
                 for side, a in aircraft.items()}
 
 
@@ -294,12 +311,22 @@ def _setup(sc) -> _Setup:
     n_samples = int(np.floor(sc["duration_s"] * sc["rate_hz"] + 1e-9)) + 1
     origin = Geodetic(math.radians(g["origin_lat_deg"]), math.radians(g["origin_lon_deg"]), 0.0)
     heading = math.radians(g["uav_heading_deg"])
-    rel_p0, v_tgt0 = target_start(g["range_m"], math.radians(g["az0_deg"]),
-                                  math.radians(g["el0_deg"]), math.radians(g["alpha_deg"]),
-                                  math.radians(g["beta_deg"]), g["target_speed_mps"], heading)
-    return _Setup(sc, origin, heading, rel_p0, v_tgt0, np.array([0.0, 0.0, -g["altitude_m"]]),
+    uav_start = np.array([0.0, 0.0, -g["altitude_m"]])
+    history = None
+    if "history" in sc:  # the intruder flies an encounter model's track from its start
+        h = sc["history"]
+        track = Track(**{k: np.asarray(v, float) for k, v in h["track"].items()})
+        history = (h["airframe"], track)
+        p0, v0 = histories.ned_states(track, [0.0])
+        rel_p0, v_tgt0 = p0[0] - uav_start, v0[0]
+    else:
+        rel_p0, v_tgt0 = target_start(g["range_m"], math.radians(g["az0_deg"]),
+                                      math.radians(g["el0_deg"]), math.radians(g["alpha_deg"]),
+                                      math.radians(g["beta_deg"]), g["target_speed_mps"],
+                                      heading)
+    return _Setup(sc, origin, heading, rel_p0, v_tgt0, uav_start,
                   environment.wind_ned(env), warmup, int(round(warmup * RATE_HZ)), every,
-                  n_samples)
+                  n_samples, history)
 
 
 def _flight_arrays(flown, setup: _Setup) -> JsbsimFlight:
@@ -431,8 +458,9 @@ class _Stepper:
         self.vertical = None  # the vertical command flown, (speed_mps, height_m)
         self.plan_hold_ft = f.aircraft.get("ap/altitude-hold-ft")
         climb_mps, h0_m = f.climb_mps, f.h0_m
-        self.hold_ft = None
-        if climb_mps:  # the ramped altitude to hold in each frame; its rate is fed forward
+        self.hold_ft = getattr(f.commander, "hold_ft", None)  # a history's own altitudes
+        # the ramped altitude to hold in each frame; its rate is fed forward
+        if climb_mps and self.hold_ft is None:
             dt = 1.0 / RATE_HZ
             self.hold_ft = [(h0_m + climb_mps * ((frame + warm_frames) / RATE_HZ + dt)) / FT
                             for frame in range(-warm_frames, n_frames)]
@@ -540,8 +568,9 @@ class ClosedLoopFlight:
     the four frames around each time, the attitude by slerp), and ``finish`` returns the
     ``JsbsimFlight``."""
 
-    def __init__(self, scenario, turbulence_seeds=None):
-        self.setup = setup = _setup(json.loads(_truth_key(scenario, turbulence_seeds)))
+    def __init__(self, scenario, turbulence_seeds=None, history=None):
+        self.setup = setup = _setup(json.loads(_truth_key(scenario, turbulence_seeds,
+                                                          history)))
         aircraft = setup.build()
         try:
             self.flown = setup.recorders(aircraft)

@@ -1,0 +1,47 @@
+"""Measure what each stock airframe of ``AIRCRAFT_TYPES`` flies in steady flight, with JSBSim's
+own trim (``cosim.truth.envelope``): per altitude and true airspeed, the steepest steady climb
+and descent (m/s), NaN where it does not trim level. It prints the ``FlightEnvelope`` tables
+that ``cosim/truth/aircraft.py`` holds (docs/traffic.md, "The flight").
+
+    python scripts/airframe_envelopes.py            # the tables in aircraft.py (minutes)
+    python scripts/airframe_envelopes.py --quick    # one altitude, two speeds (a check)
+"""
+
+from __future__ import annotations
+
+import argparse
+
+import numpy as np
+
+from cosim.truth.envelope import measure
+
+ALTITUDES_M = (150.0, 1000.0, 2000.0, 3000.0)  # above the gear of a fixed-gear airframe
+SPEEDS_KT = {"c172x": tuple(range(40, 140, 10)), "t6texan2": tuple(range(60, 340, 20))}
+
+
+def table(model, altitudes_m, speeds_kt):
+    climb, descent = measure(model, altitudes_m, speeds_kt)
+    def rows(a):
+        return "(" + ", ".join("(" + ", ".join("nan" if not np.isfinite(x) else f"{x:.2f}"
+                                               for x in r) + ")" for r in a) + ")"
+    return (f"{model}: FlightEnvelope(\n    altitudes_m={tuple(altitudes_m)},\n"
+            f"    speeds_kt={tuple(float(s) for s in speeds_kt)},\n"
+            f"    climb_mps={rows(climb)},\n    descent_mps={rows(descent)})")
+
+
+def main(argv=None):
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--quick", action="store_true", help="one altitude, two speeds")
+    ap.add_argument("--model", action="append", help="airframe (default: every one)")
+    args = ap.parse_args(argv)
+    for model in args.model or list(SPEEDS_KT):
+        speeds = SPEEDS_KT[model]
+        if args.quick:
+            print(table(model, ALTITUDES_M[1:2], speeds[2:4]), flush=True)
+        else:
+            print(table(model, ALTITUDES_M, speeds), flush=True)
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
