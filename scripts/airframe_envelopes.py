@@ -10,6 +10,7 @@ that ``cosim/truth/aircraft.py`` holds (docs/traffic.md, "The flight").
 from __future__ import annotations
 
 import argparse
+import textwrap
 
 import numpy as np
 
@@ -19,14 +20,25 @@ ALTITUDES_M = (150.0, 1000.0, 2000.0, 3000.0)  # above the gear of a fixed-gear 
 SPEEDS_KT = {"c172x": tuple(range(40, 140, 10)), "t6texan2": tuple(range(60, 340, 20))}
 
 
+def _tuple(values, indent):
+    """A tuple literal wrapped within 99 columns, NAN where the aircraft does not trim."""
+    cells = ["NAN" if not np.isfinite(x) else f"{x:.2f}" for x in values]
+    return textwrap.fill(", ".join(cells), 99 - indent, initial_indent="(",
+                         subsequent_indent=" " * 1).replace("\n", "\n" + " " * indent) + "),"
+
+
 def table(model, altitudes_m, speeds_kt):
+    """The ``FlightEnvelope`` of ``model`` as aircraft.py holds it."""
     climb, descent = measure(model, altitudes_m, speeds_kt)
-    def rows(a):
-        return "(" + ", ".join("(" + ", ".join("nan" if not np.isfinite(x) else f"{x:.2f}"
-                                               for x in r) + ")" for r in a) + ")"
-    return (f"{model}: FlightEnvelope(\n    altitudes_m={tuple(altitudes_m)},\n"
-            f"    speeds_kt={tuple(float(s) for s in speeds_kt)},\n"
-            f"    climb_mps={rows(climb)},\n    descent_mps={rows(descent)})")
+    out = [f"{model.upper()}_ENVELOPE = FlightEnvelope(",
+           f"    altitudes_m={tuple(float(h) for h in altitudes_m)},",
+           "    speeds_kt=" + _tuple([float(s) for s in speeds_kt], 14)[:-1].replace(
+               ".00", ".0") + ","]
+    for name, a in (("climb_mps", climb), ("descent_mps", descent)):
+        out.append(f"    {name}=(")
+        out += ["        " + _tuple(r, 8) for r in a]
+        out.append("    ),")
+    return "\n".join(out) + "\n)"
 
 
 def main(argv=None):

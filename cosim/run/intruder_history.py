@@ -48,3 +48,36 @@ def flown_intruder(scenario, rng) -> tuple[dict, FlownIntruder]:
     sc["target"] = copy.deepcopy(scenario["target"])
     sc["target"]["aircraft"] = clipped.airframe
     return sc, FlownIntruder(enc, clipped, facts)
+
+
+@dataclass
+class FlownErrors:
+    """One run's flown intruder against its (clipped) history, second by second over the
+    flight: per second k, the reference's commands held over [k, k + 1) and airspeed at k,
+    and JSBSim's means over that second (the turn rate of its heading through the air, the
+    vertical rate) and airspeed at k; ``clipped`` the seconds whose commands were clipped."""
+
+    turn_rate_rad_s: tuple  # (reference (T,), flown (T,))
+    vertical_rate_mps: tuple
+    airspeed_mps: tuple
+    clipped: object  # (T,) bool
+
+
+def flown_errors(enc, clipped: histories.Clipped, wind_ned_mps) -> FlownErrors:
+    """``enc`` an ``engine.Encounter`` of a flown history (samples at whole seconds among its
+    times); the heading through the air is that of the ground velocity less the steady
+    wind, the altitude JSBSim's above sea level (the origin's tangent plane falls away from
+    the level the autopilot holds: 31 m 20 km out)."""
+    import numpy as np
+
+    t = np.asarray(enc.t)
+    T = int(np.floor(t[-1] + 1e-9))
+    rows = np.searchsorted(t, np.arange(T + 1) - 1e-9)
+    air = enc.target_velocity[rows] - np.asarray(wind_ned_mps, float)
+    heading = np.unwrap(np.arctan2(air[:, 1], air[:, 0]))
+    altitude = enc.columns["target_altitude_m"][rows]  # JSBSim's h-sl, which it holds
+    speed = enc.columns["target_airspeed_mps"][rows]
+    tr = clipped.track
+    return FlownErrors((tr.turn_rate_rad_s[:T], np.diff(heading)),
+                       (tr.vertical_rate_mps[:T], np.diff(altitude)),
+                       (tr.airspeed_mps[:T], speed[:T]), clipped.seconds[:T])

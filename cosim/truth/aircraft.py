@@ -154,6 +154,50 @@ class AircraftType:
     envelope: FlightEnvelope | None = None
 
 
+# What each airframe flies in steady flight (scripts/airframe_envelopes.py; JSBSim 1.3.3's
+# trim, gear up for the T-6): the steepest steady climb and descent (m/s) per altitude (rows)
+# and true airspeed (columns); NAN where it does not trim level.
+NAN = float("nan")
+C172X_ENVELOPE = FlightEnvelope(
+    altitudes_m=(150.0, 1000.0, 2000.0, 3000.0),
+    speeds_kt=(40.0, 50.0, 60.0, 70.0, 80.0, 90.0, 100.0, 110.0, 120.0, 130.0),
+    climb_mps=(
+        (NAN, 2.81, 3.83, 4.52, 5.11, 5.37, 5.06, 3.87, 2.03, NAN),
+        (NAN, 2.28, 3.29, 3.93, 4.49, 4.74, 4.15, 3.17, 1.52, NAN),
+        (NAN, 1.72, 2.61, 3.29, 3.76, 3.98, 3.51, 2.63, 1.27, NAN),
+        (NAN, 1.16, 1.94, 2.66, 3.09, 3.23, 2.81, 2.01, 0.76, NAN),
+    ),
+    descent_mps=(
+        (NAN, -1.62, -1.77, -2.31, -3.32, -4.87, -6.59, -8.40, -9.75, NAN),
+        (NAN, -1.72, -1.81, -2.26, -3.26, -4.61, -6.10, -7.87, -9.08, NAN),
+        (NAN, -1.86, -1.98, -2.31, -3.15, -4.36, -5.69, -7.18, -8.92, NAN),
+        (NAN, -2.00, -2.15, -2.41, -3.09, -4.17, -5.27, -6.56, -8.16, NAN),
+    ),
+)
+
+T6TEXAN2_ENVELOPE = FlightEnvelope(
+    altitudes_m=(150.0, 1000.0, 2000.0, 3000.0),
+    speeds_kt=(60.0, 80.0, 100.0, 120.0, 140.0, 160.0, 180.0, 200.0, 220.0, 240.0,
+               260.0, 280.0, 300.0, 320.0),
+    climb_mps=(
+        (NAN, NAN, 14.30, 17.72, 20.49, 21.90, 22.07, 21.09, 18.94, 15.66, 10.96, 4.92, NAN, NAN),
+        (NAN, NAN, 12.40, 15.86, 18.50, 20.05, 20.84, 20.13, 18.49, 15.82, 12.05, 6.30, NAN, NAN),
+        (NAN, NAN, 10.27, 13.97, 16.11, 17.86, 19.11, 19.02, 18.03, 15.99, 13.15, 7.87, 1.06, NAN),
+        (NAN, NAN, NAN, 11.41, 13.60, 15.66, 17.12, 17.78, 17.42, 16.33, 13.87, 8.86, 2.53, NAN),
+    ),
+    descent_mps=(
+        (NAN, NAN, -5.27, -5.14, -5.41, -6.30, -8.09, -10.81, -14.51, -19.00, -24.37, -30.68, NAN,
+         NAN),
+        (NAN, NAN, -5.62, -5.14, -5.71, -6.41, -7.84, -10.39, -13.58, -17.66, -22.57, -28.18, NAN,
+         NAN),
+        (NAN, NAN, -6.31, -5.48, -6.00, -6.63, -7.59, -9.83, -12.66, -16.33, -20.76, -25.66,
+         -31.64, NAN),
+        (NAN, NAN, NAN, -6.15, -6.49, -6.86, -7.71, -9.27, -11.89, -15.15, -18.95, -23.33, -28.53,
+         NAN),
+    ),
+)
+
+
 # Gains were tuned on steady turns at the conditions below (both directions), then checked to
 # stay stable with every loop gain doubled and halved at once (6 dB of gain margin); the
 # feed-forwards started from the difference between level and turn trims (FGTrim's turn mode).
@@ -189,6 +233,7 @@ AIRCRAFT_TYPES: dict[str, AircraftType] = {
             airspeed_ki=0.007,
             throttle_per_load_factor_sq=0.08,
         ),
+        envelope=C172X_ENVELOPE,
     ),
     # T-6 Texan II as the intruder at 100 m/s: 10 deg/s needs 60.6 deg of bank (2 g). 45 deg/s
     # of roll rate, well inside an aerobatic trainer's, rolls that in within 1.5 s; the 70 deg
@@ -221,6 +266,7 @@ AIRCRAFT_TYPES: dict[str, AircraftType] = {
             airspeed_ki=0.027,
             throttle_per_load_factor_sq=0.08,
         ),
+        envelope=T6TEXAN2_ENVELOPE,
     ),
 }
 

@@ -326,3 +326,16 @@ class HistoryPilot:
         self.set_climb_ff_fps(self.climb_fps[f + self.warm_frames])
         error = (self.chi[f] - track_rad + math.pi) % (2.0 * math.pi) - math.pi
         return self.rate[f] + TRACK_GAIN_PER_S * error
+
+
+EARTH_RADIUS_M = 6.371e6
+
+
+def level_start(start_ned_m):
+    """Where to place a history's aircraft in the origin's tangent plane so that its altitude
+    above sea level, which its autopilot holds and the history's altitudes are, is the
+    history's: the plane falls away from the level by d^2 / 2 (R + h) at a distance d (31 m
+    20 km out; to about 1 % with a spherical earth's radius)."""
+    n, e, d = (float(x) for x in start_ned_m)
+    h = -d
+    return np.array([n, e, -(h - (n * n + e * e) / (2.0 * (EARTH_RADIUS_M + h)))])

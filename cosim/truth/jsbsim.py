@@ -275,14 +275,15 @@ class _Setup:
                                        start_ned_m=self.uav_start - (v_uav0 + self.wind)
                                        * self.warmup, wind_ned_mps=self.wind)
             model, gains = sc["target"]["aircraft"], None
+            start = self.uav_start + self.rel_p0 - (self.v_tgt0 + self.wind) * self.warmup
             if self.history is not None:
                 model = self.history[0]
                 gains = histories.pilot_gains(model)
+                start = histories.level_start(start)
             aircraft["target"] = Aircraft(
                 model, origin=self.origin, airspeed_mps=tgt_speed,
-                heading_rad=math.atan2(self.v_tgt0[1], self.v_tgt0[0]),
-                start_ned_m=self.uav_start + self.rel_p0 - (self.v_tgt0 + self.wind)
-                * self.warmup, flight_path_rad=tgt_gamma, wind_ned_mps=self.wind, gains=gains)
+                heading_rad=math.atan2(self.v_tgt0[1], self.v_tgt0[0]), start_ned_m=start,
+                flight_path_rad=tgt_gamma, wind_ned_mps=self.wind, gains=gains)
             seeds = sc.get("turbulence_seeds", (None, None))
             for a, seed in zip(aircraft.values(), seeds, strict=True):
                 environment.set_turbulence(a, sc["environment"], seed)
