@@ -5,8 +5,10 @@
 Flies the intruders of --runs encounters of --scenario (default daa-uncor, in its world:
 wind and turbulence drawn as the scenario draws them; --set KEY=VALUE as cosim's) as a batch
 with --seed flies them, and prints, over the seconds whose commands were not clipped, the RMS
-error of JSBSim's flown turn rate (of its heading through the air, mean over each second),
-vertical rate (mean over each second) and airspeed (at each second) against the history's,
+error of JSBSim's flown turn rate (of its heading through the mean air mass, mean over each
+second), vertical rate (mean over each second) and airspeed (JSBSim's true airspeed, through
+the gusting air, at each second; the speed through the mean air mass besides) against the
+history's,
 with the goals; the share of clipped seconds, by command; and the airframes chosen.
 --quick: 2 encounters of 40 s (the test suite's).
 """
@@ -57,7 +59,7 @@ def main(argv=None):
         sets = ["duration_s=40", *sets]
     sc = resolve(args.scenario, sets)
     errors, airframes, failed = {k: [] for k in GOALS}, Counter(), []
-    clipped = Counter()
+    clipped, mean_air = Counter(), []
     seconds = 0
     for i in range(args.runs):
         try:
@@ -70,6 +72,7 @@ def main(argv=None):
         for name, (ref, flown) in zip(GOALS, (e.turn_rate_rad_s, e.vertical_rate_mps,
                                               e.airspeed_mps), strict=True):
             errors[name].append((np.asarray(flown) - np.asarray(ref))[keep])
+        mean_air.append((np.asarray(e.mean_air_speed_mps) - np.asarray(e.airspeed_mps[0]))[keep])
         seconds += len(keep)
         clipped.update({k: facts[f"intruder_clipped_{k}"] for k in ("s", "speed_s", "climb_s",
                                                                     "turn_s")})
@@ -89,6 +92,9 @@ def main(argv=None):
         rms = float(np.sqrt(np.mean(x ** 2))) * scale
         print(f"  {name:15s}  {rms:8.3f}  <= {goal:g} {unit:7s} {x.size:6d}   "
               f"{'yes' if rms <= goal else 'NO'}")
+    x = np.concatenate(mean_air) if mean_air else np.array([np.nan])
+    print(f"  (the speed through the mean air mass, ground less wind: RMS error "
+          f"{float(np.sqrt(np.mean(x ** 2))) / KT:.3f} kt)")
     return 0 if flown_runs else 1
 
 

@@ -59,15 +59,19 @@ class FlownErrors:
 
     turn_rate_rad_s: tuple  # (reference (T,), flown (T,))
     vertical_rate_mps: tuple
-    airspeed_mps: tuple
+    airspeed_mps: tuple  # flown: JSBSim's true airspeed, through the (gusting) air
     clipped: object  # (T,) bool
+    mean_air_speed_mps: object = None  # (T,) flown: through the mean air mass (ground less
+    # the steady wind)
 
 
 def flown_errors(enc, clipped: histories.Clipped, wind_ned_mps) -> FlownErrors:
     """``enc`` an ``engine.Encounter`` of a flown history (samples at whole seconds among its
-    times); the heading through the air is that of the ground velocity less the steady
-    wind, the altitude JSBSim's above sea level (the origin's tangent plane falls away from
-    the level the autopilot holds: 31 m 20 km out)."""
+    times). The history is the motion through the air mass, which the wind carries: the
+    heading flown is that of the ground velocity less the steady wind; the airspeed JSBSim's
+    (through the gusting air, which the autopilot holds); the altitude JSBSim's above sea
+    level (the origin's tangent plane falls away from the level the autopilot holds: 31 m
+    20 km out)."""
     import numpy as np
 
     t = np.asarray(enc.t)
@@ -80,4 +84,5 @@ def flown_errors(enc, clipped: histories.Clipped, wind_ned_mps) -> FlownErrors:
     tr = clipped.track
     return FlownErrors((tr.turn_rate_rad_s[:T], np.diff(heading)),
                        (tr.vertical_rate_mps[:T], np.diff(altitude)),
-                       (tr.airspeed_mps[:T], speed[:T]), clipped.seconds[:T])
+                       (tr.airspeed_mps[:T], speed[:T]), clipped.seconds[:T],
+                       np.linalg.norm(air, axis=1)[:T])
