@@ -592,14 +592,14 @@ class Aircraft:
         attitude = [fdm[f"attitude/{a}-rad"] for a in ("phi", "theta")]
         fdm["ic/vw-mag-fps"] = speed / FT
         fdm["ic/vw-dir-deg"] = math.degrees(math.atan2(wind[1], wind[0]))
-        for name, v in zip(("ic/vn-fps", "ic/ve-fps", "ic/vd-fps"), ground, strict=True):
-            fdm[name] = float(v)
         # The IC still holds the attitude it was set with, not the trim's: RunIC would start
         # at the IC's pitch, the trim's angle of attack lost (0.09 rad for the T-6 at 65 m/s,
-        # a 2 m sag before the autopilot recovers). Set after the velocities, the IC keeps
-        # them and the wind, and takes its angle of attack from the attitude.
+        # a 2 m sag before the autopilot recovers). The trim's attitude first, then the
+        # ground velocity, which the IC keeps (with the wind), its angles of attack from both.
         for a, value in zip(("phi", "theta"), attitude, strict=True):
             fdm[f"ic/{a}-rad"] = value
+        for name, v in zip(("ic/vn-fps", "ic/ve-fps", "ic/vd-fps"), ground, strict=True):
+            fdm[name] = float(v)
         # RunIC runs the flight controls on a zero step: the autopilot's track-rate measure
         # (the track differenced with the last frame's over a 1 ms floor) sees the jump from
         # the calm track as a 155 rad/s turn, and the turn-rate integral, which integrates
