@@ -234,7 +234,8 @@ def window_start(ownship: Track, intruder: Track, detection_range_m, margin_m, l
 class PilotReference:
     """What a JSBSim history pilot follows, frame by frame (frame f at window time f / rate,
     the encounter's time start_s + f / rate): the ground track and, led by the airframe's
-    roll-in, its rate; the airspeed; the altitude to hold and the vertical rate fed forward."""
+    roll-in, its rate; the airspeed; the altitude to hold and the vertical rate fed forward
+    (read ``climb_lead_s`` ahead)."""
 
     track_rad: list  # the reference's ground track at the end of each frame
     track_rate_rad_s: list  # the ground track's rate, led by the turn lead
@@ -257,7 +258,7 @@ def _ground_track(s: tracks_.States, wind):
 
 
 def pilot_reference(track: Track, start_s, n_frames, warm_frames, rate_hz, wind_ned_mps,
-                    turn_lead_s) -> PilotReference:
+                    turn_lead_s, climb_lead_s=0.0) -> PilotReference:
     """The references of ``track`` flown from ``start_s`` for ``n_frames`` frames of
     1 / ``rate_hz`` s, after ``warm_frames`` of warm-up (flown on the start's altitude and
     vertical rate, extrapolated back)."""
@@ -270,7 +271,7 @@ def pilot_reference(track: Track, start_s, n_frames, warm_frames, rate_hz, wind_
     led = tracks_.at(track, np.minimum(start_s + np.arange(n_frames) * dt + turn_lead_s, last))
     _, rate = _ground_track(led, wind)
     own = np.arange(-warm_frames, n_frames) * dt  # window time of each frame's start
-    s_now = tracks_.at(track, np.minimum(start_s + np.maximum(own, 0.0), last))
+    s_now = tracks_.at(track, np.minimum(start_s + np.maximum(own + climb_lead_s, 0.0), last))
     s_end_all = tracks_.at(track, np.minimum(start_s + np.maximum(own + dt, 0.0), last))
     start = tracks_.at(track, [float(start_s)])
     h0, hd0 = float(start.altitude_m[0]), float(start.vertical_rate_mps[0])
@@ -284,9 +285,12 @@ def pilot_reference(track: Track, start_s, n_frames, warm_frames, rate_hz, wind_
 # ------------------------------------------------------------------ the JSBSim pilot
 
 
-# The turn lead of each airframe (s): how far ahead its turn-rate reference is read, the
-# roll-in its autopilot needs (bank command filter and roll-rate limit)
-TURN_LEAD_S = {"c172x": 0.6, "t6texan2": 0.4}
+# How far ahead (s) each airframe's pilot reads its references: the turn rate (the roll-in its
+# autopilot needs: bank command filter, roll-rate limit) and the vertical rate fed forward
+# (the pitch-up). Chosen on the maneuvering histories of tests/cosim/truth/test_histories.py
+# (steps in turn rate, climb and speed at once), never on the encounter model's.
+TURN_LEAD_S = {"c172x": 0.7, "t6texan2": 0.7}
+CLIMB_LEAD_S = {"c172x": 0.5, "t6texan2": 0.6}
 
 
 def pilot_gains(model):
@@ -308,7 +312,7 @@ class HistoryPilot:
 
         self.rate_hz = RATE_HZ
         ref = pilot_reference(track, 0.0, max(n_frames, 1), warm_frames, RATE_HZ,
-                              wind_ned_mps, TURN_LEAD_S[model])
+                              wind_ned_mps, TURN_LEAD_S[model], CLIMB_LEAD_S[model])
         self.chi, self.rate = ref.track_rad, ref.track_rate_rad_s
         self.airspeed_fps, self.climb_fps = ref.airspeed_fps, ref.climb_fps
         self.hold_ft = ref.altitude_ft

@@ -180,12 +180,15 @@ def test_auto_finds_the_model_where_mit_ll_s_tools_do(tmp_path, capsys, model_fi
 
 
 @pytest.mark.parametrize("command", ["run", "batch", "risk"])
-def test_the_uncorrelated_intruder_is_not_flown_yet(tmp_path, capsys, command):
-    args = [command, "daa-uncor", "--out", str(tmp_path / "x"), "--seed", "1"]
+@pytest.mark.parametrize("override, key", [("truth=\"kinematic\"", "truth: "),
+                                           ("traffic.ownship=\"model\"", "traffic.ownship: ")])
+def test_what_cannot_be_flown_yet_is_refused_in_one_line(tmp_path, capsys, command, override,
+                                                          key, model_file):
+    args = [command, "daa-uncor", "--out", str(tmp_path / "x"), "--seed", "1", "--set",
+            override, "--set", f'traffic.model_file="{model_file}"']
     if command != "run":
         args += ["--runs", "2"]
     assert main(args) == 2
     err = capsys.readouterr().err.strip()
-    assert err.count("\n") == 0 and "the uncorrelated encounter model's intruder is not " \
-        "flyable yet" in err, err
+    assert err.count("\n") == 0 and key in err and "allowed" in err, err
     assert not (tmp_path / "x").exists()
