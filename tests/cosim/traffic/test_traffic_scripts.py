@@ -39,3 +39,14 @@ def test_weights_script_quick(tmp_path, model_file):
     assert 0.6 < mean < 1.4  # 200 encounters
     assert len(re.findall(r"^\s+\[\s*-?\d+,\s*-?\d+\)", out, re.M)) == 12
     assert png.stat().st_size > 10_000
+
+
+def test_flown_script_quick(tmp_path, model_file):
+    out = script("traffic_flown.py", "--quick", "--set", f'traffic.model_file="{model_file}"',
+                 "--set", 'environment.turbulence="none"', cwd=tmp_path)
+    assert re.search(r"2 of 2 encounters flown .* 40 s each, 80 seconds", out), out
+    assert re.search(r"clipped seconds: \d+ \(", out), out
+    rows = re.findall(r"^\s+(turn rate|vertical rate|airspeed)\s+([\d.]+)\s+<= ([\d.]+) .*"
+                      r"(yes|NO)$", out, re.M)
+    assert [r[0] for r in rows] == ["turn rate", "vertical rate", "airspeed"], out
+    assert all(float(r[1]) <= float(r[2]) and r[3] == "yes" for r in rows), out  # calm air
