@@ -4,7 +4,7 @@ and descent (m/s), NaN where it does not trim level. It prints the ``FlightEnvel
 that ``cosim/truth/aircraft.py`` holds (docs/traffic.md, "The flight").
 
     python scripts/airframe_envelopes.py            # the tables in aircraft.py (minutes)
-    python scripts/airframe_envelopes.py --quick    # one altitude, two speeds (a check)
+    python scripts/airframe_envelopes.py --quick    # the T-6 at one altitude, two speeds
 """
 
 from __future__ import annotations
@@ -46,7 +46,8 @@ def main(argv=None):
     ap.add_argument("--quick", action="store_true", help="one altitude, two speeds")
     ap.add_argument("--model", action="append", help="airframe (default: every one)")
     args = ap.parse_args(argv)
-    for model in args.model or list(SPEEDS_KT):
+    # --quick: the T-6 alone (its trims take milliseconds; the c172x's about a second)
+    for model in args.model or (["t6texan2"] if args.quick else list(SPEEDS_KT)):
         speeds = SPEEDS_KT[model]
         if args.quick:
             print(table(model, ALTITUDES_M[1:2], speeds[2:4]), flush=True)

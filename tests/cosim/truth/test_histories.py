@@ -6,6 +6,10 @@ geometry; the airframe chosen by the speeds; the envelope tables JSBSim's own tr
 from __future__ import annotations
 
 import math
+import re
+import subprocess
+import sys
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -116,3 +120,17 @@ def test_the_envelope_table_is_jsbsim_s_trim():
     climb = v * math.sin(t.steepest(1000.0, v, 1.0))
     assert climb == pytest.approx(table.climb_mps[i][j], abs=0.01)
     assert t.trims(1000.0, table.speeds_kt[0] * KT) is None  # the slow end does not trim
+
+
+def test_the_envelope_script_remakes_the_table(tmp_path):
+    script = Path(__file__).resolve().parents[3] / "scripts" / "airframe_envelopes.py"
+    res = subprocess.run([sys.executable, str(script), "--quick"], cwd=tmp_path,
+                         capture_output=True, text=True, timeout=600)
+    assert res.returncode == 0, res.stderr
+    table = AIRCRAFT_TYPES["t6texan2"].envelope
+    i = table.altitudes_m.index(1000.0)
+    j = [table.speeds_kt.index(s) for s in (100.0, 120.0)]
+    climb = re.search(r"climb_mps=\(\s*\(([^)]*)\)", res.stdout).group(1)
+    descent = re.search(r"descent_mps=\(\s*\(([^)]*)\)", res.stdout).group(1)
+    assert [float(x) for x in climb.split(",")] == [table.climb_mps[i][k] for k in j]
+    assert [float(x) for x in descent.split(",")] == [table.descent_mps[i][k] for k in j]
