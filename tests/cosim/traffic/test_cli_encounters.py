@@ -180,12 +180,15 @@ def test_auto_finds_the_model_where_mit_ll_s_tools_do(tmp_path, capsys, model_fi
 
 
 @pytest.mark.parametrize("command", ["run", "batch", "risk"])
-@pytest.mark.parametrize("override, key", [("truth=\"kinematic\"", "truth: "),
-                                           ("traffic.ownship=\"model\"", "traffic.ownship: ")])
-def test_what_cannot_be_flown_yet_is_refused_in_one_line(tmp_path, capsys, command, override,
+@pytest.mark.parametrize("overrides, key", [
+    (["truth=\"kinematic\"", "environment.turbulence=\"none\""], "truth: "),
+    (["traffic.ownship=\"model\""], "traffic.ownship: ")])
+def test_what_cannot_be_flown_yet_is_refused_in_one_line(tmp_path, capsys, command, overrides,
                                                           key, model_file):
     args = [command, "daa-uncor", "--out", str(tmp_path / "x"), "--seed", "1", "--set",
-            override, "--set", f'traffic.model_file="{model_file}"']
+            f'traffic.model_file="{model_file}"']
+    for o in overrides:
+        args += ["--set", o]
     if command != "run":
         args += ["--runs", "2"]
     assert main(args) == 2
