@@ -582,6 +582,9 @@ class Aircraft:
         keeping what the other set: the IC's wind (``ic/vw-*``, keeps the ground velocity) and
         then the ground velocity (``ic/v*-fps``, keeps the IC's wind)."""
         wind = _c_ned_ecef(self._fdm) @ self._c_ned0_ecef.T @ wind_ned_mps
+        # JSBSim's IC wind is horizontal where the aircraft is: the origin's level wind, turned
+        # here, tilts by the distance over the earth's radius (2 mrad 12 km out)
+        wind[2] = 0.0
         speed = float(np.hypot(wind[0], wind[1]))
         if speed == 0.0:
             return
