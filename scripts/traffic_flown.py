@@ -41,8 +41,8 @@ def fly_run(sc, seed, run):
     rngs = engine.run_streams(run_seed(seed, run))  # the run's own draws, again
     scenario, _ = draw(sc, sc["sample"], rngs["sampling"])
     _, flown = engine.intruder_history(scenario, rngs)
-    return flown_errors(enc, flown.clipped, environment.wind_ned(enc.scenario["environment"])), \
-        flown.facts
+    e = flown_errors(enc, flown.clipped, environment.wind_ned(enc.scenario["environment"]))
+    return e, flown.facts, flown.encounter.intruder
 
 
 def main(argv=None):
@@ -59,11 +59,11 @@ def main(argv=None):
         sets = ["duration_s=40", *sets]
     sc = resolve(args.scenario, sets)
     errors, airframes, failed = {k: [] for k in GOALS}, Counter(), []
-    clipped, mean_air = Counter(), []
+    clipped, mean_air, to_sampled = Counter(), [], []
     seconds = 0
     for i in range(args.runs):
         try:
-            e, facts = fly_run(sc, args.seed, i)
+            e, facts, sampled = fly_run(sc, args.seed, i)
         except Exception as exc:  # noqa: BLE001 - a run that does not fly is counted
             failed.append((i, str(exc).splitlines()[0]))
             continue
@@ -72,6 +72,10 @@ def main(argv=None):
         for name, (ref, flown) in zip(GOALS, (e.turn_rate_rad_s, e.vertical_rate_mps,
                                               e.airspeed_mps), strict=True):
             errors[name].append((np.asarray(flown) - np.asarray(ref))[keep])
+        # outside the clipped seconds the rates are the sampled ones; the airspeed is not
+        # where an earlier acceleration was clipped
+        to_sampled.append((np.asarray(e.airspeed_mps[1]) - sampled.airspeed_mps[:len(keep)])
+                          [keep])
         mean_air.append((np.asarray(e.mean_air_speed_mps) - np.asarray(e.airspeed_mps[0]))[keep])
         seconds += len(keep)
         clipped.update({k: facts[f"intruder_clipped_{k}"] for k in ("s", "speed_s", "climb_s",
@@ -92,6 +96,9 @@ def main(argv=None):
         rms = float(np.sqrt(np.mean(x ** 2))) * scale
         print(f"  {name:15s}  {rms:8.3f}  <= {goal:g} {unit:7s} {x.size:6d}   "
               f"{'yes' if rms <= goal else 'NO'}")
+    x = np.concatenate(to_sampled) if to_sampled else np.array([np.nan])
+    print(f"  (the airspeed against the sampled history's, not the clipped one's: RMS error "
+          f"{float(np.sqrt(np.mean(x ** 2))) / KT:.3f} kt)")
     x = np.concatenate(mean_air) if mean_air else np.array([np.nan])
     print(f"  (the speed through the mean air mass, ground less wind: RMS error "
           f"{float(np.sqrt(np.mean(x ** 2))) / KT:.3f} kt)")
