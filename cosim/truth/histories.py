@@ -1,8 +1,7 @@
 """The encounter model's histories as aircraft fly them (docs/traffic.md, "The flight"): the
 airframe that fits a track, the track clipped where it asks more than that airframe gives
-(every clipped second counted), the window of the encounter JSBSim flies, the references the
-JSBSim pilot follows, and a track's states at any time (kinematic truth flies the histories
-exactly, unclipped).
+(every clipped second counted), the references the JSBSim pilot follows and the pilot itself,
+and a track's states at any time.
 
 Clipping, second by second from the start (``clip``), within the airframe's usable envelope
 (``Envelope``, from its table of steady flights measured with JSBSim's trim, with margins):
@@ -194,37 +193,6 @@ def ned_states(track: Track, times, wind_ned_mps=(0.0, 0.0, 0.0)):
     wind = np.asarray(wind_ned_mps, float)
     p = np.stack([s.north_m, s.east_m, -s.altitude_m], axis=-1) + wind * times[:, None]
     return p, s.velocity_ned() + wind
-
-
-def attitude(track: Track, times):
-    """Roll, pitch, yaw (K, 3) of a coordinated, unslipping flight along the track: the bank
-    of its turn rate, the pitch of its flight path (no angle of attack), the yaw of its air
-    heading; the states of the run's seconds JSBSim does not fly."""
-    s = tracks_.at(track, np.asarray(times, float))
-    roll = np.arctan(s.turn_rate_rad_s * s.airspeed_mps / G)
-    pitch = np.arcsin(np.clip(s.vertical_rate_mps / np.maximum(s.airspeed_mps, 1e-6), -1, 1))
-    return np.stack([roll, pitch, np.angle(np.exp(1j * s.heading_rad))], axis=-1)
-
-
-# ------------------------------------------------------------------ the window JSBSim flies
-
-
-def window_start(ownship: Track, intruder: Track, detection_range_m, margin_m, latest_s,
-                 step_s=0.1):
-    """The whole second at which JSBSim starts to fly: the last before the aircraft first
-    come within ``detection_range_m`` + ``margin_m`` of each other (on the sampled paths,
-    checked every ``step_s``), and at most ``latest_s`` (the own-ship's first maneuver); 0
-    when they start within it or there is no detection range (0)."""
-    if detection_range_m <= 0:
-        return 0
-    T = len(ownship.t_s) - 1
-    t = np.arange(0.0, T + 1e-9, step_s)
-    a, b = tracks_.at(ownship, t), tracks_.at(intruder, t)
-    r = np.sqrt((a.north_m - b.north_m) ** 2 + (a.east_m - b.east_m) ** 2 +
-                (a.altitude_m - b.altitude_m) ** 2)
-    inside = np.flatnonzero(r <= detection_range_m + margin_m)
-    first = t[inside[0]] if inside.size else float(T)
-    return int(max(0.0, min(math.floor(first + 1e-9) - 1, math.floor(latest_s + 1e-9))))
 
 
 # ------------------------------------------------------------------ the JSBSim pilot's references

@@ -4,9 +4,10 @@ ODE solver and against closed forms."""
 from __future__ import annotations
 
 import numpy as np
+import pytest
 from scipy.integrate import solve_ivp
 
-from cosim.traffic.tracks import integrate
+from cosim.traffic.tracks import at, integrate
 
 
 def test_positions_match_an_ode_solver_on_random_commands():
@@ -61,3 +62,22 @@ def test_moved_turns_about_the_pivot_and_keeps_the_flight():
                       m.turn_rate_rad_s[:-1])
     assert np.allclose(again.north_m, m.north_m, atol=1e-8)
     assert np.allclose(again.east_m, m.east_m, atol=1e-8)
+
+
+def test_states_at_any_time_are_the_track_s_and_its_velocity_the_path_s_derivative():
+    T = 12
+    a = np.r_[np.zeros(4), np.full(4, 0.8), np.full(4, -0.5)]
+    hdot = np.r_[np.zeros(3), np.full(6, 4.0), np.zeros(3)]
+    w = np.r_[np.full(5, 0.05), np.full(7, -0.03)]
+    tr = integrate(60.0, 1.0, 100.0, -50.0, 900.0, a, hdot, w)
+    s = at(tr, tr.t_s)  # exact at the grid's seconds
+    for name in ("north_m", "east_m", "altitude_m", "airspeed_mps"):
+        assert np.allclose(getattr(s, name), getattr(tr, name), rtol=0, atol=1e-9), name
+    t = np.array([0.3, 3.5, 5.7, 8.25, 11.6])
+    h = 1e-4
+    lo, hi = at(tr, t - h), at(tr, t + h)
+    d = np.stack([(hi.north_m - lo.north_m), (hi.east_m - lo.east_m),
+                  -(hi.altitude_m - lo.altitude_m)], axis=-1) / (2 * h)
+    assert np.allclose(d, at(tr, t).velocity_ned(), atol=1e-4)
+    with pytest.raises(ValueError, match="outside the track"):
+        at(tr, [T + 0.5])
