@@ -6,7 +6,9 @@ trimmed at its initial condition (the target on its flight path, climbing or des
 ``beta``), then both fly their maneuver schedules: S-turns, SS-turns and single turns as heading
 targets (a finite roll rate makes a timed S-turn end off its heading, see
 ``cosim.aircraft.HeadingLegs``), rate tables as timed turn-rate commands. A climbing or
-descending target holds a ramped altitude with the climb rate fed forward.
+descending target holds a ramped altitude with the climb rate fed forward. An intruder of the
+encounter model (``history``: its airframe and clipped track) starts where its track starts and
+flies it under ``cosim.truth.histories.HistoryPilot`` (docs/traffic.md, "The flight").
 
 The air mass is JSBSim's (:mod:`cosim.truth.environment`): a steady wind the aircraft are
 trimmed in, and MIL-F-8785C turbulence seeded per run and aircraft. A calm flight does not depend
