@@ -14,13 +14,11 @@ import json
 from dataclasses import dataclass
 from pathlib import Path
 
-import numpy as np
-
 from ..io import outputs
 from ..scenario import ScenarioError, to_toml
 from ..scenario.sampling import draw
 from ..traffic import export, pairing
-from ..truth.maneuvers import schedule
+from ..truth.maneuvers import plan_turn_rates
 from . import engine
 from .chunks import run_seed
 
@@ -46,18 +44,6 @@ def check_scenario(scenario):
                                 f" or a category 1..{r} of the model's {label}")
     pairing.nominal_vmd_bin_shares(config)
     return config
-
-
-def plan_turn_rates(scenario, seconds):
-    """The UAV plan's turn rate (deg/s) per second of the encounter: the mean over [k, k + 1)
-    of its maneuvers' schedule (so the planned heading is exact at every second)."""
-    sched = schedule(scenario["uav"]["maneuvers"])
-    out = np.zeros(seconds)
-    times, rates = sched.times, sched.rates
-    for a, b, w in zip(times[:-1], times[1:], rates, strict=True):
-        for k in range(max(int(np.floor(a)), 0), min(int(np.ceil(b)), seconds)):
-            out[k] += w * max(0.0, min(b, k + 1) - max(a, k))
-    return np.degrees(out)
 
 
 @dataclass

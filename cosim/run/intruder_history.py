@@ -15,6 +15,7 @@ from dataclasses import dataclass
 from ..traffic import pairing
 from ..truth import histories
 from ..truth.aircraft import AIRCRAFT_TYPES
+from ..truth.maneuvers import plan_turn_rates
 
 
 @dataclass
@@ -33,8 +34,6 @@ def flown_intruder(scenario, rng) -> tuple[dict, FlownIntruder]:
     """The run's encounter from its "traffic" stream ``rng`` (``scenario``: the run's, its
     [sample] keys drawn), and the run's scenario with ``target.aircraft`` the chosen
     airframe."""
-    from .encounters import plan_turn_rates
-
     config = pairing.TrafficConfig.of(scenario)
     enc = pairing.sample_encounter(config, rng, plan_turn_rates(scenario, config.duration_s))
     end_s = scenario["duration_s"]

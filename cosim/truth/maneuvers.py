@@ -86,3 +86,15 @@ def planned_heading(scenario, t, psi0):
     """The planned heading (rad) at the sample times t: the track at t = 0, ``psi0``, plus the
     plan's heading change since."""
     return psi0 + planned_heading_offset(scenario, t)
+
+
+def plan_turn_rates(scenario, seconds):
+    """The UAV plan's turn rate (deg/s) per second of the encounter: the mean over [k, k + 1)
+    of its maneuvers' schedule (so the planned heading is exact at every second)."""
+    sched = schedule(scenario["uav"]["maneuvers"])
+    out = np.zeros(seconds)
+    times, rates = sched.times, sched.rates
+    for a, b, w in zip(times[:-1], times[1:], rates, strict=True):
+        for k in range(max(int(np.floor(a)), 0), min(int(np.ceil(b)), seconds)):
+            out[k] += w * max(0.0, min(b, k + 1) - max(a, k))
+    return np.degrees(out)
