@@ -82,8 +82,8 @@ class RunDraws:
     drawn: dict
     draws: dict
     turbulence_seeds: tuple | None
-    camera: camera.Camera  # the run's camera
-    shots: camera.CameraDraws  # and what it drew
+    camera: camera.Cameras  # the run's cameras
+    shots: list  # and what each drew (camera.CameraDraws)
     errors: np.ndarray  # (MAX_TRACKS, 4)
     nav_att_noise: np.ndarray | float
     nav_bias_att: np.ndarray
@@ -112,9 +112,9 @@ def run_draws(base, seed_sequence, n):
         for side in ("uav", "target"):  # as kinematic.fly draws them
             noise[side] = (rngs[side].standard_normal((n - 1, 2, 3))
                            if scenario[side]["process_noise_mps2"] > 0 and n > 1 else None)
-    cam = camera.Camera.from_sensor(sen)
+    cam = camera.Cameras.from_sensor(sen)
     shots = cam.draw(n, rngs)
-    draws.update(shots.facts)
+    draws.update(cam.facts(shots))
     errors = engine.initial_errors(scenario["tracker"], rngs["initial_errors"])
     sigma_att = 1e-3 * uav["nav_attitude_noise_mrad"]
     att_noise = rngs["navigation"].normal(0.0, sigma_att, (n, 3)) if sigma_att > 0 else 0.0
@@ -333,7 +333,7 @@ def level_rows(az, el, valid, attitude, cam_to_body, sigma_az, sigma_el):
 def _loop(scenario, t, runs, draws_, truths, arm, failed, beat):
     n, n_k = len(runs), len(t)
     cfg = engine.tracker_config(scenario)
-    cam = camera.CameraRows([d.camera for d in draws_], [d.shots for d in draws_])
+    cam = camera.CamerasRows([d.camera for d in draws_], [d.shots for d in draws_])
     pu, vu, att = np.zeros((n, n_k, 3)), np.zeros((n, n_k, 3)), np.zeros((n, n_k, 3))
     pt = np.stack([tr.pt for tr in truths])
     vt = np.stack([tr.vt for tr in truths])
@@ -342,6 +342,7 @@ def _loop(scenario, t, runs, draws_, truths, arm, failed, beat):
     oracle_P = np.full((n, n_k, 6, 6), np.nan) if arm == "oracle" else None
     az, el = np.full((n, n_k), np.nan), np.full((n, n_k), np.nan)
     valid, in_fov = np.zeros((n, n_k), bool), np.zeros((n, n_k), bool)
+    which = np.zeros((n, n_k), int)  # the camera each bearing is from
     nav = _Navigation(draws_, n_k)
     nav_att = np.zeros((n, n_k, 3))
     nav_pos, nav_vel = np.zeros((n, n_k, 3)), np.zeros((n, n_k, 3))
@@ -358,7 +359,7 @@ def _loop(scenario, t, runs, draws_, truths, arm, failed, beat):
     av = Avoidance(n, avoid_config(scenario)) if avoids else None
     planned_offset = np.stack([planned_heading_offset(d.scenario, t) for d in draws_])
     timed = [i for i, d in enumerate(draws_) if d.camera.timed]
-    offsets_s = [d.shots.offsets.tolist() for d in draws_]
+    offsets_s = [d.shots[0].offsets.tolist() for d in draws_]
     t_s = t.tolist()
     # The alert rule, p_lowc where an alert needs it: only where a guidance acts on alerts
     # (unmitigated, the outputs' DAA after the run is all there is)
@@ -385,10 +386,11 @@ def _loop(scenario, t, runs, draws_, truths, arm, failed, beat):
             when = min(max(t_s[k] + offsets_s[i][k], t_s[0]), t_s[last])
             r_i, a_i = truths[i].relative_at(np.array([when]), last)
             rel_seen[i], att_seen[i] = r_i[0], a_i[0]
-        az[:, k], el[:, k], in_fov[:, k], valid[:, k] = cam.image(k, rel_seen, att_seen)
+        az[:, k], el[:, k], in_fov[:, k], valid[:, k], which[:, k], nominal = cam.image(
+            k, rel_seen, att_seen)
         nav_att[:, k], nav_pos[:, k], nav_vel[:, k] = nav.frame(k, att[:, k], pu[:, k],
                                                                 vu[:, k])
-        y_k, R_k = level_rows(az[:, k], el[:, k], valid[:, k], nav_att[:, k], cam.nominal,
+        y_k, R_k = level_rows(az[:, k], el[:, k], valid[:, k], nav_att[:, k], nominal,
                               cfg.sigma_az_rad, cfg.sigma_el_rad)
         loop.step(y_k, R_k, nav_pos[:, k], nav_vel[:, k])
         rows = None
@@ -427,7 +429,7 @@ def _loop(scenario, t, runs, draws_, truths, arm, failed, beat):
     encounters, facts, columns = [], [], []
     for i, (d, tr) in enumerate(zip(draws_, truths, strict=True)):
         enc = _encounter(d, tr, t, i, pu, vu, att, pt, vt, az, el, valid, in_fov, nav_att,
-                         nav_pos, nav_vel)
+                         nav_pos, nav_vel, which)
         encounters.append(enc)
         f, c = _avoid_outputs(av, i, t, enc, commands[i], modes[i], ret_band[i])
         facts.append(f)
@@ -485,7 +487,7 @@ class _GuessRun:
 
 
 def _encounter(d, tr, t, i, pu, vu, att, pt, vt, az, el, valid, in_fov, nav_att, nav_pos,
-               nav_vel):
+               nav_vel, which):
     """The run's ``engine.Encounter``: JSBSim runs take the finished flight's arrays (the
     values the loop used, from the same rows)."""
     sc = d.scenario
@@ -499,9 +501,11 @@ def _encounter(d, tr, t, i, pu, vu, att, pt, vt, az, el, valid, in_fov, nav_att,
         pu_i, vu_i, att_i = pu[i], vu[i], att[i]
     realism = {}
     if d.camera.timed:
-        realism["capture_offset_s"] = d.shots.offsets
+        realism["capture_offset_s"] = d.shots[0].offsets
     if d.camera.detection_modelled:
         realism["in_fov"] = in_fov[i]
+    if len(d.camera) > 1:
+        realism["camera_index"] = which[i]
     nav = {}
     uav = sc["uav"]
     if any(uav[key] > 0 for key in ("nav_position_sigma_m", "nav_velocity_sigma_mps",
@@ -514,7 +518,7 @@ def _encounter(d, tr, t, i, pu, vu, att, pt, vt, az, el, valid, in_fov, nav_att,
     z_true = cartesian_to_msc(np.concatenate([pt[i] - pu_i, vt[i] - vu_i], axis=1))
     return engine.Encounter(t, pu_i, vu_i, att_i, pt[i], vt[i], az[i], el[i], valid[i], z_true,
                             float(d.errors[0, 0]), float(d.errors[0, 1]), sc, d.drawn,
-                            np.asarray(d.camera.mounting), nav_att[i],
+                            d.camera.mounting_of(which[i]), nav_att[i],
                             initial_errors=d.errors, **extra, **nav, draws=d.draws,
                             realism_columns=realism or None)
 

@@ -42,7 +42,7 @@ from ..truth.maneuvers import schedule
 
 STREAMS = ("uav", "target", "sensor", "initial_errors", "sampling", "navigation",
            "turbulence", "detection", "timing", "misalignment", "nav_position", "nav_velocity",
-           "traffic")
+           "traffic", "cameras")
 
 
 def run_streams(seed_sequence):
@@ -76,7 +76,8 @@ class Encounter:
     speed_error_mps: float
     scenario: dict  # this run's scenario (with its sampled values)
     drawn: dict  # the sampled values, by key
-    mounting: np.ndarray  # (3,) camera-to-body roll, pitch, yaw
+    mounting: np.ndarray  # (3,) camera-to-body roll, pitch, yaw; (K, 3) with cameras: the
+    # mounting of the camera each row's bearing is from
     nav_attitude: np.ndarray  # (K, 3) the attitude the tracker is given (with nav errors)
     initial_errors: np.ndarray | None = None  # (MAX_TRACKS, 4) per track: range, speed and
     # two velocity-direction errors (m, m/s, rad), drawn or fixed
@@ -126,20 +127,22 @@ def simulate(scenario, seed_sequence) -> Encounter:
     else:
         (pu, vu, pt, vt, vu_air), truth_at = kinematic_truth(scenario, t, rngs)
         att = unbanked_attitude(vu_air)  # the body points through the air, crabbing in wind
-    cam = camera.Camera.from_sensor(sen)
+    cam = camera.Cameras.from_sensor(sen)
     shots = cam.draw(len(t), rngs)
     # The image of frame k is taken at t_k + offset_k (within the flight), stamped t_k
     if cam.timed:
-        rel_seen, att_seen = truth_at(np.clip(t + shots.offsets, t[0], t[-1]))
+        rel_seen, att_seen = truth_at(np.clip(t + shots[0].offsets, t[0], t[-1]))
     else:
         rel_seen, att_seen = pt - pu, att
-    draws.update(shots.facts)
-    az, el, in_view, valid = cam.image(rel_seen, att_seen, shots)
+    draws.update(cam.facts(shots))
+    az, el, in_view, valid, which = cam.image(rel_seen, att_seen, shots)
     realism = {}
     if cam.timed:
-        realism["capture_offset_s"] = shots.offsets
+        realism["capture_offset_s"] = shots[0].offsets
     if cam.detection_modelled:
         realism["in_fov"] = in_view  # in the field of view; valid: and detected
+    if len(cam) > 1:
+        realism["camera_index"] = which  # the camera each bearing is from
     errors = initial_errors(trk, rngs["initial_errors"])
     nav_attitude = navigation.navigation_attitude(scenario["uav"], att, rngs["navigation"])
     nav_pos, nav_vel, bias = navigation.navigation_position_velocity(
@@ -156,7 +159,7 @@ def simulate(scenario, seed_sequence) -> Encounter:
             realism[f"nav_v_{axis}_mps"] = nav_vel[:, j]
     z_true = cartesian_to_msc(np.concatenate([pt - pu, vt - vu], axis=1))
     return Encounter(t, pu, vu, att, pt, vt, az, el, valid, z_true, float(errors[0, 0]),
-                     float(errors[0, 1]), scenario, drawn, np.asarray(cam.mounting), nav_attitude,
+                     float(errors[0, 1]), scenario, drawn, cam.mounting_of(which), nav_attitude,
                      initial_errors=errors, **extra, **nav, draws=draws,
                      realism_columns=realism or None)
 

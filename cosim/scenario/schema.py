@@ -144,11 +144,19 @@ DEFAULTS = {
         "mount_roll_deg": 0.0,  # camera-to-body rotation; zero: along the body x-axis
         "mount_pitch_deg": 0.0,
         "mount_yaw_deg": 0.0,
-        "detection_range_m": 0.0,  # no bearing beyond it; 0 = unlimited
-        "detection_probability": 1.0,  # per frame within range and view
+        # "cut": no bearing beyond detection_range_m (0 = unlimited); "logistic": the chance of
+        # a detection per frame falls with range, 50 % at detection_range_m, over a scale of
+        # detection_width_m (docs/realism.md)
+        "detection_model": "cut",
+        "detection_range_m": 0.0,
+        "detection_width_m": 200.0,  # the logistic's scale (10 % to 90 %: 4.39 of it)
+        "detection_probability": 1.0,  # per frame within range and view (times the logistic's)
         "timestamp_bias_s": 0.0,  # the bearing is taken at t + bias + jitter, stamped t
         "timestamp_jitter_s": 0.0,  # standard deviation, drawn per frame
         "misalignment_sigma_mrad": 0.0,  # per-run camera misalignment, per axis, unknown
+        # More than one camera: a table each, with any of CAMERA_KEYS (the rest are this
+        # table's); [] is the one camera this table describes
+        "cameras": [],
     },
     "tracker": _tracker_defaults(),
     # The intruders of geometry.kind = "uncor": MIT LL's uncorrelated encounter model, paired
@@ -398,11 +406,14 @@ SCHEMA = {
         "mount_roll_deg": Num(-180.0, 180.0),
         "mount_pitch_deg": Num(-90.0, 90.0),
         "mount_yaw_deg": Num(-180.0, 180.0),
+        "detection_model": Choice(("cut", "logistic")),
         "detection_range_m": Num(0.0, 1e6),
+        "detection_width_m": Num(0.0, 1e5, lo_open=True),
         "detection_probability": Num(0.0, 1.0, lo_open=True),
         "timestamp_bias_s": Num(-1.0, 1.0),
         "timestamp_jitter_s": Num(0.0, 1.0),
         "misalignment_sigma_mrad": Num(0.0, 1000.0),
+        "cameras": "cameras",
     },
     "tracker": {
         "filter": Choice(("msc-ekf", "imm")),
@@ -557,6 +568,27 @@ def _check_list(key, values, rule, increasing=False, min_len=1):
     return out
 
 
+# The keys a camera of sensor.cameras may set (mounting, field of view, noise); detection, time
+# stamps and misalignment are the sensor table's, drawn for each camera on its own.
+CAMERA_KEYS = ("mount_roll_deg", "mount_pitch_deg", "mount_yaw_deg", "fov_az_deg", "fov_el_deg",
+               "sigma_az_mrad", "sigma_el_mrad")
+
+
+def _check_cameras(key, values, sensor_rules):
+    if not isinstance(values, list) or not all(isinstance(c, dict) for c in values):
+        raise ScenarioError(f"{key}: got {values!r}; allowed: a list of tables, each with any "
+                            "of " + ", ".join(CAMERA_KEYS) + " ([]: one camera, this table's)")
+    rules = {k: sensor_rules[k] for k in CAMERA_KEYS}
+    out = []
+    for i, cam in enumerate(values):
+        for k in cam:
+            if k not in rules:
+                raise ScenarioError(f"{key}[{i}].{k}: unknown key; allowed here: "
+                                    + ", ".join(CAMERA_KEYS))
+        out.append({k: rules[k].check(f"{key}[{i}].{k}", v) for k, v in cam.items()})
+    return out
+
+
 def validate(raw, schema=SCHEMA, prefix=""):
     """Check every key of ``raw`` against the schema; returns a cleaned copy (floats as float)."""
     if not isinstance(raw, dict):
@@ -579,6 +611,8 @@ def validate(raw, schema=SCHEMA, prefix=""):
                 raise ScenarioError(f"{key}: got {v!r}; allowed: strictly increasing bin edges")
         elif rule == "proportions":
             out[k] = _check_list(key, v, Num(0.0, 1e6))
+        elif rule == "cameras":
+            out[k] = _check_cameras(key, v, schema)
         else:
             out[k] = rule.check(key, v)
     for k, rule in schema.items():
@@ -825,12 +859,27 @@ def _check_avoidance(sc):
 
 def prior_range_m(scenario):
     """The bearings-only prior's range interval: ``tracker.prior_range_m``, or with "auto"
-    [500 m, the camera's ``detection_range_m``] ([500, 5000] m without a detection range)."""
+    [500 m, the camera's farthest detection] (``detection_reach_m``; [500, 5000] m without a
+    detection range)."""
     v = scenario["tracker"]["prior_range_m"]
     if v != "auto":
         return tuple(v)
-    det = scenario["sensor"]["detection_range_m"]
-    return (PRIOR_RANGE_MIN_M, det if det > 0 else PRIOR_RANGE_MAX_M)
+    reach = detection_reach_m(scenario["sensor"])
+    return (PRIOR_RANGE_MIN_M, reach if reach > 0 else PRIOR_RANGE_MAX_M)
+
+
+# The logistic's detection chance per frame is taken as 0 where it falls below this: its reach.
+DETECTION_FLOOR = 1e-3
+
+
+def detection_reach_m(sensor):
+    """The farthest range at which the camera can detect (0: unlimited): the cut's
+    ``detection_range_m``, or where the logistic's chance per frame falls to
+    ``DETECTION_FLOOR``: r50 + width ln(1 / floor - 1) (r50 + 6.91 widths)."""
+    r50 = sensor["detection_range_m"]
+    if sensor["detection_model"] == "cut" or r50 <= 0:
+        return r50
+    return r50 + sensor["detection_width_m"] * math.log(1.0 / DETECTION_FLOOR - 1.0)
 
 
 # The "auto" prior range: the nearest an intruder is first seen, and the farthest without a
@@ -840,6 +889,9 @@ PRIOR_RANGE_MIN_M, PRIOR_RANGE_MAX_M = 500.0, 5000.0
 
 def _check_prior(sc):
     det = sc["sensor"]["detection_range_m"]
+    if sc["sensor"]["detection_model"] == "logistic" and det <= 0:
+        raise ScenarioError("sensor.detection_range_m: got 0 with detection_model = 'logistic'; "
+                            "allowed: the range (m, > 0) of a 50 % detection chance per frame")
     if sc["tracker"]["prior_range_m"] == "auto" and 0 < det <= PRIOR_RANGE_MIN_M:
         raise ScenarioError(f"tracker.prior_range_m: \"auto\" is [{PRIOR_RANGE_MIN_M:g}, "
                             f"sensor.detection_range_m] but detection_range_m is {det:g}; "
