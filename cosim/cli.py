@@ -598,6 +598,7 @@ def build_parser():
     sp.add_argument("--set", action="append", metavar="KEY=VALUE",
                     help="tracker.KEY=VALUE (or sensor.sigma_az_mrad, sensor.sigma_el_mrad, "
                          "sensor.fov_az_deg, sensor.fov_el_deg, sensor.detection_range_m, "
+                         "sensor.detection_model, sensor.detection_width_m, "
                          "daa.KEY); repeatable")
     sp.add_argument("--overwrite", action="store_true",
                     help="replace another job's files in --out DIR (otherwise a folder that "

@@ -25,7 +25,8 @@ from . import engine, risk
 
 # The scenario keys a record's tracking reads; the others describe a simulation.
 TRACK_KEYS = ("tracker.", "sensor.sigma_az_mrad", "sensor.sigma_el_mrad", "sensor.fov_az_deg",
-              "sensor.fov_el_deg", "sensor.detection_range_m", "daa.")
+              "sensor.fov_el_deg", "sensor.detection_range_m", "sensor.detection_model",
+              "sensor.detection_width_m", "daa.")
 
 
 def tracking_scenario(overrides=(), scenario=None):
@@ -38,7 +39,8 @@ def tracking_scenario(overrides=(), scenario=None):
             raise ScenarioError(f"--set {key}: not a tracking key; allowed with cosim track: "
                                 "tracker.KEY, sensor.sigma_az_mrad, sensor.sigma_el_mrad, "
                                 "sensor.fov_az_deg, sensor.fov_el_deg, "
-                                "sensor.detection_range_m, daa.KEY")
+                                "sensor.detection_range_m, sensor.detection_model, "
+                                "sensor.detection_width_m, daa.KEY")
     if scenario is not None:
         sc = resolve(scenario, overrides)
     else:

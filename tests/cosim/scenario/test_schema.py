@@ -5,8 +5,9 @@ from cosim.scenario import DEFAULTS, ScenarioError, builtin_names, parse_overrid
 
 def test_builtins_resolve_with_the_thesis_geometry_and_the_product_tracker():
     assert builtin_names() == ["daa-crossing", "daa-head-on", "daa-overtake", "daa-random",
-                               "daa-risk", "daa-uncor", "jsbsim-A", "jsbsim-B", "jsbsim-C",
-                               "jsbsim-D", "thesis-A", "thesis-B", "thesis-C", "thesis-D"]
+                               "daa-risk", "daa-risk-rear", "daa-uncor", "jsbsim-A", "jsbsim-B",
+                               "jsbsim-C", "jsbsim-D", "thesis-A", "thesis-B", "thesis-C",
+                               "thesis-D"]
     for name in builtin_names():
         if name.startswith("daa-"):
             continue  # the DAA world: test_daa_builtins_are_the_documented_world
