@@ -191,5 +191,8 @@ def test_the_closed_loop_sees_through_the_same_cameras():
         assert np.array_equal(got.az, want.az, equal_nan=True)
         assert np.array_equal(got.valid, want.valid) and not got.valid.all()
         assert np.array_equal(got.mounting, want.mounting) and got.mounting.ndim == 2
+        which = want.realism_columns["camera_index"]
+        assert np.array_equal(got.realism_columns["camera_index"], which)
+        assert set(which[want.valid]) == {0, 1}  # both cameras took bearings
     res = engine.track(sc, encs)
     assert np.array_equal(lr.track.z, res.z, equal_nan=True)
