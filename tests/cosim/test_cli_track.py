@@ -230,3 +230,26 @@ def test_a_runs_own_record_tracked_with_its_scenario_gives_its_estimates(tmp_pat
     assert same(run["p_lowc"], trk["p_lowc"])
     assert run["track_id"] == trk["track_id"]
     assert np.isfinite(np.array(run["z1_est"], float)).sum() > 200
+
+
+def test_a_two_camera_runs_record_tracks_to_its_estimates(tmp_path):
+    """With a second, rear camera the record carries each row's mounting (the camera that took
+    the bearing): cosim track of it gives the run's estimates bit for bit (the intruder
+    overtakes from behind, so both cameras take bearings)."""
+    d, e = tmp_path / "D", tmp_path / "E"
+    run_sets = ["--set", 'daa.avoid="off"', "--set", "geometry.relative_heading_deg=0",
+                "--set", "geometry.t_cpa_s=20", "--set", "duration_s=30",
+                "--set", "sensor.cameras=[{}, {mount_yaw_deg = 180.0}]"]
+    assert main(["run", "daa-head-on", "--seed", "4", "--out", str(d), *run_sets]) == 0
+    assert main(["track", str(d / "record.parquet"), "--scenario", "daa-head-on",
+                 "--out", str(e), "--set", 'daa.avoid="off"']) == 0
+    run = pq.read_table(d / "run.parquet").to_pydict()
+    trk = pq.read_table(e / "track.parquet").to_pydict()
+    rec = pq.read_table(d / "record.parquet").to_pydict()
+    cams = np.array(run["camera_index"])[np.array(run["valid"], bool)]
+    assert set(cams) == {0, 1}
+    assert len(set(np.round(rec["mount_yaw_rad"], 6))) == 2
+    for j in range(1, 7):
+        assert np.array_equal(np.array(run[f"z{j}_est"], float),
+                              np.array(trk[f"z{j}_est"], float), equal_nan=True), j
+    assert np.isfinite(np.array(run["z1_est"], float)).sum() > 100

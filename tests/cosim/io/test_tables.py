@@ -18,12 +18,14 @@ from cosim.cli import main
 
 ROOT = Path(__file__).resolve().parents[3]
 # A kinematic head-on the UAV avoids (fast), with the camera's realism (a detection range,
-# time-stamp jitter) and navigation errors on: every optional kinematic column is written.
+# time-stamp jitter, a second camera) and navigation errors on: every optional kinematic column
+# is written.
 REALISM = ['geometry.kind="cpa"', "geometry.t_cpa_s=28", "geometry.hmd_m=60",
            "geometry.vmd_m=-10", "geometry.relative_heading_deg=180", "duration_s=40",
            "sensor.sigma_az_mrad=1", "sensor.sigma_el_mrad=1", 'daa.avoid="turn"',
            "sensor.detection_range_m=6000", "sensor.timestamp_jitter_s=0.002",
-           "uav.nav_position_sigma_m=0.5", "uav.nav_velocity_sigma_mps=0.05"]
+           "uav.nav_position_sigma_m=0.5", "uav.nav_velocity_sigma_mps=0.05",
+           "sensor.cameras=[{}, {mount_yaw_deg = 180.0}]"]
 SUFFIX_UNITS = (("_rad_s", "rad/s"), ("_mps", "m/s"), ("_norm", "normalised"), ("_rad", "rad"),
                 ("_deg", "deg"), ("_m", "m"), ("_s", "s"))
 NO_UNIT = {"-", "flag", "count", "probability", "ratio"}
