@@ -149,7 +149,7 @@ DEFAULTS = {
         # detection_width_m (docs/realism.md)
         "detection_model": "cut",
         "detection_range_m": 0.0,
-        "detection_width_m": 200.0,  # the logistic's scale (10 % to 90 %: 4.39 of it)
+        "detection_width_m": 250.0,  # the logistic's scale (10 % to 90 %: 4.39 of it)
         "detection_probability": 1.0,  # per frame within range and view (times the logistic's)
         "timestamp_bias_s": 0.0,  # the bearing is taken at t + bias + jitter, stamped t
         "timestamp_jitter_s": 0.0,  # standard deviation, drawn per frame
