@@ -172,7 +172,7 @@ def test_list_names_every_builtin_with_its_description():
     for name, truth, description in builtin_descriptions():
         assert any(line.startswith(name) and truth in line and description in line
                    for line in lines), name
-    assert len(builtin_names()) == 14  # thesis-A..D, jsbsim-A..D, 6 daa-*
+    assert len(builtin_names()) == 15  # thesis-A..D, jsbsim-A..D, 7 daa-*
 
 
 def test_version():
