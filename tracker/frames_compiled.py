@@ -1,6 +1,7 @@
-"""Frame conversions of rows, compiled with numba: Euler angles to rotations, the camera-frame
-bearing of a line of sight and the level-frame bearing and its noise
-(``tracker.records.level_bearings``).
+"""Frame conversions of rows, compiled with numba: Euler angles to rotations and the
+level-frame bearing and its noise (``tracker.records.level_bearings``). (The camera's own
+bearings go through ``tracker.portable``: the simulated truth is the same bits on every
+machine; the tracker's conversions are held to a stated tolerance across machines.)
 
 Why compiled: a closed loop converts one frame's rows at a time (a run each), where numpy's
 per-call overhead is nearly all the cost (some fifty calls a frame, 50-100 us); here a row
@@ -54,29 +55,6 @@ def euler_rows(rpy):
     for i in range(rpy.shape[0]):
         _euler(rpy[i, 0], rpy[i, 1], rpy[i, 2], out[i])
     return out
-
-
-@_jit
-def camera_rows(rel, att, to_body):
-    """True bearings az, el (R,) of relative positions rel (R, 3) (NED) in the camera frames
-    to_body (R, 3, 3) (camera to body) of bodies at attitudes att (R, 3), and the ranges
-    (R,)."""
-    n = rel.shape[0]
-    az = np.empty(n)
-    el = np.empty(n)
-    rng = np.empty(n)
-    E = np.empty((3, 3))
-    M = np.empty((3, 3))
-    for i in range(n):
-        _euler(att[i, 0], att[i, 1], att[i, 2], E)
-        _product(E, to_body[i], M)  # camera to NED
-        x = M[0, 0] * rel[i, 0] + M[1, 0] * rel[i, 1] + M[2, 0] * rel[i, 2]
-        y = M[0, 1] * rel[i, 0] + M[1, 1] * rel[i, 1] + M[2, 1] * rel[i, 2]
-        z = M[0, 2] * rel[i, 0] + M[1, 2] * rel[i, 1] + M[2, 2] * rel[i, 2]
-        az[i] = math.atan2(y, x)
-        el[i] = math.atan2(-z, math.hypot(x, y))
-        rng[i] = math.sqrt(rel[i, 0] * rel[i, 0] + rel[i, 1] * rel[i, 1] + rel[i, 2] * rel[i, 2])
-    return az, el, rng
 
 
 @_jit
