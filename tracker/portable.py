@@ -1,15 +1,15 @@
 """Elementary functions whose bits do not depend on the machine: ``sin``, ``cos``, ``arctan2``,
-``hypot`` of float64 arrays, built from IEEE-754 additions, multiplications, divisions and
+``exp``, ``hypot`` of float64 arrays, built from IEEE-754 additions, multiplications, divisions and
 square roots only (each correctly rounded on every machine, in every SIMD width).
 
 numpy's own ``sin``, ``cos``, ``arctan2`` dispatch on the CPU: on AVX-512 machines (x86-64-v4)
 they run Intel's SVML kernels, elsewhere the C library's ``sin``, whose x86-64 builds choose
 an FMA variant on CPUs that have it; each choice rounds some last bits differently (about 1 in
 1000 values, by 1 ulp). What goes through this module (the kinematic truth, the camera's
-bearings, the true MSC state) is bit for bit the same on any machine; the rest (the tracker's
-filters, BLAS, JSBSim) is the same to rounding.
+bearings and detection chance, the true MSC state) is bit for bit the same on any machine; the
+rest (the tracker's filters, BLAS, JSBSim) is the same to rounding.
 
-Accuracy: ``sin``, ``cos`` within 1 ulp, ``arctan2`` within 2 ulp of the C library's (tested
+Accuracy: ``sin``, ``cos``, ``exp`` within 1 ulp, ``arctan2`` within 2 ulp of the C library's (tested
 against ``math`` on random and special arguments). Arguments: finite, and for ``sin``/``cos``
 of magnitude below 2**26 rad (larger ones are refused: no angle of a run comes near).
 """
@@ -166,3 +166,23 @@ def hypot(x, y):
     """sqrt(x^2 + y^2) (no scaling: for lengths well inside float64's range)."""
     x, y = np.asarray(x, float), np.asarray(y, float)
     return np.sqrt(x * x + y * y)
+
+
+# ln 2 in two parts: _LN2_HI has 32 bits, so k * _LN2_HI is exact for |k| < 2**20
+_LN2_HI = float.fromhex("0x1.62e42fee00000p-1")
+_LN2_LO = float.fromhex("0x1.a39ef35793c76p-33")
+_INV_LN2 = float.fromhex("0x1.71547652b82fep+0")
+_EXP = [float(Fraction(1, factorial(k))) for k in range(0, 15)]  # r^0 .. r^14
+
+
+def exp(x):
+    """e^x: x = k ln 2 + r with |r| <= ln 2 / 2 (Cody and Waite), e^r by its Taylor series to
+    r^14 (the first omitted term below 2**-60 of the value), times 2^k exactly. Within 2 ulp
+    of the C library's; arguments above 709 give inf, below -745 give 0."""
+    x = np.asarray(x, float)
+    xc = np.clip(x, -745.0, 709.0)
+    k = np.floor(xc * _INV_LN2 + 0.5)
+    r = (xc - k * _LN2_HI) - k * _LN2_LO
+    out = np.ldexp(_horner(_EXP, r), k.astype(np.int64))
+    out = np.where(x > 709.0, np.inf, np.where(x < -745.0, 0.0, out))
+    return out[()] if out.ndim == 0 else out

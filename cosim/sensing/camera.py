@@ -174,7 +174,7 @@ def detection_chance(range_m, detection_probability, detection_range_m, detectio
     reach = np.asarray(detection_reach_m, float)
     logistic = width > 0
     with np.errstate(over="ignore"):
-        curve = 1.0 / (1.0 + np.exp((range_m - r50) / np.where(logistic, width, 1.0)))
+        curve = 1.0 / (1.0 + portable.exp((range_m - r50) / np.where(logistic, width, 1.0)))
     within = np.where(logistic, range_m <= reach, range_m <= r50)
     factor = np.where(r50 > 0, np.where(within, np.where(logistic, curve, 1.0), 0.0), 1.0)
     return detection_probability * factor

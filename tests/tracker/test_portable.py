@@ -54,6 +54,15 @@ def test_sin_and_cos_are_within_an_ulp(scale):
     assert _ulps(portable.cos(x), np.array([math.cos(v) for v in x])) <= 1.0
 
 
+@pytest.mark.parametrize("scale", [1e-6, 1.0, 30.0, 700.0])
+def test_exp_is_within_an_ulp_and_saturates(scale):
+    x = np.random.default_rng(3).uniform(-scale, min(scale, 709.0), 20000)
+    x = np.concatenate([x, [0.0, math.log(2.0), -math.log(2.0), 0.5 * math.log(2.0)]])
+    assert _ulps(portable.exp(x), np.array([math.exp(v) for v in x])) <= 1.0
+    assert portable.exp(0.0) == 1.0 and portable.exp(1000.0) == np.inf
+    assert portable.exp(-1000.0) == 0.0
+
+
 @pytest.mark.parametrize("scale", [1e-8, 1.0, 1e6])
 def test_arctan2_is_within_two_ulps_and_keeps_numpys_quadrants(scale):
     rng = np.random.default_rng(2)

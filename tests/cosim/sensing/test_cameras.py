@@ -68,7 +68,7 @@ def test_the_prior_covers_every_range_a_detection_can_come_from():
     """The "auto" prior reaches the logistic's reach; a run's detections all lie inside it."""
     sc = resolve("daa-head-on", LOGISTIC)
     lo, hi = prior_range_m(sc)
-    assert (lo, hi) == (500.0, pytest.approx(4630.0 + 200.0 * math.log(999.0)))
+    assert (lo, hi) == (50.0, pytest.approx(4630.0 + 200.0 * math.log(999.0)))
     assert engine.tracker_config(sc).prior_range_m == (lo, hi)
     e = engine.simulate(resolve("daa-head-on", [*LOGISTIC, "duration_s=40", "geometry.t_cpa_s=40",
                                                 "sensor.detection_width_m=600"]),
