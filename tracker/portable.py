@@ -9,8 +9,8 @@ an FMA variant on CPUs that have it; each choice rounds some last bits different
 bearings and detection chance, the true MSC state) is bit for bit the same on any machine; the
 rest (the tracker's filters, BLAS, JSBSim) is the same to rounding.
 
-Accuracy: ``sin``, ``cos``, ``exp`` within 1 ulp, ``arctan2`` within 2 ulp of the C library's (tested
-against ``math`` on random and special arguments). Arguments: finite, and for ``sin``/``cos``
+Accuracy: ``sin``, ``cos``, ``exp`` within 1 ulp, ``arctan2`` within 2 ulp of the C library's
+(tested against ``math`` on random and special arguments). Arguments: finite, and for ``sin``/``cos``
 of magnitude below 2**26 rad (larger ones are refused: no angle of a run comes near).
 """
 
