@@ -10,8 +10,9 @@ bearings and detection chance, the true MSC state) is bit for bit the same on an
 rest (the tracker's filters, BLAS, JSBSim) is the same to rounding.
 
 Accuracy: ``sin``, ``cos``, ``exp`` within 1 ulp, ``arctan2`` within 2 ulp of the C library's
-(tested against ``math`` on random and special arguments). Arguments: finite, and for ``sin``/``cos``
-of magnitude below 2**26 rad (larger ones are refused: no angle of a run comes near).
+(tested against ``math`` on random and special arguments). Arguments: finite, and for
+``sin``/``cos`` of magnitude below 2**26 rad (larger ones are refused: no angle of a run comes
+near).
 """
 
 from __future__ import annotations
