@@ -174,20 +174,32 @@ def track(record, scenario=None, overrides=(), init_range_m=None,
     return Track(_table(table), json.loads(json.dumps(outputs._clean(summary))), res)
 
 
-def risk(scenario, runs, seed=0, overrides=(), workers=None, backend="processes",
-         out=None) -> Risk:
-    """A risk study (``cosim risk``): every encounter flown unmitigated, mitigated on our
-    tracker and on the oracle; its arms' batches go to ``out`` (or a temporary folder)."""
+def risk(scenario, runs=None, seed=0, overrides=(), workers=None, backend="processes",
+         out=None, target_halfwidth=None, max_runs=None, proposal=None) -> Risk:
+    """A risk study (``cosim risk``): every encounter flown unmitigated and mitigated on our
+    tracker, the sensor-oracle and the oracle; its arms' batches go to ``out`` (or a temporary
+    folder). ``runs`` encounters, or blocks of them until the tracker's risk ratio's 95 % CI
+    half-width is at most ``target_halfwidth`` or ``max_runs`` have flown (``proposal``:
+    "scenario" or "adaptive", the latter by default for such a study)."""
     from .run import risk_study
 
     sc = scenario_of(scenario, overrides)
-    if isinstance(runs, bool) or not isinstance(runs, int) or runs < 1:
-        raise ValueError(f"runs: got {runs!r}; allowed: an integer >= 1")
+    staged = target_halfwidth is not None
+    limit = max_runs if staged else runs
+    name = "max_runs" if staged else "runs"
+    if isinstance(limit, bool) or not isinstance(limit, int) or limit < 1:
+        raise ValueError(f"{name}: got {limit!r}; allowed: an integer >= 1")
+    study = risk_study.Study(sc, _seed(seed), runs=None if staged else runs,
+                             target_halfwidth=target_halfwidth, max_runs=max_runs,
+                             proposal=proposal or ("adaptive" if staged else "scenario"))
+    why = study.problem()
+    if why:
+        raise ValueError(why)
     workers = workers or batch_mod.default_workers()
     with _folder(out) as folder:
-        risk_study.run_study(sc, runs, _seed(seed), folder, workers, backend)
-        facts = {arm: pq.read_table(folder / arm / "run_facts.parquet")
-                 for arm in risk_study.ARMS}
+        risk_study.run_study(study, folder, workers, backend)
+        facts = {arm: pq.read_table(folder / arm / "run_facts.parquet")  # a fixed study's
+                 for arm in risk_study.ARMS if (folder / arm / "run_facts.parquet").exists()}
         return Risk(json.loads((folder / "risk.json").read_text()), facts,
                     None if out is None else folder)
 

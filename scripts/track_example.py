@@ -55,7 +55,9 @@ def main(argv=None):
     print(f"record: {path} ({len(record)} rows, {int(record.valid.sum())} bearings)")
     results = {}
     for name in ("msc-ekf", "imm"):
-        cfg = TrackerConfig(filter=name, p_init="P1")
+        # the example's intruder flies straight in calm air: say so (the default, 0.7 m/s^2,
+        # is for aircraft in turbulence)
+        cfg = TrackerConfig(filter=name, p_init="P1", sigma_q=3e-3)
         results[name] = track_record(record, cfg, init_range_m=3300.0,
                                      init_closing_speed_mps=160.0)
     print(f"{'t [s]':>6s} {'range [m]':>10s} | " + " | ".join(

@@ -16,6 +16,8 @@ SCRIPTS = ROOT / "scripts"
 
 # script -> the test (file::function) that runs it
 COVERED = {
+    "airframe_envelopes.py": "tests/cosim/truth/test_histories.py::"
+                             "test_the_envelope_script_remakes_the_table",
     "autopilot_check.py": "tests/test_scripts.py::test_autopilot_check",
     "bench.py": "tests/test_scripts.py::test_bench_quick",
     "daa_alerting_table.py": "tests/cosim/run/test_risk.py::test_daa_alerting_table_script",
@@ -32,6 +34,7 @@ COVERED = {
     "risk_proposals.py": "tests/cosim/run/test_risk_sequential.py::"
                          "test_risk_proposals_script_quick",
     "track_example.py": "tests/test_scripts.py::test_track_example",
+    "traffic_flown.py": "tests/cosim/traffic/test_traffic_scripts.py::test_flown_script_quick",
     "traffic_sampler.py": "tests/cosim/traffic/test_traffic_scripts.py::test_sampler_script_quick",
     "traffic_weights.py": "tests/cosim/traffic/test_traffic_scripts.py::test_weights_script_quick",
     "tune_tracker.py": "tests/test_scripts.py::test_tune_tracker",
