@@ -17,15 +17,15 @@ from tracker.records import save_record
 @pytest.fixture(scope="module")
 def tracked(tmp_path_factory):
     """thesis-C's bearings and own-ship (a collision course; no truth in the record), tracked
-    from the bearings alone with a quick alert rule (p_lowc >= 0.5 for 3 steps, where the
-    default's 0.3 for 10 never lets go): the alert comes at 6.0 s, ends, comes again and
-    ends."""
+    from the bearings alone in its calm world (the thesis's 1e-4 m/s^2) with a quick alert
+    rule (p_lowc >= 0.5 for 3 steps, where the default's 0.3 for 10 never lets go): the alert
+    comes, ends, comes again and ends."""
     d = tmp_path_factory.mktemp("track-rrd")
     enc = engine.simulate(resolve("thesis-C"), batch.run_seed(1, 0))
     save_record(enc.record(), d / "flight.parquet")
     assert main(["track", str(d / "flight.parquet"), "--out", str(d / "out"), "--rrd",
                  str(d / "t.rrd"), "--set", "daa.alert_probability=0.5", "--set",
-                 "daa.alert_confirm_steps=3"]) == 0
+                 "daa.alert_confirm_steps=3", "--set", "tracker.sigma_q_mps2=1e-4"]) == 0
     rerun_verify(d / "t.rrd")
     return (pq.read_table(d / "out" / "track.parquet").to_pydict(),
             json.loads((d / "out" / "summary.json").read_text()), Rec(d / "t.rrd"))

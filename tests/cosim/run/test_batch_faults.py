@@ -607,7 +607,10 @@ def test_a_signal_while_the_command_starts_is_one_line(tmp_path, sig):
     proc = subprocess.Popen([sys.executable, "-c", "import sys; from cosim.command import main; "
                              "sys.exit(main())", "run", "jsbsim-A", "--out", str(out)],
                             stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
-                            start_new_session=True)
+                            start_new_session=True,
+                            # as from a shell: a test worker may ignore SIGINT, and an ignored
+                            # signal stays ignored in its children
+                            preexec_fn=lambda: signal.signal(sig, signal.SIG_DFL))
     try:
         wait_for(lambda: _numpy_loaded(proc.pid), "numpy's import", proc)
         proc.send_signal(sig)

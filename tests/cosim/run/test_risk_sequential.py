@@ -130,10 +130,14 @@ def test_a_study_to_a_target_halfwidth_stops_there_and_says_why(reference):
     assert s["stopped"]["reason"] == "target" and s["stopped"]["halfwidth"] <= 0.15
     assert doc["runs"]["flown"] == s["flown"] == sum(b["runs"] for b in s["blocks"]) < 400
     lo, hi = doc["risk_ratio"]["tracker"]["ci95"]
-    assert (hi - lo) / 2 == pytest.approx(s["stopped"]["halfwidth"])
+    if hi > lo:  # the interval's half-width
+        assert (hi - lo) / 2 == pytest.approx(s["stopped"]["halfwidth"])
+    else:  # no mitigated NMAC: the bootstrap's [0, 0], the rule of three's half-width read
+        assert lo == hi == 0.0 and s["stopped"]["halfwidth"] > 0
     # the block before the last did not meet the target: the study stopped at the first one
     blocks = [line for line in stdout.splitlines() if line.startswith("cosim risk: block ")]
-    assert len(blocks) == len(s["blocks"]) and "> 0.15" in blocks[-2] and "<= 0.15" in blocks[-1]
+    assert len(blocks) == len(s["blocks"]) and "<= 0.15" in blocks[-1]
+    assert "> 0.15" in blocks[-2] or "the rule waits for" in blocks[-2]
     assert f"study: stopped after {s['flown']} encounters" in stdout
     assert [b["first_run"] for b in s["blocks"]] == [20 * i for i in range(len(s["blocks"]))]
 
