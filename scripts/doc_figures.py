@@ -58,7 +58,8 @@ class Source:
     def shown(self) -> str:
         if self.argv is None:
             return "the scenario defaults (cosim.scenario.schema.DEFAULTS)"
-        return " ".join(a for a in self.argv if a != "--out" and a != "{out}").replace(
+        argv = [Path(self.argv[0]).name, *self.argv[1:]]
+        return " ".join(a for a in argv if a != "--out" and a != "{out}").replace(
             " {out}/", " DIR/")
 
 
@@ -263,7 +264,8 @@ FIGURES = [
 for _t in ("5", "10", "15"):
     FIGURES.append(_fig(f"daa-random-rrel-{_t}s", "daa-random-200",
                         metrics("rmse_at_s", "rrel", _t), "{:.3f}",
-                        ["README.md", "docs/daa.md", "docs/tracking-from-bearings.md"]))
+                        ["docs/daa.md", "docs/tracking-from-bearings.md"]
+                        + (["README.md"] if _t != "5" else [])))
 FIGURES += [
     _fig("daa-random-anees", "daa-random-200", metrics("anees_verdict", "time_mean"),
          "{:.2f}", ["README.md", "docs/daa.md", "docs/tracking-from-bearings.md"]),
@@ -354,7 +356,8 @@ def run_source(src: Source, work: Path, log=sys.stderr) -> tuple[Path, str]:
 def commit() -> str:
     """The last commit that changed what a figure is made of (the code, not the docs)."""
     res = subprocess.run(["git", "log", "-1", "--format=%h", "--abbrev=7", "--", "cosim",
-                          "tracker", "aircraft", "scripts", "pyproject.toml"], cwd=ROOT,
+                          "tracker", "aircraft", "scripts", "pyproject.toml",
+                          ":(exclude)scripts/doc_figures.py"], cwd=ROOT,
                          capture_output=True, text=True)
     return res.stdout.strip() or "unknown"
 
