@@ -19,6 +19,8 @@ COVERED = {
     "autopilot_check.py": "tests/test_scripts.py::test_autopilot_check",
     "bench.py": "tests/test_scripts.py::test_bench_quick",
     "daa_alerting_table.py": "tests/cosim/run/test_risk.py::test_daa_alerting_table_script",
+    "doc_figures.py": "tests/scripts/test_doc_figures.py::"
+                      "test_the_quick_figures_hold_and_a_moved_one_is_named",
     "filter_table.py": "tests/test_scripts.py::test_filter_table_quick",
     "particle_convergence.py": "tests/test_scripts.py::test_particle_convergence",
     "realism_table.py": "tests/test_scripts.py::test_realism_table",
