@@ -210,6 +210,33 @@ def alerting_table(out: Path, stdout: str):
     return "\n" + "\n".join(rows) + "\n"
 
 
+def run_fact(run, key):
+    def read(out: Path, stdout: str):
+        import pyarrow.parquet as pq
+        return pq.read_table(out / "run_facts.parquet").to_pylist()[run][key]
+    return read, f"run_facts.parquet run {run} {key}"
+
+
+def first_decision(run, what):
+    """The run's first avoidance decision (run_facts.parquet avoid_decisions[0]): its straight-on
+    band, its lowest level turn ("lowest": band at change), the change chosen."""
+    def read(out: Path, stdout: str):
+        import pyarrow.parquet as pq
+        d = pq.read_table(out / "run_facts.parquet").to_pylist()[run]["avoid_decisions"][0]
+        level = [(b, c) for b, c, a in zip(d["bands"], d["maneuvers"]["change_deg"],
+                                           d["maneuvers"]["altitude_m"], strict=True)
+                 if a is None]
+        if what == "straight":
+            return f"{level[0][0]:.3f}"
+        if what == "lowest":
+            b, c = min(level)
+            return f"{c:+.0f} deg ({b:.3f})"
+        if what == "chosen":
+            return f"{d['maneuvers']['change_deg'][d['chosen']]:+.0f} deg, {d['stage']}"
+        return f"{d[what]:.1f}"
+    return read, f"run_facts.parquet run {run} avoid_decisions[0] {what}"
+
+
 def cosim(*args):
     return (str(BIN / "cosim"), *args)
 
@@ -226,6 +253,9 @@ SOURCES = {s.name: s for s in [
                                          'daa.avoid="off"', "--out", "{out}"), quick=True),
     Source("thesis-B-imm-run", cosim("run", "thesis-B", "--seed", "1", "--set",
                                      'tracker.filter="imm"', "--out", "{out}"), quick=False),
+    Source("daa-head-on-avoid-7", cosim("batch", "daa-head-on", "--runs", "2", "--seed", "7",
+                                        "--set", "duration_s=70", "--out", "{out}"),
+           quick=False),
     Source("thesis-A-200-rrd-failed", cosim(
         "batch", "thesis-A", "--runs", "200", "--seed", "1", "--out", "{out}",
         "--rrd-dir", "{out}/rrd", "--rrd-failed"), quick=False),
@@ -263,6 +293,18 @@ FIGURES = [
          printed(r"loss of well clear at ([\d.]+) s"), docs=["docs/recording.md", "docs/daa.md"]),
     _fig("thesis-B-imm-run-daa", "thesis-B-imm-run", printed(r"^DAA: (.*?);"),
          docs=["docs/recording.md"]),
+    _fig("avoid-7-alert", "daa-head-on-avoid-7", run_fact(1, "alert_time_s"), "{:.1f}",
+         ["docs/avoidance.md"]),
+    _fig("avoid-7-straight", "daa-head-on-avoid-7", first_decision(1, "straight"),
+         docs=["docs/avoidance.md"]),
+    _fig("avoid-7-lowest", "daa-head-on-avoid-7", first_decision(1, "lowest"),
+         docs=["docs/avoidance.md"]),
+    _fig("avoid-7-chosen", "daa-head-on-avoid-7", first_decision(1, "chosen"),
+         docs=["docs/avoidance.md"]),
+    _fig("avoid-7-end", "daa-head-on-avoid-7", run_fact(1, "avoid_end_s"), "{:.1f}",
+         ["docs/avoidance.md"]),
+    _fig("avoid-7-miss", "daa-head-on-avoid-7", run_fact(1, "miss_distance_m"), "{:.0f}",
+         ["docs/avoidance.md"]),
     _fig("thesis-A-200-recorded", "thesis-A-200-rrd-failed", recorded_share,
          docs=["README.md"]),
     _fig("thesis-C-200-brier-2s", "thesis-C-200", metrics("daa", "brier_at_s", "2"),
