@@ -237,6 +237,26 @@ def first_decision(run, what):
     return read, f"run_facts.parquet run {run} avoid_decisions[0] {what}"
 
 
+def _recorded(out: Path) -> list[str]:
+    import pyarrow.parquet as pq
+    return [r["recorded_because"] for r in pq.read_table(out / "run_facts.parquet").to_pylist()
+            if r.get("recorded_because")]
+
+
+def recorded_count(out: Path, stdout: str):
+    return len(_recorded(out))
+
+
+def recorded_nees(out: Path, stdout: str):
+    """Of the runs --rrd-failed recorded, those recorded on their NEES alone."""
+    return sum(1 for why in _recorded(out) if why.startswith("NEES"))
+
+
+def recorded_diverged(out: Path, stdout: str):
+    """Of the runs --rrd-failed recorded, those whose track diverged or ended early."""
+    return sum(1 for why in _recorded(out) if not why.startswith("NEES"))
+
+
 def cosim(*args):
     return (str(BIN / "cosim"), *args)
 
@@ -258,6 +278,13 @@ SOURCES = {s.name: s for s in [
            quick=False),
     Source("thesis-A-200-rrd-failed", cosim(
         "batch", "thesis-A", "--runs", "200", "--seed", "1", "--out", "{out}",
+        "--rrd-dir", "{out}/rrd", "--rrd-failed"), quick=False),
+    # calm JSBSim: each process flies the encounter once, so 200 runs cost seconds
+    Source("jsbsim-A-200", cosim("batch", "jsbsim-A", "--runs", "200", "--seed", "1",
+                                 "--out", "{out}"), quick=True),
+    Source("thesis-A-200-p2", cosim(
+        "batch", "thesis-A", "--runs", "200", "--seed", "1", "--set",
+        'tracker.initial_guess="thesis"', "--set", 'tracker.p_init="P2"', "--out", "{out}",
         "--rrd-dir", "{out}/rrd", "--rrd-failed"), quick=False),
     Source("thesis-C-200", cosim("batch", "thesis-C", "--runs", "200", "--seed", "1",
                                  "--out", "{out}"), quick=False),
@@ -307,6 +334,26 @@ FIGURES = [
          ["docs/avoidance.md"]),
     _fig("thesis-A-200-recorded", "thesis-A-200-rrd-failed", recorded_share,
          docs=["README.md"]),
+    _fig("thesis-A-200-rrel-5s", "thesis-A-200-rrd-failed", metrics("rmse_at_s", "rrel", "5"),
+         "{:.3f}", ["docs/design.md"]),
+    _fig("thesis-A-200-rrel-12s", "thesis-A-200-rrd-failed",
+         metrics("rmse_at_s", "rrel", "12"), "{:.5f}", ["docs/design.md"]),
+    _fig("thesis-A-200-anees", "thesis-A-200-rrd-failed", metrics("anees_verdict", "time_mean"),
+         "{:.2f}", ["docs/design.md"]),
+    _fig("thesis-A-200-diverged", "thesis-A-200-rrd-failed", metrics("tracks", "diverged"),
+         "{:d}", ["docs/design.md"]),
+    _fig("jsbsim-A-200-rrel-12s", "jsbsim-A-200", metrics("rmse_at_s", "rrel", "12"),
+         "{:.5f}", ["docs/design.md"]),
+    _fig("jsbsim-A-200-anees", "jsbsim-A-200", metrics("anees_verdict", "time_mean"),
+         "{:.2f}", ["docs/design.md"]),
+    _fig("jsbsim-A-200-diverged", "jsbsim-A-200", metrics("tracks", "diverged"), "{:d}",
+         ["docs/design.md"]),
+    _fig("thesis-A-200-p2-recorded", "thesis-A-200-p2", recorded_count, "{:d}",
+         ["README.md"]),
+    _fig("thesis-A-200-p2-diverged-runs", "thesis-A-200-p2", recorded_diverged, "{:d}",
+         ["README.md"]),
+    _fig("thesis-A-200-p2-nees-runs", "thesis-A-200-p2", recorded_nees, "{:d}",
+         ["README.md"]),
     _fig("thesis-C-200-brier-2s", "thesis-C-200", metrics("daa", "brier_at_s", "2"),
          "{:.4f}", ["docs/daa.md"]),
     _fig("thesis-C-200-brier-5s", "thesis-C-200", metrics("daa", "brier_at_s", "5"),
