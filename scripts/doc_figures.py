@@ -257,6 +257,19 @@ def recorded_diverged(out: Path, stdout: str):
     return sum(1 for why in _recorded(out) if not why.startswith("NEES"))
 
 
+def range_at(t_s):
+    """The run's range estimate against the truth, its sigma and the CV model's probability at
+    t_s (run.parquet: 1/z1, the truth from rrel, sigma_z1 / z1^2, mu1)."""
+    def read(out: Path, stdout: str):
+        import pyarrow.parquet as pq
+        run = pq.read_table(out / "run.parquet").to_pydict()
+        i = min(range(len(run["t_s"])), key=lambda k: abs(run["t_s"][k] - t_s))
+        z1, rrel = run["z1_est"][i], run["rrel"][i]
+        return (f"{1 / z1:.0f} m against the true {1 / z1 / (1 + rrel):.0f} m, sigma "
+                f"{run['sigma_z1'][i] / z1 ** 2:.0f} m; the CV model holds {run['mu1'][i]:.3f}")
+    return read, f"run.parquet at {t_s} s: 1/z1_est, the truth from rrel, sigma_z1/z1^2, mu1"
+
+
 def cosim(*args):
     return (str(BIN / "cosim"), *args)
 
@@ -318,6 +331,8 @@ FIGURES = [
          printed(r"^DAA: alert at ([\d.]+) s"), docs=["docs/recording.md", "docs/daa.md"]),
     _fig("daa-head-on-open-run-lowc", "daa-head-on-open-run",
          printed(r"loss of well clear at ([\d.]+) s"), docs=["docs/recording.md", "docs/daa.md"]),
+    _fig("thesis-B-imm-run-12s", "thesis-B-imm-run", range_at(12.0),
+         docs=["docs/recording.md"]),
     _fig("thesis-B-imm-run-daa", "thesis-B-imm-run", printed(r"^DAA: (.*?);"),
          docs=["docs/recording.md"]),
     _fig("avoid-7-alert", "daa-head-on-avoid-7", run_fact(1, "alert_time_s"), "{:.1f}",
@@ -433,6 +448,15 @@ def layout_errors(root: Path) -> list[str]:
     errors = [f"{path.relative_to(root)}:{line}: marker fig:{name} is not a registered figure"
               for name, places in found.items() if name not in BY_NAME
               for path, line, _ in places]
+    for path in doc_files(root):
+        for n, line in enumerate(path.read_text().splitlines(), 1):
+            # a line that opens with an HTML comment is an HTML block in markdown: the rest of
+            # the line would be shown raw and the paragraph broken (a block figure's own
+            # marker line is meant to be one)
+            if re.match(r"\s*<!-- (fig|stamp):", line) and \
+                    not re.fullmatch(r"<!-- fig:[\w.-]+ -->", line.strip()):
+                errors.append(f"{path.relative_to(root)}:{n}: a marker opens the line; "
+                              "start the line with a word")
     for fig in FIGURES:
         files = {str(p.relative_to(root)) for p, _, _ in found.get(fig.name, [])}
         for doc in fig.docs:

@@ -87,7 +87,13 @@ def test_a_slow_figure_without_its_stamp_or_an_unknown_marker_is_refused(tmp_pat
     assert res.returncode == 2
     assert "README.md: slow figure thesis-C-200-lead without its <!-- stamp:thesis-C-200 -->" \
         in res.stderr
-    readme.write_text(text + "\n<!-- fig:no-such-figure -->1<!-- /fig -->\n")
+    readme.write_text(text + "\nsee <!-- fig:no-such-figure -->1<!-- /fig -->\n")
     res = doc_figures("--list", "--root", root)
     assert res.returncode == 2
     assert "marker fig:no-such-figure is not a registered figure" in res.stderr
+    # a marker opening a line would make markdown show that line raw
+    marker = "<!-- fig:thesis-A-200-recorded -->"
+    readme.write_text(text.replace(f"records {marker}", f"records\n{marker}"))
+    res = doc_figures("--list", "--root", root)
+    assert res.returncode == 2
+    assert "README.md:" in res.stderr and "a marker opens the line" in res.stderr
