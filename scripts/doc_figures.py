@@ -270,6 +270,31 @@ def range_at(t_s):
     return read, f"run.parquet at {t_s} s: 1/z1_est, the truth from rrel, sigma_z1/z1^2, mu1"
 
 
+def _facts(out: Path) -> list[dict]:
+    import pyarrow.parquet as pq
+    return pq.read_table(out / "run_facts.parquet").to_pylist()
+
+
+def facts_range(key, fmt="{:.1f}"):
+    def read(out: Path, stdout: str):
+        vals = [r[key] for r in _facts(out) if r.get(key) is not None]
+        return f"{fmt.format(min(vals))}-{fmt.format(max(vals))}"
+    return read, f"run_facts.parquet {key}: least-most"
+
+
+def facts_median_abs(key):
+    def read(out: Path, stdout: str):
+        import numpy as np
+        return float(np.median([abs(r[key]) for r in _facts(out)]))
+    return read, f"run_facts.parquet median |{key}|"
+
+
+def facts_count(key):
+    def read(out: Path, stdout: str):
+        return sum(1 for r in _facts(out) if r.get(key) is not None)
+    return read, f"run_facts.parquet runs with {key}"
+
+
 def cosim(*args):
     return (str(BIN / "cosim"), *args)
 
@@ -288,6 +313,11 @@ SOURCES = {s.name: s for s in [
                                      'tracker.filter="imm"', "--out", "{out}"), quick=False),
     Source("daa-head-on-avoid-7", cosim("batch", "daa-head-on", "--runs", "2", "--seed", "7",
                                         "--set", "duration_s=70", "--out", "{out}"),
+           quick=False),
+    Source("daa-head-on-20-turn", cosim("batch", "daa-head-on", "--runs", "20", "--seed", "7",
+                                        "--out", "{out}"), quick=False),
+    Source("daa-head-on-20-off", cosim("batch", "daa-head-on", "--runs", "20", "--seed", "7",
+                                       "--set", 'daa.avoid="off"', "--out", "{out}"),
            quick=False),
     Source("thesis-A-200-rrd-failed", cosim(
         "batch", "thesis-A", "--runs", "200", "--seed", "1", "--out", "{out}",
@@ -346,6 +376,30 @@ FIGURES = [
     _fig("avoid-7-end", "daa-head-on-avoid-7", run_fact(1, "avoid_end_s"), "{:.1f}",
          ["docs/avoidance.md"]),
     _fig("avoid-7-miss", "daa-head-on-avoid-7", run_fact(1, "miss_distance_m"), "{:.0f}",
+         ["docs/avoidance.md"]),
+    _fig("dho20-off-nmac", "daa-head-on-20-off", metrics("daa", "nmac_runs"), "{:d}",
+         ["docs/avoidance.md"]),
+    _fig("dho20-off-lowc", "daa-head-on-20-off", metrics("daa", "lowc_runs"), "{:d}",
+         ["docs/avoidance.md"]),
+    _fig("dho20-off-hmd", "daa-head-on-20-off", facts_median_abs("hmd_m"), "{:.1f}",
+         ["docs/avoidance.md"]),
+    _fig("dho20-off-alerted", "daa-head-on-20-off", metrics("daa", "alerted_runs"), "{:d}",
+         ["docs/avoidance.md"]),
+    _fig("dho20-turn-nmac", "daa-head-on-20-turn", metrics("daa", "mitigated", "nmac_runs"),
+         "{:d}", ["docs/avoidance.md"]),
+    _fig("dho20-turn-lowc", "daa-head-on-20-turn", metrics("daa", "mitigated", "lowc_runs"),
+         "{:d}", ["docs/avoidance.md"]),
+    _fig("dho20-turn-hmd", "daa-head-on-20-turn", facts_median_abs("hmd_m"), "{:.1f}",
+         ["docs/avoidance.md"]),
+    _fig("dho20-turn-alerted", "daa-head-on-20-turn", facts_count("alert_time_s"), "{:d}",
+         ["docs/avoidance.md"]),
+    _fig("dho20-turn-turned", "daa-head-on-20-turn",
+         metrics("daa", "mitigated", "avoiding_runs"), "{:d}", ["docs/avoidance.md"]),
+    _fig("dho20-turn-alert-times", "daa-head-on-20-turn", facts_range("alert_time_s"),
+         docs=["docs/avoidance.md"]),
+    _fig("dho20-turn-heading", "daa-head-on-20-turn", facts_range("max_heading_change_deg"),
+         docs=["docs/avoidance.md"]),
+    _fig("dho20-turn-ended", "daa-head-on-20-turn", facts_count("avoid_end_s"), "{:d}",
          ["docs/avoidance.md"]),
     _fig("thesis-A-200-recorded", "thesis-A-200-rrd-failed", recorded_share,
          docs=["README.md"]),
