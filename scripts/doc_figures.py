@@ -578,9 +578,11 @@ def write(root: Path, values: dict[str, str], stamped: set[str]) -> list[Path]:
 
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0],
+                                 epilog="\n\n".join(__doc__.split("\n\n")[1:]),
                                  formatter_class=argparse.RawDescriptionHelpFormatter)
-    mode = ap.add_mutually_exclusive_group(required=True)
-    mode.add_argument("--check", action="store_true", help="re-run and compare (exit 1: moved)")
+    mode = ap.add_mutually_exclusive_group()
+    mode.add_argument("--check", action="store_true",
+                      help="re-run and compare (exit 1: moved); the default")
     mode.add_argument("--write", action="store_true", help="re-run and rewrite the docs")
     mode.add_argument("--list", action="store_true", help="list the figures")
     ap.add_argument("--quick", action="store_true", help="only the quick figures")
