@@ -17,13 +17,15 @@ they were measured on:
     python scripts/doc_figures.py --check --slow     # ... and the slow ones
     python scripts/doc_figures.py --quick --check    # only the quick ones (what a test runs)
     python scripts/doc_figures.py --write [--slow]   # rewrite the docs' values (and stamps)
-    python scripts/doc_figures.py --write --slow --only daa-random-anees \
-        --use daa-random-200=out/R                   # from a folder its command already wrote
+    python scripts/doc_figures.py --write --only daa-random-anees --use daa-random-200=out/R
+                                    # read a folder its command already wrote
 
 A figure is compared at the precision the doc prints it (its format). ``--check`` exits 1
 naming each figure that moved, with its doc value and the new one; 2 on a doc that lacks a
-registered figure's marker, holds a marker no figure registers, or a slow figure without its
-source's stamp in the same file.
+registered figure's marker, holds a marker no figure registers or one that opens a line
+(markdown would show that line raw), or a slow figure without its source's stamp in the same
+file. A stamp's commit is the last one that changed the code (cosim, tracker, aircraft,
+scripts), so a docs-only commit does not move it.
 """
 
 from __future__ import annotations
@@ -537,13 +539,19 @@ def run_source(src: Source, work: Path, log=sys.stderr) -> tuple[Path, str]:
     return out, res.stdout
 
 
+CODE = ("cosim", "tracker", "aircraft", "scripts", "pyproject.toml",
+        ":(exclude)scripts/doc_figures.py")
+
+
 def commit() -> str:
-    """The last commit that changed what a figure is made of (the code, not the docs)."""
-    res = subprocess.run(["git", "log", "-1", "--format=%h", "--abbrev=7", "--", "cosim",
-                          "tracker", "aircraft", "scripts", "pyproject.toml",
-                          ":(exclude)scripts/doc_figures.py"], cwd=ROOT,
-                         capture_output=True, text=True)
-    return res.stdout.strip() or "unknown"
+    """The last commit that changed what a figure is made of (the code, not the docs), and
+    whether the code measured differs from it."""
+    def git(*args):
+        return subprocess.run(["git", *args], cwd=ROOT, capture_output=True,
+                              text=True).stdout.strip()
+    head = git("log", "-1", "--format=%h", "--abbrev=7", "--", *CODE) or "unknown"
+    return head + (" with uncommitted changes" if git("status", "--porcelain", "--", *CODE)
+                   else "")
 
 
 def measure(figs: list[Figure], work: Path, made: dict[str, Path]) -> dict[str, str]:
