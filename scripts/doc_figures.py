@@ -297,6 +297,26 @@ def facts_count(key):
     return read, f"run_facts.parquet runs with {key}"
 
 
+def table_block(out: Path, stdout: str):
+    """The Markdown table a script printed (its lines that start with |)."""
+    return "\n" + "\n".join(ln for ln in stdout.splitlines() if ln.startswith("|")) + "\n"
+
+
+def filter_row(row, key, fmt):
+    def read(out: Path, stdout: str):
+        table = json.loads((out / "filter_table.json").read_text())
+        r = next(r for r in table["rows"] if r["name"] == row)
+        return ", ".join(fmt.format(v) for v in r[key])
+    return read, f"filter_table.json row {row} {key}"
+
+
+def filter_row_value(row, key):
+    def read(out: Path, stdout: str):
+        table = json.loads((out / "filter_table.json").read_text())
+        return next(r for r in table["rows"] if r["name"] == row)[key]
+    return read, f"filter_table.json row {row} {key}"
+
+
 def cosim(*args):
     return (str(BIN / "cosim"), *args)
 
@@ -321,6 +341,10 @@ SOURCES = {s.name: s for s in [
     Source("daa-head-on-20-off", cosim("batch", "daa-head-on", "--runs", "20", "--seed", "7",
                                        "--set", 'daa.avoid="off"', "--out", "{out}"),
            quick=False),
+    Source("filter-table-daa-random", (
+        sys.executable, str(ROOT / "scripts" / "filter_table.py"), "daa-random", "--runs", "200",
+        "--seed", "1", "--workers", "2", "--rows", "ours", "pf", "bound", "--times", "5", "10",
+        "15", "20", "--out", "{out}"), quick=False),
     Source("thesis-A-200-rrd-failed", cosim(
         "batch", "thesis-A", "--runs", "200", "--seed", "1", "--out", "{out}",
         "--rrd-dir", "{out}/rrd", "--rrd-failed"), quick=False),
@@ -403,6 +427,25 @@ FIGURES = [
          docs=["docs/avoidance.md"]),
     _fig("dho20-turn-ended", "daa-head-on-20-turn", facts_count("avoid_end_s"), "{:d}",
          ["docs/avoidance.md"]),
+    _fig("filter-daa-table", "filter-table-daa-random", table_block,
+         docs=["docs/tracking-from-bearings.md"]),
+    _fig("filter-daa-pf-cost", "filter-table-daa-random",
+         metrics("reference_cpu_seconds_per_run", file="filter_table.json"), "{:.2f}",
+         ["docs/tracking-from-bearings.md"]),
+    _fig("filter-daa-ratios", "filter-table-daa-random",
+         filter_row("ours", "ratio_to_reference", "{:.2f}"),
+         docs=["docs/tracking-from-bearings.md", "README.md"]),
+    _fig("filter-daa-both-live", "filter-table-daa-random",
+         filter_row("ours", "ratio_to_reference_both_live", "{:.2f}"),
+         docs=["docs/tracking-from-bearings.md"]),
+    _fig("filter-daa-scored", "filter-table-daa-random", filter_row("ours", "n_scored", "{}"),
+         docs=["docs/tracking-from-bearings.md"]),
+    _fig("filter-daa-bound", "filter-table-daa-random",
+         filter_row("bound", "ratio_to_reference", "{:.2f}"),
+         docs=["docs/tracking-from-bearings.md"]),
+    _fig("filter-daa-pf-anees", "filter-table-daa-random",
+         filter_row_value("pf", "anees_time_mean"), "{:.2f}",
+         ["docs/tracking-from-bearings.md"]),
     _fig("thesis-A-200-recorded", "thesis-A-200-rrd-failed", recorded_share,
          docs=["README.md"]),
     _fig("thesis-A-200-rrel-5s", "thesis-A-200-rrd-failed", metrics("rmse_at_s", "rrel", "5"),
@@ -441,11 +484,10 @@ FIGURES = [
 for _t in ("5", "10", "15"):
     FIGURES.append(_fig(f"daa-random-rrel-{_t}s", "daa-random-200",
                         metrics("rmse_at_s", "rrel", _t), "{:.3f}",
-                        ["docs/daa.md", "docs/tracking-from-bearings.md"]
-                        + (["README.md"] if _t != "5" else [])))
+                        ["docs/daa.md"] + (["README.md"] if _t != "5" else [])))
 FIGURES += [
     _fig("daa-random-anees", "daa-random-200", metrics("anees_verdict", "time_mean"),
-         "{:.2f}", ["README.md", "docs/daa.md", "docs/tracking-from-bearings.md"]),
+         "{:.2f}", ["README.md", "docs/daa.md"]),
     _fig("daa-random-lowc-runs", "daa-random-200", metrics("daa", "lowc_runs"), "{:d}",
          ["README.md", "docs/daa.md"]),
     _fig("daa-random-missed", "daa-random-200", metrics("daa", "missed_alerts"), "{:d}",
