@@ -215,6 +215,7 @@ def test_the_quick_start_lines_run_in_order(tmp_path, monkeypatch, capsys):
     assert (tmp_path / "out" / "track" / "track.parquet").exists()
     summary = json.loads((tmp_path / "out" / "track" / "summary.json").read_text())
     assert summary["record"] == "out/run1/record.parquet" and summary["bearings"] > 100
+    assert summary["nis_consistent"]  # tracked with the settings of the world it came from
 
 
 def test_the_one_process_flag_the_readme_names_works():
