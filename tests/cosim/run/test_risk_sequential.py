@@ -16,10 +16,11 @@ from cosim.scenario import resolve
 from cosim.scenario.sampling import draw
 from tests.cosim.faults import cosim_popen, cosim_run, kill_quietly, wait_for
 
-# Kinematic encounters, 18 s, 5 Hz, straight flights passing within 300 m and 40 m: about 4 in
-# 10 are NMACs unmitigated; the UAV avoids at 4 deg/s on a track started from the truth, and
-# fails about one NMAC in three
-FREQUENT = ["geometry.kind=\"cpa\"", "geometry.t_cpa_s=16", "duration_s=18", "uav.maneuvers=[]",
+# Kinematic encounters, 9 s, 5 Hz, straight flights passing within 300 m and 40 m: about 4 in
+# 10 are NMACs unmitigated; the UAV avoids on a track started from the truth, 7 s before the
+# closest approach, and fails about one NMAC in three (with 16 s it fails none: the test of the
+# weights on the mitigated arm would be 0 against 0)
+FREQUENT = ["geometry.kind=\"cpa\"", "geometry.t_cpa_s=7", "duration_s=9", "uav.maneuvers=[]",
             "tracker.initial_guess=\"truth\"", "daa.avoid=\"turn\"", "daa.samples=8",
             "daa.avoid_turn_rate_dps=4", "sensor.rate_hz=5", "uav.process_noise_mps2=0",
             "target.process_noise_mps2=0",
