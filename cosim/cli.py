@@ -614,6 +614,17 @@ def _fmt(v):
     return "n/a" if v is None or v != v else f"{v:.4f}"
 
 
+
+def rrd_options(sp, where, which, why=""):
+    """--rrd-dir, --rrd-runs and --rrd-failed of a batch or a study."""
+    sp.add_argument("--rrd-dir", metavar="DIR", help=f"write Rerun recordings of chosen runs "
+                    f"{where}")
+    sp.add_argument("--rrd-runs", metavar="LIST", help=f"{which}: indices and ranges, "
+                    "e.g. 0-9,15")
+    sp.add_argument("--rrd-failed", action="store_true", help="also record the runs whose "
+                    "track diverged or ended while bearings still came, or whose NEES left its "
+                    f"95 %% chi-square band{why}")
+
 def build_parser():
     names = ", ".join(builtin_names())
     p = Parser(
@@ -710,13 +721,8 @@ def build_parser():
                         formatter_class=argparse.RawDescriptionHelpFormatter)
     job_options(sp, "runs", "the batch", "replace another job's files in --out DIR "
                 "(otherwise a folder that holds another batch, run or track is refused)")
-    sp.add_argument("--rrd-dir", metavar="DIR", help="write Rerun recordings of chosen runs "
-                    "here (run-NNNNNN.rrd)")
-    sp.add_argument("--rrd-runs", metavar="LIST", help="runs to record: indices and ranges, "
-                    "e.g. 0-9,15")
-    sp.add_argument("--rrd-failed", action="store_true", help="also record the runs whose "
-                    "track diverged or ended while bearings still came, or whose NEES left its "
-                    "95 %% chi-square band; run_facts.parquet says why (recorded_because)")
+    rrd_options(sp, "here (run-NNNNNN.rrd)", "runs to record",
+                "; run_facts.parquet says why (recorded_because)")
     sp.set_defaults(func=cmd_batch)
     sp = sub.add_parser("risk", help="risk ratios: the runs flown unmitigated, mitigated on our "
                                      "tracker and on the oracle arms",
@@ -761,13 +767,8 @@ def build_parser():
     sp.add_argument("--allow-failures", type=int, metavar="N", default=None,
                     help="accept up to N runs that failed in an arm (left out of every ratio, "
                          "the table says how many) instead of exiting 1")
-    sp.add_argument("--rrd-dir", metavar="DIR", help="write Rerun recordings of chosen runs "
-                    "here, each arm's in DIR/ARM (run-NNNNNN.rrd)")
-    sp.add_argument("--rrd-runs", metavar="LIST", help="runs to record in every arm: indices "
-                    "and ranges, e.g. 0-9,15")
-    sp.add_argument("--rrd-failed", action="store_true", help="also record the runs whose "
-                    "track diverged or ended while bearings still came, or whose NEES left its "
-                    "95 %% chi-square band")
+    rrd_options(sp, "here, each arm's in DIR/ARM (run-NNNNNN.rrd)",
+                "runs to record in every arm")
     sp.set_defaults(func=cmd_risk)
     sp = sub.add_parser("encounters", help="the encounters of an encounter-model scenario, "
                                            "sampled, not flown: tracks and weights as CSV",

@@ -135,12 +135,7 @@ def ratio_summary(mitigated, unmitigated, weights=None, indices=None):
     return {
         "ratio": block(m),
         "induced": block(induced),
-        "counts": {"runs": int(m.size), "weight_sum": float(w.sum()),
-                   "mitigated_events": int(m.sum()), "unmitigated_events": int(n.sum()),
-                   "induced_events": int(induced.sum()),
-                   "mitigated_weighted": float(np.sum(w * m)),
-                   "unmitigated_weighted": float(den),
-                   "induced_weighted": float(np.sum(w * induced))},
+        "counts": event_counts(m, n, induced, w),
     }
 
 
@@ -207,12 +202,7 @@ def summaries(cases, weights=None, resamples=RESAMPLES, seed=BOOTSTRAP_SEED, dif
         out[k] = {
             "ratio": block(m, 0),
             "induced": block(induced, 1),
-            "counts": {"runs": int(m.size), "weight_sum": float(w.sum()),
-                       "mitigated_events": int(m.sum()), "unmitigated_events": int(n.sum()),
-                       "induced_events": int(induced.sum()),
-                       "mitigated_weighted": float(np.sum(w * m)),
-                       "unmitigated_weighted": float(den),
-                       "induced_weighted": float(np.sum(w * induced))},
+            "counts": event_counts(m, n, induced, w),
         }
     for a, b in differences:
         va, vb = out[a]["ratio"]["value"], out[b]["ratio"]["value"]
@@ -225,3 +215,14 @@ def summaries(cases, weights=None, resamples=RESAMPLES, seed=BOOTSTRAP_SEED, dif
         out[f"{a} - {b}"] = {"value": va - vb, "ci95": [
             _none(v) for v in _percentile_interval(va - vb, diff)]}
     return out
+
+
+def event_counts(m, n, induced, w):
+    """The counts behind a ratio: runs, weights, and the mitigated, unmitigated and induced
+    events, plain and weighted."""
+    return {"runs": int(m.size), "weight_sum": float(w.sum()),
+            "mitigated_events": int(m.sum()), "unmitigated_events": int(n.sum()),
+            "induced_events": int(induced.sum()),
+            "mitigated_weighted": float(np.sum(w * m)),
+            "unmitigated_weighted": float(np.sum(w * n)),
+            "induced_weighted": float(np.sum(w * induced))}
