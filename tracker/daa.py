@@ -965,3 +965,33 @@ def alerting_figures(lowc, lowc_start, alert_time):
         "false_alerts": int((alerted & ~lowc).sum()),
         "median_alert_lead_s": float(np.median(leads)) if leads.size else None,
     }
+
+
+def pooled_alerting(sets, threshold, confirm_steps):
+    """``alerting_figures`` over several batches at one rule, pooled run by run: ``sets`` holds
+    (t (K,), p_lowc (N, K), lowc (N,), lowc_start (N,)) per batch (K may differ)."""
+    lowc, start, at = [], [], []
+    for t, p, lc, st in sets:
+        lowc.append(np.asarray(lc, bool))
+        start.append(np.asarray(st, float))
+        at.append(first_time(alerts(p, threshold, confirm_steps), t))
+    return alerting_figures(np.concatenate(lowc), np.concatenate(start), np.concatenate(at))
+
+
+def choose_operating_point(sets, thresholds, confirms, max_missed_share=0.02):
+    """The alert rule (threshold, confirm_steps) chosen on tuning batches: of the rules whose
+    pooled missed share is at most ``max_missed_share``, the one with the fewest false
+    alerts; ties go to the longer median lead, then to the lower threshold. A missed loss
+    costs safety and a false alert only a nuisance maneuver, so misses bound and false alerts
+    rank. None when no rule keeps the misses that low."""
+    best, key = None, None
+    for thr in thresholds:
+        for m in confirms:
+            f = pooled_alerting(sets, thr, m)
+            if f["missed_alerts"] > max_missed_share * max(f["lowc_runs"], 1):
+                continue
+            lead = -np.inf if f["median_alert_lead_s"] is None else f["median_alert_lead_s"]
+            k = (f["false_alerts"], -lead, thr, m)
+            if key is None or k < key:
+                best, key = (float(thr), int(m), f), k
+    return best

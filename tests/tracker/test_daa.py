@@ -282,6 +282,31 @@ def test_alerting_figures():
                  "false_alerts": 1, "median_alert_lead_s": 6.0}
 
 
+def _ramp_set():
+    """Four runs on t = 0..9 s: two lose well clear at 8 s, two stay clear. p_lowc rises
+    linearly to 0.9 in the losses and to 0.5 (run 3) and 0.2 (run 4) in the clear ones."""
+    t = np.arange(10.0)
+    p = np.stack([np.linspace(0, 0.9, 10), np.linspace(0, 0.9, 10),
+                  np.linspace(0, 0.5, 10), np.linspace(0, 0.2, 10)])
+    return t, p, np.array([True, True, False, False]), np.array([8.0, 8.0, np.nan, np.nan])
+
+
+def test_the_operating_point_bounds_misses_then_ranks_false_alerts():
+    sets = [_ramp_set(), _ramp_set()]
+    # 0.1 alerts both clear runs falsely, 0.3 run 3 only, 0.6 neither; at 0.6 for 1 step the
+    # losses alert at 6 s, 2 s ahead
+    thr, m, f = daa.choose_operating_point(sets, [0.1, 0.3, 0.6, 0.95], [1, 4])
+    assert (thr, m) == (0.6, 1)
+    assert f["false_alerts"] == 0 and f["missed_alerts"] == 0 and f["runs"] == 8
+    assert f["median_alert_lead_s"] == pytest.approx(2.0)
+    # 0.6 for 4 steps confirms at 9 s, after the loss began: missed, so not chosen
+    assert daa.pooled_alerting(sets, 0.6, 4)["missed_alerts"] == 4
+    # with misses allowed, 0.95 (never alerts, no false alert) still loses to 0.6: the tie on
+    # false alerts goes to the longer lead; a bound of 0 % keeps 0.95 out altogether
+    assert daa.choose_operating_point(sets, [0.95, 0.6], [1], 1.0)[:2] == (0.6, 1)
+    assert daa.choose_operating_point(sets, [0.95], [1]) is None
+
+
 def test_daa_sums_add_up_and_score():
     rng = np.random.default_rng(2)
     p = rng.random((6, 20))

@@ -161,6 +161,32 @@ def test_daa_alerting_table_script(collision_batch):
     assert int(rows[1][2]) <= int(rows[0][2])  # a higher threshold alerts no more often
 
 
+def test_daa_alerting_table_chooses_on_tuning_batches_and_reports_held_out(collision_batch,
+                                                                          tmp_path):
+    """--tune picks the rule from the tuning batches alone and reports it on the held-out
+    ones; its pooled row is the one-batch table's row for that rule."""
+    _, out, _ = collision_batch
+    script = str(ROOT / "scripts" / "daa_alerting_table.py")
+    res = subprocess.run([sys.executable, script, "--tune", str(out), "--report", str(out),
+                          "--thresholds", "0.5,0.9", "--confirm", "3", "--max-missed-pct", "100"],
+                         capture_output=True, text=True, timeout=300)
+    assert res.returncode == 0, res.stderr
+    m = re.search(r"^chosen on .*: alert at p_lowc >= ([\d.]+) for (\d+) steps", res.stdout,
+                  re.M)
+    assert m, res.stdout
+    one = subprocess.run([sys.executable, script, str(out), "--thresholds", m[1],
+                          "--confirm", m[2]], capture_output=True, text=True, timeout=300)
+    row = [r for r in one.stdout.splitlines() if r.startswith(f"| {m[1]} |")][0].split("|")
+    pooled = [r for r in res.stdout.splitlines() if r.startswith("| tuning, pooled |")][0]
+    held = [r for r in res.stdout.splitlines() if "(held out)" in r][0]
+    assert pooled.split("|")[3].split("(")[0].strip() == row[4].strip()  # missed
+    assert pooled.split("|")[2:] == held.split("|")[2:]  # the same batch, the same figures
+    bad = subprocess.run([sys.executable, script, "--tune", str(tmp_path / "none")],
+                         capture_output=True, text=True, timeout=300)
+    assert bad.returncode == 2 and "none: no runs.parquet" in bad.stderr
+    assert "Traceback" not in bad.stderr
+
+
 @pytest.mark.parametrize("override, message", [
     ("daa.well_clear=\"tcas\"", r"^daa.well_clear: got 'tcas'; allowed: 'do365-noncoop' \| "
                                 r"'do365' \| 'suas' \| 'nmac'$"),
