@@ -12,11 +12,12 @@ def test_daa_uncor_is_the_risk_set_on_the_model_in_the_daa_world():
     sc, risk = resolve("daa-uncor"), resolve("daa-risk")
     assert sc["geometry"]["kind"] == "uncor" and sc["truth"] == "jsbsim"
     assert sc["weight"]["relative_speed"] is True
+    own = ("wind_speed_mps", "wind_from_deg", "filter")
     for table in ("environment", "sensor", "tracker", "daa"):  # daa-risk's world ...
-        assert {k: v for k, v in sc[table].items() if k not in ("wind_speed_mps",
-                                                                "wind_from_deg")} == \
-            {k: v for k, v in risk[table].items() if k not in ("wind_speed_mps",
-                                                                "wind_from_deg")}, table
+        assert {k: v for k, v in sc[table].items() if k not in own} == \
+            {k: v for k, v in risk[table].items() if k not in own}, table
+    # ... but a bank of IMMs inside the mixture: the model's intruders turn and climb
+    assert (sc["tracker"]["filter"], risk["tracker"]["filter"]) == ("imm", "msc-ekf")
     assert sc["sample"] == {k: v for k, v in risk["sample"].items() if k.startswith(
         "environment.")}  # ... with its wind drawn as daa-risk's
     assert sc["daa"]["avoid"] == "turn"  # the closed loop on
