@@ -2,9 +2,12 @@
 frequency of a loss of well clear within the look-ahead (from the truth), over every live step of
 every run, in the bins of metrics.json's ``daa.reliability``.
 
-    python scripts/reliability_diagram.py BATCH_DIR [--out FILE.png]
+    python scripts/reliability_diagram.py BATCH_DIR [--out FILE.png] [--weighted]
 
-Prints the bins as a table and writes the PNG (default BATCH_DIR/reliability.png).
+Prints the bins as a table and writes the PNG (default BATCH_DIR/reliability.png). With
+--weighted each step counts with its run's importance weight (run_facts.parquet ``weight``), as
+an importance-sampled set's figures do, computed from runs.parquet (``p_lowc`` against
+``lowc_ahead_true``); the table then adds each bin's effective steps.
 """
 
 from __future__ import annotations
@@ -26,15 +29,46 @@ def load(batch_dir):
     return doc
 
 
+def weighted(batch_dir, doc):
+    """``doc`` with its reliability replaced by the weighted one (tracker.daa)."""
+    import numpy as np
+    import pyarrow.parquet as pq
+
+    sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+    from tracker import daa
+
+    out = Path(batch_dir)
+    steps = pq.read_table(out / "runs.parquet",
+                          columns=["run", "p_lowc", "lowc_ahead_true"]).to_pydict()
+    facts = pq.read_table(out / "run_facts.parquet")
+    runs = np.array(steps["run"])
+    order = np.unique(runs)
+    k = int(np.sum(runs == order[0]))
+    # a set sampled from its nominal distribution has no weights: each run weighs 1
+    weight = dict(zip(facts.column("run").to_pylist(), facts.column("weight").to_pylist()
+                      if "weight" in facts.column_names else [1.0] * facts.num_rows,
+                      strict=True))
+    p = np.array(steps["p_lowc"], float).reshape(len(order), k)
+    o = np.array([np.nan if v is None else v for v in steps["lowc_ahead_true"]],
+                 float).reshape(len(order), k)
+    rel = daa.weighted_reliability(p, o, [weight[r] for r in order])
+    rel = {key: [None if isinstance(v, float) and v != v else v for v in np.asarray(a).tolist()]
+           for key, a in rel.items()}
+    return {**doc, "daa": {**doc["daa"], "reliability": rel, "weighted": True}}
+
+
 def table(doc):
     rel = doc["daa"]["reliability"]
     edges = rel["bin_edges"]
-    lines = ["| p_lowc bin | steps | mean predicted | observed frequency |", "|---|---|---|---|"]
+    eff = rel.get("effective_steps")
+    lines = ["| p_lowc bin | steps | mean predicted | observed frequency |"
+             + (" effective steps |" if eff else ""), "|---|---|---|---|" + ("---|" if eff else "")]
     for i, n in enumerate(rel["count"]):
         mp, of = rel["mean_predicted"][i], rel["observed_frequency"][i]
         lines.append(f"| {edges[i]:.1f}-{edges[i + 1]:.1f} | {n} | "
                      f"{'-' if mp is None else format(mp, '.3f')} | "
-                     f"{'-' if of is None else format(of, '.3f')} |")
+                     f"{'-' if of is None else format(of, '.3f')} |"
+                     + (f" {eff[i]:.0f} |" if eff else ""))
     return lines
 
 
@@ -63,8 +97,9 @@ def plot(doc, out):
     ax.set_ylim(-0.02, 1.02)
     ax.set_ylabel("observed frequency of loss of well clear")
     brier = d.get("brier_all_steps")
+    runs = f"{d['runs']} runs{', weighted' if d.get('weighted') else ''}"
     ax.set_title(f"{doc['scenario']}: {d['well_clear']}, look-ahead {d['lookahead_s']:g} s, "
-                 f"{d['runs']} runs\nBrier score over all steps "
+                 f"{runs}\nBrier score over all steps "
                  f"{'n/a' if brier is None else format(brier, '.4f')}", fontsize=10)
     ax.legend(loc="upper left", fontsize=8)
     ax.grid(alpha=0.3)
@@ -83,8 +118,12 @@ def main(argv=None):
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("batch_dir")
     ap.add_argument("--out", help="the PNG to write (default BATCH_DIR/reliability.png)")
+    ap.add_argument("--weighted", action="store_true",
+                    help="weigh each step by its run's importance weight")
     args = ap.parse_args(argv)
     doc = load(args.batch_dir)
+    if args.weighted:
+        doc = weighted(args.batch_dir, doc)
     out = Path(args.out) if args.out else Path(args.batch_dir) / "reliability.png"
     print("\n".join(table(doc)))
     plot(doc, out)

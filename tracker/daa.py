@@ -995,3 +995,28 @@ def choose_operating_point(sets, thresholds, confirms, max_missed_share=0.02):
             if key is None or k < key:
                 best, key = (float(thr), int(m), f), k
     return best
+
+
+def weighted_reliability(p_lowc, outcome, weights):
+    """The reliability bins of ``DaaSums`` with each step weighted: (N, K) p_lowc and outcome,
+    (N,) run weights (an importance-sampled set's, which carry it back to the nominal
+    encounters). Adds ``effective_steps`` per bin, (sum w)^2 / sum w^2: the steps an unweighted
+    bin would need for the same sampling error (steps within a run are not independent, so
+    it is an upper bound)."""
+    p = np.asarray(p_lowc, float)
+    o = np.asarray(outcome, float)
+    w = np.broadcast_to(np.asarray(weights, float)[:, None], p.shape)
+    ok = np.isfinite(p) & np.isfinite(o)
+    bins = np.minimum((p[ok] * RELIABILITY_BINS).astype(int), RELIABILITY_BINS - 1)
+    sw = np.bincount(bins, weights=w[ok], minlength=RELIABILITY_BINS)
+    sw2 = np.bincount(bins, weights=w[ok] ** 2, minlength=RELIABILITY_BINS)
+    with np.errstate(invalid="ignore", divide="ignore"):
+        return {
+            "bin_edges": np.linspace(0.0, 1.0, RELIABILITY_BINS + 1),
+            "count": np.bincount(bins, minlength=RELIABILITY_BINS),
+            "mean_predicted": np.where(sw > 0, np.bincount(
+                bins, weights=(w * p)[ok], minlength=RELIABILITY_BINS) / sw, np.nan),
+            "observed_frequency": np.where(sw > 0, np.bincount(
+                bins, weights=(w * o)[ok], minlength=RELIABILITY_BINS) / sw, np.nan),
+            "effective_steps": np.where(sw2 > 0, sw ** 2 / sw2, 0.0),
+        }

@@ -307,6 +307,24 @@ def test_the_operating_point_bounds_misses_then_ranks_false_alerts():
     assert daa.choose_operating_point(sets, [0.95], [1]) is None
 
 
+def test_weighted_reliability_weighs_runs():
+    p = np.array([[0.15, 0.15, np.nan], [0.12, 0.18, 0.95]])
+    o = np.array([[1.0, 1.0, 0.0], [0.0, 0.0, 1.0]])
+    rel = daa.weighted_reliability(p, o, [3.0, 1.0])
+    # bin 0.1-0.2: run 0's two steps at weight 3, run 1's two at 1
+    assert rel["count"][1] == 4
+    assert rel["observed_frequency"][1] == pytest.approx(6.0 / 8.0)
+    assert rel["mean_predicted"][1] == pytest.approx((3 * 0.3 + 0.30) / 8.0)
+    assert rel["effective_steps"][1] == pytest.approx(8.0 ** 2 / 20.0)
+    assert rel["count"][9] == 1 and rel["observed_frequency"][9] == 1.0
+    assert np.isnan(rel["observed_frequency"][5]) and rel["count"][5] == 0
+    # equal weights: DaaSums's bins
+    plain = daa.DaaSums.from_arrays(p, o).finish()["reliability"]
+    same = daa.weighted_reliability(p, o, [2.0, 2.0])
+    np.testing.assert_allclose(same["observed_frequency"], plain["observed_frequency"])
+    np.testing.assert_allclose(same["mean_predicted"], plain["mean_predicted"])
+
+
 def test_daa_sums_add_up_and_score():
     rng = np.random.default_rng(2)
     p = rng.random((6, 20))

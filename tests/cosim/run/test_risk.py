@@ -139,6 +139,15 @@ def test_reliability_diagram_script(collision_batch, tmp_path):
     assert res.returncode == 0, res.stderr
     assert png.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
     assert "| 0.9-1.0 |" in res.stdout
+    # weighted by the runs' weights (all 1 here): the same bins, with their effective steps
+    w = subprocess.run([sys.executable, str(ROOT / "scripts" / "reliability_diagram.py"),
+                        str(out), "--out", str(png), "--weighted"], capture_output=True,
+                       text=True, timeout=300)
+    assert w.returncode == 0, w.stderr
+    plain = [r.split("|")[1:5] for r in res.stdout.splitlines() if re.match(r"^\| 0\.\d-", r)]
+    weighted = [r.split("|")[1:6] for r in w.stdout.splitlines() if re.match(r"^\| 0\.\d-", r)]
+    assert [r[:4] for r in weighted] == plain and len(plain) == 10
+    assert all(float(r[4]) <= int(r[1]) for r in weighted)
     bad = subprocess.run([sys.executable, str(ROOT / "scripts" / "reliability_diagram.py"),
                           str(tmp_path / "none")], capture_output=True, text=True, timeout=300)
     assert bad.returncode != 0 and "metrics.json: no such file" in bad.stderr
