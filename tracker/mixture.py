@@ -17,8 +17,9 @@ use. With one component it is its inner filter, bit for bit.
 
 Batch-first and independent of batch-mates: each run's live components sit in the first slots
 of its rows in a fixed (stable) order, the bank's width is the most any run needs, and the
-mixture moments are sums over components in that order (a dead slot adds exact zeros), so a
-run's numbers do not depend on how wide its batch-mates made the bank.
+mixture moments are sums over components in that order (a dead slot adds exact zeros), so the
+bank's width does not change a run's numbers (numpy's batched kernels still can, in the last
+bits: docs/design.md, Determinism).
 """
 
 from __future__ import annotations
