@@ -24,20 +24,17 @@ import pyarrow.parquet as pq
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
+from cosim.io.outputs import read_steps  # noqa: E402
 from tracker import daa  # noqa: E402
 
 
 def per_run(batch_dir):
     """(t (K,), p_lowc (N, K), lowc (N,), lowc_start (N,)) from runs.parquet and run_facts."""
     out = Path(batch_dir)
-    table = pq.read_table(out / "runs.parquet", columns=["run", "t_s", "p_lowc"]).to_pydict()
+    order, t, steps = read_steps(out, ["p_lowc"])
+    p = steps["p_lowc"]
     facts = pq.read_table(out / "run_facts.parquet",
                           columns=["run", "lowc", "lowc_start_s"]).to_pydict()
-    runs = np.array(table["run"])
-    order = np.unique(runs)
-    k = int(np.sum(runs == order[0]))
-    t = np.array(table["t_s"], float)[:k]
-    p = np.array(table["p_lowc"], float).reshape(len(order), k)
     idx = {r: i for i, r in enumerate(facts["run"])}
     lowc = np.array([facts["lowc"][idx[r]] for r in order], bool)
     start = np.array([np.nan if facts["lowc_start_s"][idx[r]] is None

@@ -35,23 +35,17 @@ def weighted(batch_dir, doc):
     import pyarrow.parquet as pq
 
     sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+    from cosim.io.outputs import read_steps
     from tracker import daa
 
-    out = Path(batch_dir)
-    steps = pq.read_table(out / "runs.parquet",
-                          columns=["run", "p_lowc", "lowc_ahead_true"]).to_pydict()
-    facts = pq.read_table(out / "run_facts.parquet")
-    runs = np.array(steps["run"])
-    order = np.unique(runs)
-    k = int(np.sum(runs == order[0]))
+    order, _, steps = read_steps(batch_dir, ["p_lowc", "lowc_ahead_true"])
+    facts = pq.read_table(Path(batch_dir) / "run_facts.parquet")
     # a set sampled from its nominal distribution has no weights: each run weighs 1
     weight = dict(zip(facts.column("run").to_pylist(), facts.column("weight").to_pylist()
                       if "weight" in facts.column_names else [1.0] * facts.num_rows,
                       strict=True))
-    p = np.array(steps["p_lowc"], float).reshape(len(order), k)
-    o = np.array([np.nan if v is None else v for v in steps["lowc_ahead_true"]],
-                 float).reshape(len(order), k)
-    rel = daa.weighted_reliability(p, o, [weight[r] for r in order])
+    rel = daa.weighted_reliability(steps["p_lowc"], steps["lowc_ahead_true"],
+                                   [weight[r] for r in order])
     rel = {key: [None if isinstance(v, float) and v != v else v for v in np.asarray(a).tolist()]
            for key, a in rel.items()}
     return {**doc, "daa": {**doc["daa"], "reliability": rel, "weighted": True}}

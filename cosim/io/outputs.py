@@ -311,6 +311,20 @@ def runs_columns(runs, columns):
     return {k: np.concatenate(v) for k, v in cols.items()}
 
 
+def read_steps(batch_dir, columns):
+    """A finished batch's run table as per-step arrays, the inverse of ``runs_columns``: (the
+    runs in order (N,), the times (K,), {column: (N, K) float, NaN where empty})."""
+    import pyarrow.parquet as pq
+
+    table = pq.read_table(Path(batch_dir) / "runs.parquet", columns=["run", "t_s", *columns])
+    runs = table.column("run").to_numpy()
+    order = np.unique(runs)
+    k = int(np.sum(runs == order[0]))
+    t = table.column("t_s").to_numpy()[:k].astype(float)
+    return order, t, {c: np.array(table.column(c).to_pylist(), float).reshape(len(order), k)
+                      for c in columns}
+
+
 def write_batch_summary(out_dir, sums, t, facts, failed, scenario, seed, runs_requested,
                         runs_ok, daa_doc=None):
     """Everything of a batch beside runs.parquet; returns the metrics document."""
