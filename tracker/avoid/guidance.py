@@ -301,6 +301,7 @@ class Avoidance:
         self.vertical_speed_cmd = np.full(n, np.nan)
         self.altitude_cmd = np.full(n, np.nan)
         self._samples_cache = {}
+        self._paths_cache = {}
 
     # ----- evaluation
 
@@ -345,6 +346,10 @@ class Avoidance:
         """Runs sel's tracks as the kernel's samples, each run's drawn once a step."""
         logw, z, P, _ = track
         cfg = self.cfg
+        key = ("runs", sel.tobytes())
+        joined = self._samples_cache.get(key)
+        if joined is not None:
+            return joined
         parts = []
         for i in sel:
             part = self._samples_cache.get(int(i))
@@ -353,14 +358,20 @@ class Avoidance:
                     logw[i:i + 1], z[i:i + 1], P[i:i + 1], cfg.samples, cfg.mixture_mass,
                     cfg.sample_mass, cfg.light_samples)
             parts.append(part)
-        return TrackSamples.concat(parts)
+        joined = self._samples_cache[key] = TrackSamples.concat(parts)
+        return joined
 
     def _bands(self, track, sel, columns, volume=None):
         """p_lowc (n, J) of runs sel's tracks on the maneuvers' paths (columns: change, rate,
         height (n, J) each)."""
         own = track[3]
         cfg = self.cfg
-        paths = self._paths(own, sel, *columns, self.t_grid)
+        # A recovery's bisection evaluates the same maneuvers against one cylinder after
+        # another: their paths are computed once a step
+        key = (sel.tobytes(),) + tuple(np.ascontiguousarray(c, float).tobytes() for c in columns)
+        paths = self._paths_cache.get(key)
+        if paths is None:
+            paths = self._paths_cache[key] = self._paths(own, sel, *columns, self.t_grid)
         self.band_evaluations += paths.shape[0] * paths.shape[1]
         return sampled_probabilities(self._track_samples(track, sel), paths, self.t_grid,
                                      volume or cfg.volume)
@@ -598,6 +609,7 @@ class Avoidance:
             track = (np.asarray(log_weights, float), np.asarray(z, float),
                      np.asarray(P, float), own)
             self._samples_cache = {}  # each run's track drawn once a step
+            self._paths_cache = {}
             if new.size:
                 self._decide(t, track, new, "decision")
             holding = self.mode == AVOIDING
