@@ -33,9 +33,9 @@ from dataclasses import dataclass
 import numpy as np
 
 from tracker import portable
-from tracker.msc import bearing_of
 
 from ..scenario.schema import CAMERA_KEYS, detection_reach_m
+from . import camera_compiled
 
 
 @dataclass(frozen=True)
@@ -190,18 +190,10 @@ def image(relative_position, attitude, to_body, fov_az, fov_el, noise_az, noise_
     below the chance of detection at the row's range (``detection_chance``). The parameters
     are per row (R,) or one for all. Returns az, el (R,) (NaN where not valid), in_view and
     valid (R,) (valid: in view and, where detection is modelled, detected)."""
-    rel = np.asarray(relative_position, float)
-    los_body = _transposed_times(body_to_ned(attitude), rel)
-    az, el = bearing_of(_transposed_times(np.asarray(to_body, float), los_body), portable)
-    range_m = np.sqrt(rel[..., 0] * rel[..., 0] + rel[..., 1] * rel[..., 1]
-                      + rel[..., 2] * rel[..., 2])
-    in_view = (np.abs(az) < fov_az) & (np.abs(el) < fov_el)
-    az = az + noise_az
-    el = el + noise_el
-    seen = detect_u < detection_chance(range_m, detection_probability, detection_range_m,
-                                       detection_width_m, detection_reach_m)
-    valid = in_view & np.where(detection_modelled, seen, True)
-    return np.where(valid, az, np.nan), np.where(valid, el, np.nan), in_view, valid
+    # Compiled (camera_compiled): a closed loop images a row at a time
+    return camera_compiled.image(relative_position, attitude, to_body, fov_az, fov_el, noise_az,
+                                 noise_el, detect_u, detection_probability, detection_range_m,
+                                 detection_modelled, detection_width_m, detection_reach_m)
 
 
 def body_to_ned(attitude):

@@ -86,3 +86,32 @@ def test_what_it_cannot_compute_is_refused_not_guessed():
 def test_scalars_stay_scalars():
     assert isinstance(portable.sin(0.5), float) and isinstance(portable.arctan2(1.0, 2.0), float)
     assert portable.hypot(3.0, 4.0) == 5.0
+
+
+def test_the_compiled_functions_of_one_float_are_the_same_bits():
+    """tracker.portable_compiled (the closed loop's camera) against the numpy versions on a
+    million arguments: every bit equal (a fused multiply-add or a reordered sum would move
+    about one in a thousand by an ulp)."""
+    from tracker import portable_compiled as pc
+
+    rng = np.random.default_rng(3)
+    special = [0.0, -0.0, np.pi / 4, -np.pi / 4, np.pi / 2, np.pi, 3 * np.pi / 4, 1e-300, 5e-324]
+    x = np.concatenate([rng.uniform(-7, 7, 300_000), rng.uniform(-1e5, 1e5, 100_000),
+                        rng.normal(0, 1e-3, 100_000), special])
+    s, c = portable.sincos(x)
+    got = np.array([pc.sincos(v) for v in x])
+    assert np.array_equal(s.view(np.int64), got[:, 0].view(np.int64))
+    assert np.array_equal(c.view(np.int64), got[:, 1].view(np.int64))
+    y = np.concatenate([rng.normal(0, 1, 200_000), rng.normal(0, 1e4, 100_000),
+                        [0.0, -0.0, 0.0, -0.0, 1.0, -1.0, 0.0, 1e-310]])
+    xx = np.concatenate([rng.normal(0, 1, 200_000), rng.normal(0, 1e4, 100_000),
+                         [0.0, 0.0, -0.0, -0.0, 1.0, -1.0, -1e-310, 0.0]])
+    a = portable.arctan2(y, xx)
+    assert np.array_equal(a.view(np.int64),
+                          np.array([pc.arctan2(u, v) for u, v in zip(y, xx, strict=True)])
+                          .view(np.int64))
+    e = np.concatenate([rng.uniform(-750, 712, 200_000), rng.normal(0, 1, 100_000),
+                        [0.0, -0.0, 709.0, 709.5, -745.0, -745.5, -744.9]])
+    with np.errstate(over="ignore"):
+        want = portable.exp(e)
+    assert np.array_equal(want.view(np.int64), np.array([pc.exp(v) for v in e]).view(np.int64))
