@@ -200,7 +200,10 @@ class MixtureBank:
         # A run keeps its heaviest component whatever happens (a track is never empty).
         best = np.argmax(np.where(self.alive, lw, -np.inf), axis=1)
         keep[np.arange(n), best] |= self.alive[np.arange(n), best]
-        self.logw = np.where(keep, _normalised(np.where(keep, lw, -np.inf)), -np.inf)
+        # Normalised again only in the runs updated here: a run that took no bearing keeps its
+        # weights' bits whether or not a batch-mate took one
+        lw = np.where(mask[:, None], _normalised(np.where(keep, lw, -np.inf)), self.logw)
+        self.logw = np.where(keep, lw, -np.inf)
         self.alive = keep
         self._compact()
         self._moments()
@@ -246,7 +249,13 @@ class MixtureBank:
         Pcc = np.where(alive[..., None, None], Pc, 0.0)
         P = _sum_slots(wt[..., None, None] * (Pcc + d[..., :, None] * d[..., None, :]))
         z[:, 1] = wrap_angle(z[:, 1])
-        self.z, self.P = z, symmetrise(P)
+        P = symmetrise(P)
+        # A run down to one component has that component's own estimate, as in a bank one
+        # slot wide: how wide its batch-mates keep the bank does not touch its bits
+        one = alive.sum(axis=1) == 1
+        if one.any():
+            z[one], P[one] = zc[one, first[one]], Pc[one, first[one]]
+        self.z, self.P = z, P
         self._mixed_models()
 
     def _mixed_models(self):

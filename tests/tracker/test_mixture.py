@@ -362,3 +362,51 @@ def test_the_bearings_start_is_calibrated_on_truths_drawn_from_its_prior():
     nees = metrics.nees(err[:, None], bank.P[:, None])[:, 0]
     se = nees.std() / np.sqrt(n)
     assert abs(nees.mean() - 6.0) < 4 * se, (nees.mean(), se)
+
+
+def test_a_coasting_run_does_not_depend_on_whether_a_batch_mate_took_a_bearing():
+    """With the tracker's defaults: a run without bearings for 1.5 s while its bank still holds
+    many components, tracked next to a batch-mate that has none then either (no update in those
+    steps) and next to one that has them (an update of the others in every step), gives the
+    same bits (its weights are not normalised again in a step it took no bearing)."""
+    t, y, R, pos, vel, zt = _inputs(3, duration=10.0)
+    y[0, 40:55] = np.nan  # the run: coasting from 4 s to 5.5 s
+    y[1, 40:55] = np.nan  # a batch-mate coasting with it
+    y[2, :2] = np.nan  # one that starts later and takes bearings throughout
+    cfg = TrackerConfig()
+    start = BearingsStart(cfg.bearings_prior(), cfg.mixture_cells())
+    quiet = track_batch(t, y[:2], R[:2], pos[:2], vel[:2], cfg, start=start)
+    busy = track_batch(t, y[[0, 2]], R[[0, 2]], pos[[0, 2]], vel[[0, 2]], cfg, start=start)
+    assert quiet.live[0, 40:55].all() and not quiet.updated[:, 40:55].any()
+    assert busy.updated[1, 40:55].all()
+    for name in ("z", "P", "nis", "model_probabilities"):
+        assert np.array_equal(getattr(quiet, name)[0], getattr(busy, name)[0],
+                              equal_nan=True), name
+
+
+@pytest.mark.parametrize("flt", ["msc-ekf", "imm"])
+def test_a_run_of_one_component_has_its_bits_in_a_wider_bank(flt):
+    """A run holding one component reports that component's estimate bit for bit, whether its
+    bank is one slot wide (alone) or wider (a batch-mate holding more): no wrap of its azimuth
+    nor symmetrisation that a bank of one does not do."""
+    rng = np.random.default_rng(2)
+    cfg = TrackerConfig(filter=flt)
+    z0 = np.column_stack([1.0 / rng.uniform(500, 5000, (2, 5)).ravel(),
+                          rng.uniform(-3, 3, 10), rng.normal(0, 0.1, 10),
+                          rng.normal(0, 0.02, (10, 3))]).reshape(2, 5, 6)
+    A = rng.normal(0, 1, (2, 5, 6, 6))
+    P0 = A @ np.swapaxes(A, -1, -2) * 1e-6 + np.eye(6) * 1e-8
+    logw = np.log(rng.uniform(0.1, 1.0, (2, 5)))
+    logw[0, 1:] = -np.inf  # run 0: one component
+    wide, alone = cfg.make_bank(), cfg.make_bank()
+    wide.initialise(z0, P0, logw=logw)
+    alone.initialise(z0[:1, :1], P0[:1, :1], logw=logw[:1, :1])
+    assert wide.width == 5 and alone.width == 1
+    step = StepInput(0.1, np.array([[50.0, 0.0, 0.0]] * 2), np.array([[5.0, 0.0, 0.0]] * 2),
+                     np.zeros((2, 3)))
+    for bank, rows in ((wide, slice(0, 2)), (alone, slice(0, 1))):
+        bank.predict(StepInput(step.dt, step.own_velocity[rows], step.own_displacement[rows],
+                               step.own_velocity_change[rows]))
+    assert np.array_equal(wide.z[0], alone.z[0]) and np.array_equal(wide.P[0], alone.P[0])
+    assert np.array_equal(wide.model_probabilities[0], alone.model_probabilities[0])
+    assert np.array_equal(wide.model_states[0], alone.model_states[0])

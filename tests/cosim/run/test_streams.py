@@ -229,6 +229,10 @@ def test_the_truth_and_the_camera_call_none_of_numpys_dispatched_functions(monke
         return call
 
     sc = resolve(VARIED[0], [VARIED[i + 1] for i, a in enumerate(VARIED) if a == "--set"])
+    # The camera's compiled rows are compiled (or loaded) first: numba's typing looks numpy's
+    # ufuncs up, which the patch below replaces. Their code calls none of numpy's functions
+    # (tracker.portable_compiled: IEEE-754 operations only).
+    engine.simulate(sc, np.random.SeedSequence(3))
     for name in transcendental:
         monkeypatch.setattr(np, name, refuse(name))
     enc = engine.simulate(sc, np.random.SeedSequence(3))
