@@ -4,10 +4,11 @@ noise and the detection draw, with ``tracker.portable``'s functions of one float
 (``tracker.portable_compiled``), so the bearings are the same bits on every machine.
 
 Why compiled: a closed loop images one frame of one run at a time, where numpy's per-call
-overhead on rows of one is nearly all the cost (about 0.45 ms a frame, a quarter of a risk
-study's arm); here a row costs its arithmetic. The operations and their order are those of
-the numpy formulation written out in ``tests/cosim/sensing/test_camera_compiled.py``, which
-holds the two equal bit for bit. Compiled code is cached on disk.
+overhead on rows of one is nearly all the cost (0.70 ms a frame, 27 % of a risk study's arm,
+profiled on daa-risk; compiled, 0.08 ms); here a row costs its arithmetic. The operations and
+their order are those of the numpy formulation written out in
+``tests/cosim/sensing/test_camera_compiled.py``, which holds the two equal bit for bit.
+Compiled code is cached on disk.
 """
 
 from __future__ import annotations
