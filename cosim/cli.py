@@ -22,7 +22,7 @@ from pathlib import Path
 
 from .io import outputs
 from .run import batch as batch_mod
-from .run import folders
+from .run import engine, folders
 from .scenario import (
     ScenarioError,
     builtin_descriptions,
@@ -204,6 +204,7 @@ def _write_all(claim, files, what, also=()):
 
 def cmd_run(args):
     sc = _scenario(args)
+    engine.check_inputs(sc)
     if args.seed < 0:
         raise UsageError("--seed: allowed: an integer >= 0")
     out = _out_dir(args.out)
@@ -268,6 +269,7 @@ def _job_inputs(args, command, read_meta, noun):
         if args.out is not None or args.overwrite:
             raise UsageError(f"--resume: finishes the {noun} in its own folder; allowed: no "
                              "--out and no --overwrite with --resume")
+        engine.check_inputs(sc)
         return sc, runs, seed, Path(args.resume), meta
     if not args.scenario:
         raise UsageError("NAME|FILE: missing; allowed: a built-in scenario or a TOML file "
@@ -282,6 +284,7 @@ def _job_inputs(args, command, read_meta, noun):
         raise UsageError(f"--runs: got {runs}; allowed: an integer in [1, {MAX_RUNS}]")
     if seed < 0:
         raise UsageError("--seed: allowed: an integer >= 0")
+    engine.check_inputs(sc)
     return sc, runs, seed, None, None
 
 

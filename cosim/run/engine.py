@@ -293,6 +293,29 @@ def process_noise(scenario):
     return scenario["tracker"]["sigma_q_mps2"]
 
 
+def motion_prior(trk):
+    """The prior's intruder speed interval (m/s) and climb sigma (m/s) of the tracker keys
+    ``trk``: as stated, or (``prior = "uncor"``) from the encounter model's parameter file."""
+    if trk["prior"] == "uncor":
+        from ..traffic.motion_prior import motion_prior_of_file
+        from ..traffic.pairing import model_path
+
+        lo, hi, climb = motion_prior_of_file(model_path(trk["prior_model_file"],
+                                                        "tracker.prior_model_file"))
+        return (lo, hi), climb
+    return tuple(trk["prior_speed_mps"]), trk["prior_climb_mps"]
+
+
+def check_inputs(scenario):
+    """The files a scenario's runs read, found before any run flies: ScenarioError naming the
+    key (the encounter model of ``geometry.kind = "uncor"``, of ``tracker.prior = "uncor"``)."""
+    if scenario["geometry"]["kind"] == "uncor":
+        from ..traffic.pairing import model_path
+
+        model_path(scenario["traffic"]["model_file"])
+    tracker_config(scenario)
+
+
 def tracker_config(scenario) -> TrackerConfig:
     trk, sen = scenario["tracker"], scenario["sensor"]
     models = trk["imm_models"]
@@ -300,6 +323,7 @@ def tracker_config(scenario) -> TrackerConfig:
     # not told about (misalignment, time stamps, navigation)
     sigma_az = trk["sigma_bearing_mrad"] or sen["sigma_az_mrad"]
     sigma_el = trk["sigma_bearing_mrad"] or sen["sigma_el_mrad"]
+    speeds, climb = motion_prior(trk)
     return TrackerConfig(
         filter=trk["filter"], sigma_az_rad=sigma_az * 1e-3,
         sigma_el_rad=sigma_el * 1e-3, sigma_q=process_noise(scenario),
@@ -317,8 +341,8 @@ def tracker_config(scenario) -> TrackerConfig:
         health_nis_window=trk["health_nis_window"],
         health_nis_probability=trk["health_nis_probability"],
         health_range_clips=trk["health_range_clips"],
-        prior_range_m=prior_range_m(scenario), prior_speed_mps=tuple(trk["prior_speed_mps"]),
-        prior_climb_sigma_mps=trk["prior_climb_mps"], mixture_ranges=trk["mixture_ranges"],
+        prior_range_m=prior_range_m(scenario), prior_speed_mps=speeds,
+        prior_climb_sigma_mps=climb, mixture_ranges=trk["mixture_ranges"],
         mixture_headings=trk["mixture_headings"], mixture_speeds=trk["mixture_speeds"],
         mixture_prune_weight=trk["mixture_prune_weight"],
         mixture_shared_noise=trk["mixture_shared_noise"],

@@ -62,6 +62,11 @@ def _tracker_defaults():
         "prior_range_m": "auto",
         "prior_speed_mps": list(cfg.prior_speed_mps),
         "prior_climb_mps": cfg.prior_climb_sigma_mps,
+        # "stated": the intruder's speed and climb as prior_speed_mps and prior_climb_mps say;
+        # "uncor": from the encounter model in prior_model_file (cosim.traffic.motion_prior:
+        # its airspeeds' 0.5-99.5 % interval and its vertical rates' RMS), those two ignored
+        "prior": "stated",
+        "prior_model_file": "auto",
         "mixture_ranges": cfg.mixture_ranges,
         "mixture_headings": cfg.mixture_headings,
         "mixture_speeds": cfg.mixture_speeds,
@@ -448,6 +453,8 @@ SCHEMA = {
         "prior_range_m": Interval(Num(0.0, 1e6, lo_open=True), "auto"),
         "prior_speed_mps": Interval(Num(0.0, 1000.0)),
         "prior_climb_mps": Num(0.0, 100.0, lo_open=True),
+        "prior": Choice(("stated", "uncor")),
+        "prior_model_file": Text(),
         "mixture_ranges": Num(1, 256, integer=True),
         "mixture_headings": Num(1, 256, integer=True),
         "mixture_speeds": Num(1, 64, integer=True),

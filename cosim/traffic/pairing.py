@@ -121,27 +121,27 @@ class TrafficConfig:
             uav_altitude_m=g["altitude_m"])
 
 
-def model_path(value):
-    """``traffic.model_file``: a path, or "auto": MIT LL's own convention, the parameter file
-    in the em-model-manned-bayes folder named by $AEM_DIR_BAYES (model/uncor_1200code_v2p1.txt).
-    ScenarioError where neither gives a file."""
+def model_path(value, key="traffic.model_file"):
+    """``traffic.model_file`` (or the ``key`` that names one): a path, or "auto": MIT LL's own
+    convention, the parameter file in the em-model-manned-bayes folder named by $AEM_DIR_BAYES
+    (model/uncor_1200code_v2p1.txt). ScenarioError where neither gives a file."""
     if value != "auto":
         path = Path(value).expanduser()
         if not path.is_file():
-            raise ScenarioError(f"traffic.model_file: {value!r} is not a file; allowed: the path "
+            raise ScenarioError(f"{key}: {value!r} is not a file; allowed: the path "
                                 "of an encounter model parameter file (uncor_1200code_v2p1.txt "
                                 "from MIT LL's em-model-manned-bayes, model/), or \"auto\"")
         return str(path.resolve())
     root = os.environ.get(AEM_DIR_VARIABLE)
     if not root:
-        raise ScenarioError("traffic.model_file: \"auto\" needs $AEM_DIR_BAYES (the folder of "
+        raise ScenarioError(f"{key}: \"auto\" needs $AEM_DIR_BAYES (the folder of "
                             "MIT LL's em-model-manned-bayes, holding model/uncor_1200code_v2p1."
-                            "txt); allowed: set it, or --set traffic.model_file=\"PATH\"")
+                            f"txt); allowed: set it, or --set {key}=\"PATH\"")
     path = Path(root).expanduser() / "model" / "uncor_1200code_v2p1.txt"
     if not path.is_file():
-        raise ScenarioError(f"traffic.model_file: \"auto\" found no {path} ($AEM_DIR_BAYES = "
+        raise ScenarioError(f"{key}: \"auto\" found no {path} ($AEM_DIR_BAYES = "
                             f"{root}); allowed: an em-model-manned-bayes folder, or --set "
-                            "traffic.model_file=\"PATH\"")
+                            f"{key}=\"PATH\"")
     return str(path.resolve())
 
 
