@@ -17,9 +17,10 @@ use. With one component it is its inner filter, bit for bit.
 
 Batch-first and independent of batch-mates: each run's live components sit in the first slots
 of its rows in a fixed (stable) order, the bank's width is the most any run needs, and the
-mixture moments are sums over components in that order (a dead slot adds exact zeros), so the
-bank's width does not change a run's numbers (numpy's batched kernels still can, in the last
-bits: docs/design.md, Determinism).
+mixture moments are sums over components in that order (a dead slot adds exact zeros), a run
+of one component reports that component, and a run's weights are normalised only in a step it
+took a bearing: neither the bank's width nor what its batch-mates saw changes a run's bits
+(docs/design.md, Determinism).
 """
 
 from __future__ import annotations

@@ -222,12 +222,6 @@ def _times(a, b):
                      for i in range(3)], axis=-2)
 
 
-def _transposed_times(m, v):
-    """m^T v for (..., 3, 3) and (..., 3), term by term."""
-    return np.stack([m[..., 0, j] * v[..., 0] + m[..., 1, j] * v[..., 1] + m[..., 2, j] * v[..., 2]
-                     for j in range(3)], axis=-1)
-
-
 def camera_bearings(relative_position, attitude, mounting, sigma_az, sigma_el, fov_az, fov_el,
                     rng=None, misalignment=None):
     """The model (``image``) with a camera given by its parts, no detection model:

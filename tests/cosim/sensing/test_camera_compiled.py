@@ -12,12 +12,18 @@ from tracker import portable
 from tracker.msc import bearing_of
 
 
+def _transposed_times(m, v):
+    """m^T v for (..., 3, 3) and (..., 3), term by term."""
+    return np.stack([m[..., 0, j] * v[..., 0] + m[..., 1, j] * v[..., 1] + m[..., 2, j] * v[..., 2]
+                     for j in range(3)], axis=-1)
+
+
 def numpy_image(rel, attitude, to_body, fov_az, fov_el, noise_az, noise_el, detect_u, det_p,
                 det_range, modelled, det_width, det_reach):
     """The camera model in numpy, row-vectorised (what camera.image computed before it was
     compiled)."""
-    los_body = camera._transposed_times(camera.body_to_ned(attitude), rel)
-    az, el = bearing_of(camera._transposed_times(to_body, los_body), portable)
+    los_body = _transposed_times(camera.body_to_ned(attitude), rel)
+    az, el = bearing_of(_transposed_times(to_body, los_body), portable)
     range_m = np.sqrt(rel[..., 0] * rel[..., 0] + rel[..., 1] * rel[..., 1]
                       + rel[..., 2] * rel[..., 2])
     in_view = (np.abs(az) < fov_az) & (np.abs(el) < fov_el)
