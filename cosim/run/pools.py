@@ -32,6 +32,7 @@ from concurrent.futures import FIRST_COMPLETED, ProcessPoolExecutor, wait
 from concurrent.futures.process import BrokenProcessPool
 
 from ..io import outputs
+from ..truth.aircraft import remove_aircraft_folders_of
 from . import engine
 from .chunks import PHASES, ChunkResult, run_chunk
 from .errors import BatchError
@@ -488,6 +489,8 @@ def _stop(pool, procs):
         if p.is_alive():
             p.kill()
             p.join(1.0)
+        if not p.is_alive():
+            remove_aircraft_folders_of(p.pid)
     # The workers are gone: let the pool's manager thread finish now, not in an exit handler
     # that would write to its closed pipes.
     with contextlib.suppress(OSError):

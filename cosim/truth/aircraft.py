@@ -406,16 +406,25 @@ _GEAR_PROPERTIES = ("gear/gear-cmd-norm", "gear/gear-pos-norm")
 
 
 _FOLDERS: dict[str, Path] = {}
+FOLDER_PREFIX = "cosim-aircraft-"
+
+
+def remove_aircraft_folders_of(pid: int) -> None:
+    """Remove the aircraft folders of process ``pid``, which has ended: a pool worker ended
+    by a signal runs no exit handler, so its parent removes what the worker wrote."""
+    for folder in Path(tempfile.gettempdir()).glob(f"{FOLDER_PREFIX}{pid}-*"):
+        shutil.rmtree(folder, ignore_errors=True)
 
 
 def _aircraft_folder(model: str, stock_dir: Path) -> Path:
     """This process's aircraft folder for ``model`` (our autopilot added), written on first use
-    and removed when the process exits, also a multiprocessing worker (``Finalize`` runs in
-    both). One folder a process rather than one a load: removing it after every load cost 10-25
-    ms on a busy disk, more than the load itself."""
+    and removed when the process exits (``Finalize``, also in a pool worker that exits
+    normally; one ended by a signal is swept by its parent). One folder a process rather than
+    one a load: removing it after every load cost 10-25 ms on a busy disk, more than the load
+    itself."""
     folder = _FOLDERS.get(model)
     if folder is None or not (folder / "aircraft" / model / f"{model}.xml").exists():
-        folder = Path(tempfile.mkdtemp(prefix=f"cosim-aircraft-{os.getpid()}-"))
+        folder = Path(tempfile.mkdtemp(prefix=f"{FOLDER_PREFIX}{os.getpid()}-"))
         Finalize(None, shutil.rmtree, args=(str(folder),), kwargs={"ignore_errors": True},
                  exitpriority=0)
         write_aircraft_folder(model, stock_dir, folder / "aircraft" / model)

@@ -5,13 +5,16 @@ import json
 import signal
 import subprocess
 import sys
+import tempfile
 import time
+from pathlib import Path
 
 import pyarrow.parquet as pq
 import pytest
 
 from cosim.cli import main
 from cosim.run import batch
+from tests.cosim.faults import alive
 
 
 def cosim_cmd(*args):
@@ -80,11 +83,16 @@ def test_ray_backend_gives_the_same_bytes(tmp_path, monkeypatch):
 def test_an_aircraft_that_cannot_trim_fails_its_run_only(tmp_path):
     """Intruder speeds drawn per run from 55-150 m/s, descending at 5 deg: within the T-6's
     level envelope (so not refused up front), but it does not trim that descent at 65-95 m/s;
-    those runs fail with JSBSim's reason and the others complete."""
+    those runs fail with JSBSim's reason and the others complete. The workers, ended by a
+    signal once the batch is done, leave no aircraft folder behind."""
     speed = 'sample={"geometry.target_speed_mps" = {dist = "uniform", low = 55, high = 150}}'
+    folders = set(Path(tempfile.gettempdir()).glob("cosim-aircraft-*"))
     assert main(["batch", "jsbsim-A", "--runs", "6", "--seed", "4", "--out", str(tmp_path),
                  "--workers", "2", "--set", speed, "--set", "geometry.beta_deg=-5",
                  "--set", "duration_s=6"]) == 0
+    new = set(Path(tempfile.gettempdir()).glob("cosim-aircraft-*")) - folders
+    # Another process (a parallel test) may hold folders of its own: only the dead leak
+    assert [p.name for p in new if not alive(int(p.name.split("-")[2]))] == []
     m = json.loads((tmp_path / "metrics.json").read_text())
     assert 0 < len(m["failed"]) < 6
     assert all("TrimError" in f["reason"] and "t6texan2" in f["reason"] for f in m["failed"])
