@@ -3,7 +3,8 @@
     python scripts/traffic_sampler.py --out docs/traffic-figures/sampler.png
 
 With the parameter file of traffic.model_file ("auto": $AEM_DIR_BAYES/model/
-uncor_1200code_v2p1.txt; --model-file PATH to name one). It prints, and draws:
+uncor_1200code_v2p1.txt where that is set, otherwise the copy the package ships; --model-file
+PATH to name one). It prints, and draws:
 
 - per initial variable, the marginal of --draws samples of the initial network (the
   geographic domain and airspace class free) against the marginal computed exactly from the
@@ -72,7 +73,7 @@ def dynamic_check(model, tab, tracks, seconds, exact_steps, rng, chunk=10_000):
 def main(argv=None):
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--model-file", default="auto", help="the parameter file (default: "
-                    "traffic.model_file's \"auto\", $AEM_DIR_BAYES/model/...)")
+                    "traffic.model_file's \"auto\": $AEM_DIR_BAYES/model/..., or the shipped copy)")
     ap.add_argument("--draws", type=int, default=1_000_000, help="initial-network samples")
     ap.add_argument("--tracks", type=int, default=100_000, help="tracks for the dynamics")
     ap.add_argument("--seconds", type=int, default=181, help="seconds per track")

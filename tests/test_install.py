@@ -53,7 +53,8 @@ def test_the_built_wheel_runs_jsbsim_and_the_regression_suite(tmp_path):
 
     cwd = tmp_path / "elsewhere"
     cwd.mkdir()
-    env = {k: v for k, v in os.environ.items() if k not in ("PYTHONPATH", "PYTHONHOME")}
+    env = {k: v for k, v in os.environ.items()
+           if k not in ("PYTHONPATH", "PYTHONHOME", "AEM_DIR_BAYES")}
     where = run([python, "-c", "import cosim, tracker; print(cosim.__file__, tracker.__file__)"],
                 cwd, env).stdout.split()
     assert all(Path(p).is_relative_to(purelib) for p in where), where  # the wheel, not the tree
@@ -64,7 +65,12 @@ def test_the_built_wheel_runs_jsbsim_and_the_regression_suite(tmp_path):
     # the suite and its goldens are package data (the whole suite runs in test_regression.py)
     out = run([cosim, "regress", "--case", "kinematic-B-thesis-P2"], cwd, env)
     assert "0 worse than their golden" in out.stdout, out.stdout
-    assert sorted(p.name for p in cwd.iterdir()) == ["X"]  # JSBSim wrote nothing into the cwd
+    # the encounter model ships with the package: daa-uncor's encounters need no download
+    out = run([cosim, "encounters", "daa-uncor", "--runs", "1", "--seed", "1", "--out", "E",
+               "--set", "traffic.t_cpa_s=40", "--set", "traffic.duration_s=50", "--set",
+               "duration_s=50"], cwd, env)
+    assert (cwd / "E" / "geometry.csv").exists(), out.stdout
+    assert sorted(p.name for p in cwd.iterdir()) == ["E", "X"]  # JSBSim wrote nothing there
 
 
 def test_every_package_is_listed_in_pyproject():

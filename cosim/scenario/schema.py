@@ -188,7 +188,9 @@ DEFAULTS = {
     # as its encounter generation tool pairs tracks (cosim/traffic, docs/traffic.md); in the
     # tool's units (ft, NM, kt) and with its defaults (Example_Inputs/UncorVsUncor.ini).
     "traffic": {
-        "model_file": "auto",  # the parameter file; "auto": $AEM_DIR_BAYES/model/...
+        # the parameter file; "auto": $AEM_DIR_BAYES/model/uncor_1200code_v2p1.txt where the
+        # variable is set, otherwise the same file as this package ships it
+        "model_file": "auto",
         "prior": 0.0,  # Dirichlet pseudo-count added to every count (the tools add 0)
         "ownship": "plan",  # "plan": our UAV on its plan; "model": sampled within envelope
         "t_cpa_s": 150.0,  # the closest approach, s after the encounter's start

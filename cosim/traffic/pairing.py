@@ -68,6 +68,9 @@ LABELS = {"G": "G", "A": "A", "L": "L", "v": "v", "vdot": "\\dot v", "hdot": "\\
 REFERENCE_ENTROPY = 0x7AFF1C_2025
 REFERENCE_TRACKS = 2048  # per aircraft and altitude layer
 AEM_DIR_VARIABLE = "AEM_DIR_BAYES"
+# MIT LL's uncorrelated model for 1200-code aircraft, shipped unchanged with its license
+# (BSD 2-Clause, distribution unlimited: data/LICENSE-em-model-manned-bayes.txt)
+SHIPPED_MODEL = Path(__file__).with_name("data") / "uncor_1200code_v2p1.txt"
 
 
 class EncounterError(RuntimeError):
@@ -122,9 +125,11 @@ class TrafficConfig:
 
 
 def model_path(value, key="traffic.model_file"):
-    """``traffic.model_file`` (or the ``key`` that names one): a path, or "auto": MIT LL's own
-    convention, the parameter file in the em-model-manned-bayes folder named by $AEM_DIR_BAYES
-    (model/uncor_1200code_v2p1.txt). ScenarioError where neither gives a file."""
+    """``traffic.model_file`` (or the ``key`` that names one): a path, or "auto": the parameter
+    file in the em-model-manned-bayes folder named by $AEM_DIR_BAYES (MIT LL's own convention,
+    model/uncor_1200code_v2p1.txt) where that is set, otherwise the copy this package ships
+    (``SHIPPED_MODEL``, the same file, with its license). ScenarioError where the path or the
+    variable names no file."""
     if value != "auto":
         path = Path(value).expanduser()
         if not path.is_file():
@@ -134,14 +139,12 @@ def model_path(value, key="traffic.model_file"):
         return str(path.resolve())
     root = os.environ.get(AEM_DIR_VARIABLE)
     if not root:
-        raise ScenarioError(f"{key}: \"auto\" needs $AEM_DIR_BAYES (the folder of "
-                            "MIT LL's em-model-manned-bayes, holding model/uncor_1200code_v2p1."
-                            f"txt); allowed: set it, or --set {key}=\"PATH\"")
+        return str(SHIPPED_MODEL)
     path = Path(root).expanduser() / "model" / "uncor_1200code_v2p1.txt"
     if not path.is_file():
         raise ScenarioError(f"{key}: \"auto\" found no {path} ($AEM_DIR_BAYES = "
-                            f"{root}); allowed: an em-model-manned-bayes folder, or --set "
-                            f"{key}=\"PATH\"")
+                            f"{root}); allowed: an em-model-manned-bayes folder, $AEM_DIR_BAYES "
+                            f"unset (the model this package ships), or --set {key}=\"PATH\"")
     return str(path.resolve())
 
 

@@ -1,6 +1,6 @@
 """A synthetic encounter model of the uncorrelated models' structure (their variables, graphs,
-cardinalities and bin edges) with counts of our own: the test data of cosim/traffic (the real
-parameter file is MIT LL's and is not part of this repository).
+cardinalities and bin edges) with counts of our own: the test data of cosim/traffic, small and
+with its own edge cases (MIT LL's real file, which the package ships, is for the figures).
 
 The counts are drawn from a fixed seed: the initial network's concentrated where the real
 model's are (level, unaccelerated flight, 60-165 kt), the transition network's on staying in

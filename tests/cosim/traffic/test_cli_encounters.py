@@ -19,6 +19,9 @@ from cosim.run.encounters import run_encounter
 from cosim.scenario import resolve
 from cosim.traffic.tracks import integrate
 
+# MIT LL's uncor_1200code_v2p1.txt as cosim/traffic/data ships it
+SHIPPED_SHA256 = "24704dd14e5ff5df0291fa3ded567322d4ec5aa1c7ad4ca64392bfe69e80c4ee"
+
 
 def cosim(*args):
     return subprocess.run([sys.executable, "-m", "cosim.cli", *map(str, args)],
@@ -160,10 +163,19 @@ def test_a_malformed_model_file_is_refused_in_one_line(tmp_path, capsys, model_f
 
 def test_auto_finds_the_model_where_mit_ll_s_tools_do(tmp_path, capsys, model_file,
                                                       monkeypatch):
+    short = ["--set", "traffic.t_cpa_s=40", "--set", "traffic.duration_s=50", "--set",
+             "duration_s=50"]
+    # Without $AEM_DIR_BAYES: the model this package ships, MIT LL's file unchanged
     monkeypatch.delenv("AEM_DIR_BAYES", raising=False)
     assert main(["encounters", "daa-uncor", "--runs", "1", "--seed", "1", "--out",
+                 str(tmp_path / "shipped"), *short]) == 0
+    shipped = json.loads((tmp_path / "shipped" / "encounters.json").read_text())
+    assert shipped["model_sha256"] == SHIPPED_SHA256
+    # A folder without the model is one line
+    monkeypatch.setenv("AEM_DIR_BAYES", str(tmp_path / "empty"))
+    assert main(["encounters", "daa-uncor", "--runs", "1", "--seed", "1", "--out",
                  str(tmp_path / "a")]) == 2
-    assert "traffic.model_file: \"auto\" needs $AEM_DIR_BAYES" in capsys.readouterr().err
+    assert "traffic.model_file: \"auto\" found no" in capsys.readouterr().err
     root = tmp_path / "em-model-manned-bayes"
     (root / "model").mkdir(parents=True)
     (root / "model" / "uncor_1200code_v2p1.txt").write_text(Path(model_file).read_text())

@@ -13,6 +13,7 @@ from cosim.run import engine
 from cosim.scenario import resolve
 from cosim.traffic import motion_prior, sampler
 from cosim.traffic.model import read_model
+from cosim.traffic.pairing import SHIPPED_MODEL
 
 
 def test_the_prior_is_the_models_sampled_airspeeds_and_climbs(model_file):
@@ -37,6 +38,11 @@ def test_the_prior_is_the_models_sampled_airspeeds_and_climbs(model_file):
     assert 0 < lo < hi and climb > 0
 
 
+def test_the_shipped_models_prior_is_the_one_the_docs_quote():
+    lo, hi, climb = motion_prior.motion_prior_of_file(str(SHIPPED_MODEL))
+    assert (round(lo, 1), round(hi, 1), round(climb, 2)) == (16.0, 132.3, 1.55)
+
+
 def test_the_key_puts_the_models_prior_into_the_tracker(model_file, monkeypatch):
     lo, hi, climb = motion_prior.motion_prior(read_model(model_file))
     stated = engine.tracker_config(resolve("thesis-A"))
@@ -48,12 +54,12 @@ def test_the_key_puts_the_models_prior_into_the_tracker(model_file, monkeypatch)
 
 
 def test_a_missing_model_is_one_line_before_anything_flies(tmp_path, monkeypatch, capsys):
-    monkeypatch.delenv("AEM_DIR_BAYES", raising=False)
+    monkeypatch.setenv("AEM_DIR_BAYES", str(tmp_path / "empty"))
     out = tmp_path / "B"
     assert main(["batch", "thesis-A", "--runs", "2", "--out", str(out),
                  "--set", 'tracker.prior="uncor"']) == 2
     err = capsys.readouterr().err.strip().splitlines()
-    assert len(err) == 1 and 'tracker.prior_model_file: "auto" needs $AEM_DIR_BAYES' in err[0]
+    assert len(err) == 1 and 'tracker.prior_model_file: "auto" found no' in err[0]
     assert not out.exists()
     with pytest.raises(Exception, match="tracker.prior_model_file: '/nowhere' is not a file"):
         engine.check_inputs(resolve("thesis-A", ['tracker.prior="uncor"',
