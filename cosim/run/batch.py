@@ -149,9 +149,13 @@ def run_batch_to_dir(scenario, runs, seed, out, workers=None, backend="processes
     if resume:
         old = read_batch_meta(out)
         meta = batch_meta(scenario, runs, seed, old["chunk_runs"], arm)
-        if old != json.loads(json.dumps(outputs._clean(meta))):
+        new = json.loads(json.dumps(outputs._clean(meta)))
+        if old != new:
             what = [k for k in ("scenario", "runs", "seed", "format", "arm")
-                    if old.get(k) != json.loads(json.dumps(outputs._clean(meta))).get(k)]
+                    if old.get(k) != new.get(k)]
+            files = sorted(k for k in set(old.get("inputs", {})) | set(new.get("inputs", {}))
+                           if old.get("inputs", {}).get(k) != new.get("inputs", {}).get(k))
+            what += [f"{k} (the file found now is not the one its runs read)" for k in files]
             raise BatchError(f"--resume {out}: the batch there differs in "
                              + ", ".join(what) + "; resume it with its own settings")
     else:

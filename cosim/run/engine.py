@@ -306,13 +306,25 @@ def motion_prior(trk):
     return tuple(trk["prior_speed_mps"]), trk["prior_climb_mps"]
 
 
+def input_files(scenario):
+    """{key: path} of the files a scenario's runs read beside the scenario itself (the
+    encounter model of ``geometry.kind = "uncor"`` and of ``tracker.prior = "uncor"``);
+    ScenarioError naming the key where one is not found."""
+    from ..traffic.pairing import model_path
+
+    files = {}
+    if scenario["geometry"]["kind"] == "uncor":
+        files["traffic.model_file"] = model_path(scenario["traffic"]["model_file"])
+    if scenario["tracker"]["prior"] == "uncor":
+        key = "tracker.prior_model_file"
+        files[key] = model_path(scenario["tracker"]["prior_model_file"], key)
+    return files
+
+
 def check_inputs(scenario):
     """The files a scenario's runs read, found before any run flies: ScenarioError naming the
-    key (the encounter model of ``geometry.kind = "uncor"``, of ``tracker.prior = "uncor"``)."""
-    if scenario["geometry"]["kind"] == "uncor":
-        from ..traffic.pairing import model_path
-
-        model_path(scenario["traffic"]["model_file"])
+    key (``input_files``)."""
+    input_files(scenario)
     tracker_config(scenario)
 
 

@@ -159,6 +159,12 @@ def batch_meta(scenario, runs, seed, chunk_runs=None, arm=None):
             "chunk_runs": chunk_runs or chunk_size(scenario, runs)}
     if arm is not None:  # one arm of a risk study (cosim risk): part of the batch's identity
         meta["arm"] = arm
+    # The files the runs read ("auto" may find another one on resume): their SHA-256 are part
+    # of the batch's identity, so a resume on another file is refused, not mixed in
+    inputs = {key: _file_digest(path)["sha256"]
+              for key, path in engine.input_files(scenario).items()}
+    if inputs:
+        meta["inputs"] = inputs
     return meta
 
 
@@ -187,9 +193,10 @@ def read_batch_meta(out):
     except (OSError, ValueError) as exc:
         raise BatchError(f"{path}: unreadable ({outputs.os_cause(exc)})") from None
     keys = {"format", "scenario", "runs", "seed", "chunk_runs"}
-    if not isinstance(meta, dict) or set(meta) not in (keys, keys | {"arm"}):
+    if not isinstance(meta, dict) or not keys <= set(meta) <= keys | {"arm", "inputs"}:
         raise BatchError(f"{path}: not a batch description; allowed: the keys "
-                         + ", ".join(sorted(keys)) + " (and a risk study's arm)")
+                         + ", ".join(sorted(keys)) + " (and a risk study's arm, the digests "
+                         "of the files its runs read)")
     from .closed_loop import ARMS
 
     if "arm" in meta and meta["arm"] not in ARMS:

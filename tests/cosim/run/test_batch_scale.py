@@ -56,6 +56,30 @@ def test_resume_refuses_a_different_batch(tmp_path, capsys):
     assert main(["batch", "--resume", str(tmp_path / "nothing")]) == 2
 
 
+def test_resume_refuses_another_model_file_than_the_runs_read(tmp_path, capsys, monkeypatch):
+    """traffic.model_file = "auto" finds $AEM_DIR_BAYES's file or the shipped one: a batch
+    started on one is not resumed on the other (its runs would mix two models)."""
+    from tests.cosim.traffic.synthetic import write_synthetic
+
+    root = tmp_path / "em-model-manned-bayes"
+    (root / "model").mkdir(parents=True)
+    write_synthetic(root / "model" / "uncor_1200code_v2p1.txt")
+    monkeypatch.setenv("AEM_DIR_BAYES", str(root))
+    out = tmp_path / "B"
+    short = ["--set", "traffic.t_cpa_s=40", "--set", "traffic.duration_s=50", "--set",
+             "duration_s=50", "--set", 'daa.avoid="off"']
+    assert main(["batch", "daa-uncor", "--runs", "1", "--seed", "1", "--out", str(out),
+                 "--workers", "1", *short]) == 0
+    assert "inputs" in json.loads((out / "batch.json").read_text())
+    assert main(["batch", "--resume", str(out), "--workers", "1"]) == 0  # the same file
+    capsys.readouterr()
+    monkeypatch.delenv("AEM_DIR_BAYES")  # "auto" is now the shipped model
+    assert main(["batch", "--resume", str(out), "--workers", "1"]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and "differs in traffic.model_file (the file found now is not the " \
+        "one its runs read)" in err[0], err
+
+
 def test_dask_backend_gives_the_same_bytes(tmp_path, monkeypatch):
     pytest.importorskip("dask.distributed")
     monkeypatch.setenv("COSIM_CHUNK_RUNS", str(SMALL_CHUNK))
