@@ -9,7 +9,6 @@ seed flies as run i.
 
 from __future__ import annotations
 
-import hashlib
 import json
 from dataclasses import dataclass
 from pathlib import Path
@@ -65,11 +64,7 @@ def run_encounter(scenario, seed, run) -> RunEncounter:
 
 
 def file_digest(path):
-    h = hashlib.sha256()
-    with open(path, "rb") as fh:
-        for block in iter(lambda: fh.read(1 << 20), b""):
-            h.update(block)
-    return h.hexdigest()
+    return outputs.file_sha256(path)
 
 
 def write_encounters(out, scenario, runs, seed, progress=None):

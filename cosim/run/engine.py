@@ -30,6 +30,7 @@ from tracker.track import (
     track_batch,
 )
 
+from ..io import outputs
 from ..scenario import sampling
 from ..scenario.sampling import draw
 from ..scenario.schema import prior_range_m
@@ -319,6 +320,11 @@ def input_files(scenario):
         key = "tracker.prior_model_file"
         files[key] = model_path(scenario["tracker"]["prior_model_file"], key)
     return files
+
+
+def input_digests(scenario):
+    """{key: SHA-256} of ``input_files``: what a batch's identity and its workers check."""
+    return {key: outputs.file_sha256(path) for key, path in input_files(scenario).items()}
 
 
 def check_inputs(scenario):

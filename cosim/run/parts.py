@@ -46,11 +46,7 @@ def _daa_sums_path(out, index):
 
 
 def _file_digest(path):
-    h = hashlib.sha256()
-    with open(path, "rb") as fh:
-        for block in iter(lambda: fh.read(1 << 20), b""):
-            h.update(block)
-    return {"bytes": os.path.getsize(path), "sha256": h.hexdigest()}
+    return {"bytes": os.path.getsize(path), "sha256": outputs.file_sha256(path)}
 
 
 def write_part(out, chunk: ChunkResult, planned=None, batch_id=None):
@@ -161,8 +157,7 @@ def batch_meta(scenario, runs, seed, chunk_runs=None, arm=None):
         meta["arm"] = arm
     # The files the runs read ("auto" may find another one on resume): their SHA-256 are part
     # of the batch's identity, so a resume on another file is refused, not mixed in
-    inputs = {key: _file_digest(path)["sha256"]
-              for key, path in engine.input_files(scenario).items()}
+    inputs = engine.input_digests(scenario)
     if inputs:
         meta["inputs"] = inputs
     return meta

@@ -165,6 +165,17 @@ class ChunkProgress:
             _PHASE_SHARES.update({p: spans[p] / total for p in PHASES})
 
 
+def _check_inputs(scenario, expected):
+    """The worker's files against the parent's digests (``engine.input_digests``)."""
+    files = engine.input_files(scenario)
+    for key, digest in expected.items():
+        if outputs.file_sha256(files[key]) != digest:
+            raise RuntimeError(f"{key}: this worker ({socket.gethostname()}) reads "
+                               f"{files[key]}, not the file the batch reads (SHA-256 "
+                               f"{digest[:12]}...); allowed: the same file on every worker "
+                               "(set $AEM_DIR_BAYES alike, or name the file)")
+
+
 def _run_chunk_task(args, tell=None):
     """A worker's task. With an output folder the worker writes the chunk's part files itself
     (in parallel with the others) and returns only what the progress bar needs. Its progress
@@ -172,6 +183,9 @@ def _run_chunk_task(args, tell=None):
     scenario, seed, runs, index, keep, out, record = args[:7]
     batch_id = args[7] if len(args) > 7 else None
     arm = args[8] if len(args) > 8 else None
+    inputs = args[9] if len(args) > 9 else None
+    if inputs:
+        _check_inputs(scenario, inputs)
     beat = None
     if _BEATS is not None:
         def beat(beats=_BEATS):
@@ -208,8 +222,11 @@ def iter_chunks(scenario, seed, work, workers, backend="processes", scheduler=No
     (its worker died twice, or it raised outside a run) comes back with ``lost`` set.
     ``on_progress(runs_worth)``: the runs' worth done in the chunks still running, run by run
     (local processes; Dask and Ray report whole chunks)."""
+    # The files the runs read, as the parent finds them: a worker that finds other bytes (its
+    # own $AEM_DIR_BAYES, another machine) fails its chunk rather than mix another model in
+    inputs = engine.input_digests(scenario)
     tasks = [(scenario, seed, runs, i, keep_arrays, None if out is None else str(out), record,
-              batch_id, arm) for i, runs in work]
+              batch_id, arm, inputs) for i, runs in work]
     check_backend(backend, scheduler)
     if backend == "processes" and (workers == 1 or len(tasks) <= 1):
         for task in tasks:

@@ -13,7 +13,7 @@ import pyarrow.parquet as pq
 import pytest
 
 from cosim.cli import main
-from cosim.run import batch
+from cosim.run import batch, engine
 from tests.cosim.faults import alive
 
 
@@ -78,6 +78,28 @@ def test_resume_refuses_another_model_file_than_the_runs_read(tmp_path, capsys, 
     err = capsys.readouterr().err.strip().splitlines()
     assert len(err) == 1 and "differs in traffic.model_file (the file found now is not the " \
         "one its runs read)" in err[0], err
+
+
+def test_a_worker_that_finds_another_model_file_fails_its_chunk(tmp_path, monkeypatch):
+    """A chunk task carries the digests of the files the parent's runs read; a worker whose
+    "auto" finds other bytes (its own $AEM_DIR_BAYES, on another machine) raises, naming the
+    key and the file, so the chunk is lost with that reason instead of flying another model."""
+    from cosim.run import pools
+    from cosim.scenario import resolve
+    from tests.cosim.traffic.synthetic import write_synthetic
+
+    root = tmp_path / "em-model-manned-bayes"
+    (root / "model").mkdir(parents=True)
+    write_synthetic(root / "model" / "uncor_1200code_v2p1.txt")
+    sc = resolve("daa-uncor", ["traffic.t_cpa_s=40", "traffic.duration_s=50", "duration_s=50"])
+    monkeypatch.setenv("AEM_DIR_BAYES", str(root))
+    digests = engine.input_digests(sc)
+    assert set(digests) == {"traffic.model_file"}
+    monkeypatch.delenv("AEM_DIR_BAYES")  # this "worker" finds the shipped model
+    task = (sc, 1, [0], 0, False, None, None, None, "unmitigated", digests)
+    with pytest.raises(RuntimeError, match="traffic.model_file: this worker .* reads .*"
+                                           "uncor_1200code_v2p1.txt, not the file the batch"):
+        pools._run_chunk_task(task)
 
 
 def test_dask_backend_gives_the_same_bytes(tmp_path, monkeypatch):
