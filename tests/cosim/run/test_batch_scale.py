@@ -132,13 +132,14 @@ def test_an_aircraft_that_cannot_trim_fails_its_run_only(tmp_path):
     those runs fail with JSBSim's reason and the others complete. The workers, ended by a
     signal once the batch is done, leave no aircraft folder behind."""
     speed = 'sample={"geometry.target_speed_mps" = {dist = "uniform", low = 55, high = 150}}'
-    folders = set(Path(tempfile.gettempdir()).glob("cosim-aircraft-*"))
     assert main(["batch", "jsbsim-A", "--runs", "6", "--seed", "4", "--out", str(tmp_path),
                  "--workers", "2", "--set", speed, "--set", "geometry.beta_deg=-5",
                  "--set", "duration_s=6"]) == 0
-    new = set(Path(tempfile.gettempdir()).glob("cosim-aircraft-*")) - folders
-    # Another process (a parallel test) may hold folders of its own: only the dead leak
-    assert [p.name for p in new if not alive(int(p.name.split("-")[2]))] == []
+    # The workers that flew the chunks (chunks.json names them), gone, and their folders too
+    pids = {c["pid"] for c in json.loads((tmp_path / "chunks.json").read_text())["chunks"]}
+    assert len(pids) == 2 and not any(alive(pid) for pid in pids)
+    assert [p.name for pid in pids
+            for p in Path(tempfile.gettempdir()).glob(f"cosim-aircraft-{pid}-*")] == []
     m = json.loads((tmp_path / "metrics.json").read_text())
     assert 0 < len(m["failed"]) < 6
     assert all("TrimError" in f["reason"] and "t6texan2" in f["reason"] for f in m["failed"])
