@@ -71,7 +71,8 @@ _STARTED = None  # in a worker: the queue on which it says which chunk it starts
 _BEATS = None  # in a worker: the shared heartbeat times, one per chunk
 _DONE = None  # in a worker: the shared runs' worth done, one per chunk (the progress bar's)
 # in a worker: each phase's share of a chunk's time (chunks.PHASES), measured on its last chunk
-_PHASE_SHARES = dict(zip(PHASES, (0.3, 0.3, 0.3, 0.1), strict=True))
+DEFAULT_PHASE_SHARES = (0.3, 0.3, 0.3, 0.1)  # a process's first chunk
+_PHASE_SHARES = dict(zip(PHASES, DEFAULT_PHASE_SHARES, strict=True))
 
 
 class Interrupted(KeyboardInterrupt):

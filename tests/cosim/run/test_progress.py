@@ -5,7 +5,8 @@ from __future__ import annotations
 
 import io
 
-from cosim.run import batch
+from cosim.run import batch, pools
+from cosim.run.chunks import PHASES
 from cosim.scenario import resolve
 
 
@@ -21,7 +22,11 @@ class Watched(batch.Progress):
         self.shown.append(self.bar.n)
 
 
-def test_one_worker_moves_the_bar_run_by_run_within_its_chunk(tmp_path):
+def test_one_worker_moves_the_bar_run_by_run_within_its_chunk(tmp_path, monkeypatch):
+    # The phases' weights are the last chunk's of this process (another test's, in a shared
+    # test process): a process's first chunk starts from the defaults
+    monkeypatch.setattr(pools, "_PHASE_SHARES",
+                        dict(zip(PHASES, pools.DEFAULT_PHASE_SHARES, strict=True)))
     sc = resolve("thesis-A", ["duration_s=6"])
     bar = Watched()
     batch.run_batch_to_dir(sc, 12, 1, tmp_path / "b", workers=1, progress=bar)
