@@ -435,7 +435,7 @@ def cmd_encounters(args):
     config = encounters.check_scenario(sc)
     out = _out_dir(args.out)
     job = folders.job_digest("encounters", sc, args.runs, args.seed,
-                             encounters.file_digest(config.model_file))
+                             folders.file_sha256(config.model_file))
     with folders.claim_folder(out, "encounters", job,
                               f"{sc['name']}, {args.runs} runs, seed {args.seed}",
                               overwrite=args.overwrite, rerun=True) as claim:

@@ -173,15 +173,6 @@ def ensure_folder(path, flag, label=None, create=True):
     return path
 
 
-def file_sha256(path):
-    """The SHA-256 (hex) of a file's bytes, read in blocks."""
-    h = hashlib.sha256()
-    with open(path, "rb") as fh:
-        for block in iter(lambda: fh.read(1 << 20), b""):
-            h.update(block)
-    return h.hexdigest()
-
-
 def write_text(path, text):
     def w(tmp):
         with open(tmp, "w", encoding="utf-8") as fh:

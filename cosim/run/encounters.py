@@ -18,7 +18,7 @@ from ..scenario import ScenarioError, to_toml
 from ..scenario.sampling import draw
 from ..traffic import export, pairing
 from ..truth.maneuvers import plan_turn_rates
-from . import engine
+from . import engine, folders
 from .chunks import run_seed
 
 
@@ -63,10 +63,6 @@ def run_encounter(scenario, seed, run) -> RunEncounter:
     return RunEncounter(run, sc, drawn, enc, engine.run_weight(scenario, sc, drawn, enc))
 
 
-def file_digest(path):
-    return outputs.file_sha256(path)
-
-
 def write_encounters(out, scenario, runs, seed, progress=None):
     """Draw runs 0..runs-1 and write the folder's files; returns encounters.json's document.
     A run whose encounter cannot be formed is listed with its reason; the others go on."""
@@ -91,7 +87,7 @@ def write_encounters(out, scenario, runs, seed, progress=None):
         "scenario": scenario["name"], "seed": seed, "runs": runs, "runs_ok": len(rows),
         "failed": failed,
         "model_file": Path(config.model_file).name,
-        "model_sha256": file_digest(config.model_file),
+        "model_sha256": folders.file_sha256(config.model_file),
         "ownship": config.ownship, "t_cpa_s": config.t_cpa_s,
         "duration_s": config.duration_s,
         "weight_relative_speed": scenario["weight"]["relative_speed"],

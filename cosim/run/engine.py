@@ -30,7 +30,6 @@ from tracker.track import (
     track_batch,
 )
 
-from ..io import outputs
 from ..scenario import sampling
 from ..scenario.sampling import draw
 from ..scenario.schema import prior_range_m
@@ -39,6 +38,7 @@ from ..truth import cpa, environment
 from ..truth import jsbsim as jsbsim_truth
 from ..truth.kinematic import fly, target_start, unbanked_attitude
 from ..truth.maneuvers import schedule
+from .folders import file_sha256
 
 STREAMS = ("uav", "target", "sensor", "initial_errors", "sampling", "navigation",
            "turbulence", "detection", "timing", "misalignment", "nav_position", "nav_velocity",
@@ -324,7 +324,7 @@ def input_files(scenario):
 
 def input_digests(scenario):
     """{key: SHA-256} of ``input_files``: what a batch's identity and its workers check."""
-    return {key: outputs.file_sha256(path) for key, path in input_files(scenario).items()}
+    return {key: file_sha256(path) for key, path in input_files(scenario).items()}
 
 
 def check_inputs(scenario):

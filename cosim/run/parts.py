@@ -27,7 +27,7 @@ import pyarrow.parquet as pq
 from tracker import daa, metrics
 
 from ..io import outputs
-from . import engine, risk
+from . import engine, folders, risk
 from .chunks import ChunkResult, RecordSpec, chunk_size, chunks, run_chunk
 from .errors import BatchError, BatchIncomplete
 from .folders import COMMAND_FILES
@@ -46,7 +46,7 @@ def _daa_sums_path(out, index):
 
 
 def _file_digest(path):
-    return {"bytes": os.path.getsize(path), "sha256": outputs.file_sha256(path)}
+    return {"bytes": os.path.getsize(path), "sha256": folders.file_sha256(path)}
 
 
 def write_part(out, chunk: ChunkResult, planned=None, batch_id=None):

@@ -33,7 +33,7 @@ from concurrent.futures.process import BrokenProcessPool
 
 from ..io import outputs
 from ..truth.aircraft import remove_aircraft_folders_of
-from . import engine
+from . import engine, folders
 from .chunks import PHASES, ChunkResult, run_chunk
 from .errors import BatchError
 from .parts import write_part
@@ -170,7 +170,7 @@ def _check_inputs(scenario, expected):
     """The worker's files against the parent's digests (``engine.input_digests``)."""
     files = engine.input_files(scenario)
     for key, digest in expected.items():
-        if outputs.file_sha256(files[key]) != digest:
+        if folders.file_sha256(files[key]) != digest:
             raise RuntimeError(f"{key}: this worker ({socket.gethostname()}) reads "
                                f"{files[key]}, not the file the batch reads (SHA-256 "
                                f"{digest[:12]}...); allowed: the same file on every worker "
